@@ -1,0 +1,125 @@
+//! `bppo study run|status|report|run-job`: whole studies from a spec.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Subcommand, ValueEnum};
+use study::StudyDir;
+use study::spec::StudySpec;
+
+#[derive(Args)]
+pub struct StudyArgs {
+    #[command(subcommand)]
+    command: StudyCommand,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Executor {
+    Local,
+    Slurm,
+}
+
+#[derive(Subcommand)]
+enum StudyCommand {
+    /// Runs (or resumes) a study: training, evaluations, audits, then the report.
+    Run {
+        /// A study spec TOML file, or a built-in name: quick, paper-dog, paper-myoleg.
+        spec: String,
+        #[arg(long, value_enum, default_value = "local")]
+        executor: Executor,
+        /// Jobs at a time for the local executor (default: available cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Study directory (default: studies/<spec name>).
+        #[arg(long)]
+        dir: Option<PathBuf>,
+        /// Extra `#SBATCH` option lines for the Slurm executor, e.g. --sbatch=--partition=cpu.
+        #[arg(long = "sbatch")]
+        sbatch: Vec<String>,
+    },
+    /// Shows done / ready / waiting jobs and names damaged or unrecorded files.
+    Status { dir: PathBuf },
+    /// Writes report/ (HTML, Markdown, LaTeX tables, PNG/SVG figures) and manifest.json.
+    Report { dir: PathBuf },
+    /// Runs one job of a list file (the Slurm array-task entry point).
+    #[command(hide = true)]
+    RunJob {
+        dir: PathBuf,
+        #[arg(long)]
+        list: PathBuf,
+        #[arg(long)]
+        index: usize,
+    },
+}
+
+fn bppo_exe() -> Result<PathBuf> {
+    std::env::current_exe().context("locating the bppo executable")
+}
+
+pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
+    match args.command {
+        StudyCommand::Run { spec, executor, jobs, dir, sbatch } => {
+            let spec = StudySpec::load(&spec)?;
+            let dir = dir.unwrap_or_else(|| PathBuf::from("studies").join(&spec.name));
+            let study = StudyDir::create_or_open(&dir, &spec)?;
+            let _lock = study.lock()?;
+            match executor {
+                Executor::Local => {
+                    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+                    if jobs == 0 {
+                        bail!("--jobs 0: expected at least one concurrent job");
+                    }
+                    eprintln!("study {} in {} ({} jobs, {} at a time)", spec.name, dir.display(), study.plan.jobs.len(), jobs);
+                    let result = study.run_local(&bppo_exe()?, jobs, |msg| eprintln!("  {msg}"));
+                    // Report whatever is verified even when some jobs failed, then surface the failure.
+                    let report = write_report(&study)?;
+                    result?;
+                    println!("{}", report.display());
+                    Ok(ExitCode::SUCCESS)
+                }
+                Executor::Slurm => {
+                    let opts = study::slurm::SlurmOptions { extra: sbatch, ..Default::default() };
+                    let sub = study::slurm::submit(&study, &bppo_exe()?, &opts)?;
+                    println!(
+                        "submitted: train {} analysis {} report {}; follow with `bppo study status {}`",
+                        sub.train.as_deref().unwrap_or("-"),
+                        sub.analysis.as_deref().unwrap_or("-"),
+                        sub.report.as_deref().unwrap_or("-"),
+                        dir.display()
+                    );
+                    Ok(ExitCode::SUCCESS)
+                }
+            }
+        }
+        StudyCommand::Status { dir } => {
+            let study = StudyDir::open(&dir)?;
+            let rep = study::status::status(&study)?;
+            print!("{}", rep.table);
+            if let Some(s) = study::slurm::scheduler_status(&study)? {
+                print!("{s}");
+            }
+            Ok(if rep.problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+        }
+        StudyCommand::Report { dir } => {
+            let study = StudyDir::open(&dir)?;
+            let path = write_report(&study)?;
+            println!("{}", path.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        StudyCommand::RunJob { dir, list, index } => {
+            let study = StudyDir::open(&dir)?;
+            study::slurm::run_listed(&study, &list, index, &bppo_exe()?)?;
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn write_report(study: &StudyDir) -> Result<PathBuf> {
+    let report = study::report::build_report(study)?;
+    study::manifest::write_manifest(study, &report)?;
+    for p in &report.problems {
+        eprintln!("  problem: {p}");
+    }
+    Ok(report.dir.join("index.html"))
+}

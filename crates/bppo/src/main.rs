@@ -1,0 +1,54 @@
+//! `bppo`: the command line over the workspace crates.
+//!
+//! Each subcommand lives in its own module under `cmd/`; this file only parses and dispatches.
+//! Exit status: 0 success, 1 a check or regression that ran and failed, 2 bad input (a one-line
+//! error naming the offending value; never a panic).
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+
+#[derive(Parser)]
+#[command(name = "bppo", version, about = "Bounded-action PPO and policy-geometry diagnostics")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Four-cell geometry (P11, P10, P01, P00) of Gaussian policy means and log-stds.
+    Geometry(cmd::geometry::GeometryArgs),
+    /// Latent and executed entropy, by quadrature and by the antithetic estimator.
+    Entropy(cmd::geometry::EntropyArgs),
+    /// Studies: specs, local and Slurm executors, status, manifest and report.
+    Study(cmd::study::StudyArgs),
+    /// Tasks: list, info, replay (dm_control parity), bench.
+    Env(cmd::env::EnvArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(cli) => cli,
+        Err(e) => {
+            // clap prints help/version on stdout with exit 0 and usage errors with exit 2.
+            let _ = e.print();
+            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+        }
+    };
+    let result = match cli.command {
+        Command::Geometry(args) => cmd::geometry::run_geometry(args),
+        Command::Entropy(args) => cmd::geometry::run_entropy(args),
+        Command::Study(args) => cmd::study::run_study(args),
+        Command::Env(args) => cmd::env::run_env(args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! The canonical evaluator and audits (see docs/eval-schema.md for the result schemas).

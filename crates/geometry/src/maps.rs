@@ -1,0 +1,274 @@
+//! Action maps from the latent Gaussian coordinate u to the executed action, and their stable
+//! log-Jacobians (appendix "Four-sample antithetic estimator for H(a)").
+//!
+//! The naive form log(1 - tanh^2 u) underflows to -inf once tanh u rounds to +-1 (|u| >~ 19 in
+//! f64); the softplus forms below are finite for every finite u, which is why the appendix uses
+//! them. All log-Jacobians here share the derivative d/du = -2 tanh u.
+
+use std::f64::consts::LN_2;
+
+use crate::special::softplus;
+
+/// 2 log sech u = 2 (log 2 - |u| - softplus(-2|u|)), finite for every finite u.
+///
+/// This equals the appendix's -2u - 2 softplus(-2u) + 2 log 2 (the function is even in u); using
+/// |u| keeps both terms small for large negative u instead of cancelling two large numbers.
+#[inline]
+pub fn log_sech2(u: f64) -> f64 {
+    let a = u.abs();
+    2.0 * (LN_2 - a - softplus(-2.0 * a))
+}
+
+/// Stable log-Jacobian of a = (tanh u + 1) / 2:
+/// l01(u) = log 2 - 2u - 2 softplus(-2u) = log(sech^2 u / 2).
+#[inline]
+pub fn log_jacobian_01(u: f64) -> f64 {
+    log_sech2(u) - LN_2
+}
+
+/// Stable log-Jacobian of y = tanh u: l11(u) = log 4 - 2u - 2 softplus(-2u) = log sech^2 u.
+#[inline]
+pub fn log_jacobian_11(u: f64) -> f64 {
+    log_sech2(u)
+}
+
+/// d/du of every tanh log-Jacobian here (`l01`, `l11`, affine boxes): -2 tanh u.
+#[inline]
+pub fn d_log_jacobian(u: f64) -> f64 {
+    -2.0 * u.tanh()
+}
+
+/// The naive log-Jacobian log(1 - tanh^2 u) of y = tanh u; -inf once tanh u rounds to +-1.
+/// Kept only so tests and `bppo entropy check` can show why the stable form is needed.
+pub fn naive_log_jacobian_11(u: f64) -> f64 {
+    let t = u.tanh();
+    (1.0 - t * t).ln()
+}
+
+/// The two smooth squashing maps of the paper.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SquashMap {
+    /// Muscle activations: a = (tanh u + 1) / 2 in (0, 1).
+    Tanh01,
+    /// Normalized motor coordinate (Dog-Stand): y = tanh u in (-1, 1).
+    Tanh11,
+}
+
+impl SquashMap {
+    /// Forward map.
+    #[inline]
+    pub fn apply(self, u: f64) -> f64 {
+        match self {
+            SquashMap::Tanh01 => 0.5 * (u.tanh() + 1.0),
+            SquashMap::Tanh11 => u.tanh(),
+        }
+    }
+
+    /// Stable componentwise log-Jacobian ([`log_jacobian_01`] or [`log_jacobian_11`]).
+    #[inline]
+    pub fn log_jacobian(self, u: f64) -> f64 {
+        match self {
+            SquashMap::Tanh01 => log_jacobian_01(u),
+            SquashMap::Tanh11 => log_jacobian_11(u),
+        }
+    }
+
+    /// d/du of the log-Jacobian, -2 tanh u for both maps.
+    #[inline]
+    pub fn d_log_jacobian(self, u: f64) -> f64 {
+        d_log_jacobian(u)
+    }
+
+    /// The executed action box.
+    pub fn action_box(self) -> ActionBox {
+        match self {
+            SquashMap::Tanh01 => ActionBox::UNIT,
+            SquashMap::Tanh11 => ActionBox::SYMMETRIC,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SquashMap::Tanh01 => "tanh01",
+            SquashMap::Tanh11 => "tanh11",
+        }
+    }
+}
+
+/// A closed action box [lo, hi] (per component, the same for every dimension).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ActionBox {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl ActionBox {
+    /// The muscle box [0, 1].
+    pub const UNIT: ActionBox = ActionBox { lo: 0.0, hi: 1.0 };
+    /// The motor box [-1, 1].
+    pub const SYMMETRIC: ActionBox = ActionBox { lo: -1.0, hi: 1.0 };
+
+    /// A box with finite lo < hi.
+    pub fn new(lo: f64, hi: f64) -> Result<Self, crate::GeometryError> {
+        if !(lo.is_finite() && hi.is_finite() && lo < hi) {
+            return Err(crate::GeometryError::value("action box", format!("[{lo}, {hi}]"), "finite lo < hi"));
+        }
+        Ok(ActionBox { lo, hi })
+    }
+
+    pub fn width(&self) -> f64 {
+        self.hi - self.lo
+    }
+
+    /// The box centre, mu_c of the clipping cells.
+    pub fn centre(&self) -> f64 {
+        0.5 * (self.lo + self.hi)
+    }
+
+    pub fn contains(&self, x: f64) -> bool {
+        x >= self.lo && x <= self.hi
+    }
+}
+
+/// y = tanh u followed by the fixed affine map y -> lo + (hi - lo)(y + 1)/2 onto a box.
+///
+/// Its log-Jacobian is l11(u) + log((hi - lo)/2): the affine constant shifts H(a) by a term
+/// independent of the policy parameters and leaves every entropy gradient unchanged
+/// (Section `sec:geometry`, after `eq:ratio`). `TanhAffine::new(0, 1)` is exactly [`SquashMap::Tanh01`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TanhAffine {
+    pub target: ActionBox,
+}
+
+impl TanhAffine {
+    pub fn new(lo: f64, hi: f64) -> Result<Self, crate::GeometryError> {
+        Ok(TanhAffine { target: ActionBox::new(lo, hi)? })
+    }
+
+    #[inline]
+    pub fn apply(&self, u: f64) -> f64 {
+        self.target.lo + self.target.width() * 0.5 * (u.tanh() + 1.0)
+    }
+
+    /// The constant log((hi - lo)/2) added to l11.
+    #[inline]
+    pub fn log_jacobian_offset(&self) -> f64 {
+        (0.5 * self.target.width()).ln()
+    }
+
+    #[inline]
+    pub fn log_jacobian(&self, u: f64) -> f64 {
+        log_jacobian_11(u) + self.log_jacobian_offset()
+    }
+
+    #[inline]
+    pub fn d_log_jacobian(&self, u: f64) -> f64 {
+        d_log_jacobian(u)
+    }
+}
+
+/// Hard clipping of the latent sample to [lo, hi]. Not smooth and not invertible: it has no
+/// log-Jacobian, and it puts exact probability atoms on the bounds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Clip {
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl Clip {
+    pub fn new(lo: f64, hi: f64) -> Result<Self, crate::GeometryError> {
+        let b = ActionBox::new(lo, hi)?;
+        Ok(Clip { lo: b.lo, hi: b.hi })
+    }
+
+    #[inline]
+    pub fn apply(&self, u: f64) -> f64 {
+        u.clamp(self.lo, self.hi)
+    }
+
+    pub fn action_box(&self) -> ActionBox {
+        ActionBox { lo: self.lo, hi: self.hi }
+    }
+}
+
+/// The four map names accepted by `bppo geometry --map`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ActionMap {
+    Tanh01,
+    Tanh11,
+    /// Clip to [0, 1].
+    Clip01,
+    /// Clip to [-1, 1].
+    Clip11,
+}
+
+impl ActionMap {
+    pub const NAMES: [&'static str; 4] = ["tanh01", "tanh11", "clip01", "clip11"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ActionMap::Tanh01 => "tanh01",
+            ActionMap::Tanh11 => "tanh11",
+            ActionMap::Clip01 => "clip01",
+            ActionMap::Clip11 => "clip11",
+        }
+    }
+
+    /// The executed box: [0, 1] for `tanh01`/`clip01`, [-1, 1] for `tanh11`/`clip11`.
+    pub fn action_box(self) -> ActionBox {
+        match self {
+            ActionMap::Tanh01 | ActionMap::Clip01 => ActionBox::UNIT,
+            ActionMap::Tanh11 | ActionMap::Clip11 => ActionBox::SYMMETRIC,
+        }
+    }
+
+    /// The smooth map, if this is one.
+    pub fn squash(self) -> Option<SquashMap> {
+        match self {
+            ActionMap::Tanh01 => Some(SquashMap::Tanh01),
+            ActionMap::Tanh11 => Some(SquashMap::Tanh11),
+            _ => None,
+        }
+    }
+
+    pub fn is_clip(self) -> bool {
+        self.squash().is_none()
+    }
+}
+
+impl std::str::FromStr for ActionMap {
+    type Err = crate::GeometryError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "tanh01" => Ok(ActionMap::Tanh01),
+            "tanh11" => Ok(ActionMap::Tanh11),
+            "clip01" => Ok(ActionMap::Clip01),
+            "clip11" => Ok(ActionMap::Clip11),
+            other => Err(crate::GeometryError::value("map", format!("{other:?}"), "one of tanh01, tanh11, clip01, clip11")),
+        }
+    }
+}
+
+impl std::str::FromStr for SquashMap {
+    type Err = crate::GeometryError;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "tanh01" => Ok(SquashMap::Tanh01),
+            "tanh11" => Ok(SquashMap::Tanh11),
+            other => Err(crate::GeometryError::value("map", format!("{other:?}"), "one of tanh01, tanh11")),
+        }
+    }
+}
+
+/// (2 log sech u, tanh u) from one `expm1` and one `ln_1p`: the hot loop of the antithetic
+/// estimator needs both at every sample. Matches [`log_sech2`] and `f64::tanh` to a few ulps.
+#[inline]
+pub fn log_sech2_and_tanh(u: f64) -> (f64, f64) {
+    let a = u.abs();
+    let em = (-2.0 * a).exp_m1(); // e^{-2|u|} - 1 in (-1, 0]
+    let t = -em / (2.0 + em); // tanh |u| = (1 - e^{-2|u|}) / (1 + e^{-2|u|})
+    let ls = 2.0 * (LN_2 - a - (1.0 + em).ln_1p());
+    (ls, t.copysign(u))
+}

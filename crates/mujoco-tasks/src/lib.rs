@@ -1,0 +1,16 @@
+//! bppo tasks on the MuJoCo C library (through `mujoco-rs`, linked against the pinned
+//! `mujoco==3.17.0` wheel's libmujoco), and [`TaskRegistry`], the [`envs::EnvFactory`] that knows
+//! every task name.
+//!
+//! Models are read from the installed Python wheels ([`assets`]), never from files in this
+//! repository.
+
+pub mod assets;
+pub mod dog_stand;
+pub mod myoleg;
+pub mod registry;
+pub mod tolerance;
+
+pub use dog_stand::DogStand;
+pub use myoleg::MyoLegWalk;
+pub use registry::{TaskInfo, TaskRegistry, task_list};

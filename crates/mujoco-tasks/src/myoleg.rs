@@ -1,0 +1,598 @@
+//! `myoleg-walk`: the paper's hybrid MyoLeg task (Section "MyoLeg task and PPO training"), built
+//! from the public MyoSuite 3.0.0 model `myolegs_with_torso.xml` (80 muscles) plus 14 joint
+//! motors added here on the same skeleton. Every choice the paper leaves open is listed in
+//! `docs/myoleg.md`.
+//!
+//! - Physics timestep 1 ms (the model's), frame skip 4, control period 4 ms (250 Hz), at most
+//!   1000 control steps; early termination when the pelvis is below [`MIN_PELVIS_HEIGHT`] or the
+//!   root's up axis has a world-z component below [`MIN_UPRIGHT`].
+//! - `actuation = muscle` (default): an 80-D action in `[0, 1]` drives the muscles, the motors get
+//!   0. `actuation = motor`: a 14-D action in `[-1, 1]` drives the motors, the muscles get 0
+//!   (their activations stay exactly 0).
+//! - `muscle-dynamics = filter` (default, MuJoCo's native activation filter, tau_act 10 ms,
+//!   tau_deact 40 ms), `override` (the activation state is set to the command before every physics
+//!   step, so it equals the command after one step), `symmetric-tau` (tau_deact := tau_act =
+//!   [`SYMMETRIC_TAU`]).
+//! - Reward `eq:myo_reward`; observation of 101 values (layout in [`obs_layout`]).
+
+pub mod model;
+pub mod reference;
+
+use std::collections::BTreeMap;
+use std::f64::consts::PI;
+
+use anyhow::{Context, Result, bail};
+use envs::{Env, EnvSpec, StepOutcome};
+use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_editing::MjtLimited;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+pub use model::{MyoSuiteAssets, load_myosuite_model};
+pub use reference::{DEFAULT_CYCLE_PERIOD, ReferenceFrame, ReferenceGait};
+
+/// The 14 tracked joints of `eq:myo_reward`, which are also the joints the motors act on, in
+/// action order (left leg, then right leg). Names as in myo_sim 0.2.3's `myolegs_chain.xml`; the
+/// CSV's `osl_knee_angle_r` / `osl_ankle_angle_r` are `knee_angle_r` / `ankle_angle_r` here.
+pub const TRACKED_JOINTS: [&str; 14] = [
+    "hip_flexion_l",
+    "hip_adduction_l",
+    "hip_rotation_l",
+    "knee_angle_l",
+    "ankle_angle_l",
+    "subtalar_angle_l",
+    "mtp_angle_l",
+    "hip_flexion_r",
+    "hip_adduction_r",
+    "hip_rotation_r",
+    "knee_angle_r",
+    "ankle_angle_r",
+    "subtalar_angle_r",
+    "mtp_angle_r",
+];
+
+/// End effectors of `r_ee`: the bodies myosuite's walk env calls the feet.
+pub const END_EFFECTOR_BODIES: [&str; 2] = ["talus_l", "talus_r"];
+
+/// Motor gear (N m per unit command) for every one of the 14 motors: peak human walking joint
+/// moments are about 1-1.5 N m/kg at hip, knee and ankle, i.e. about 100 N m for this 80 kg model.
+pub const MOTOR_GEAR: f64 = 100.0;
+
+/// The value both muscle time constants take under `symmetric-tau` (seconds): tau_act.
+pub const SYMMETRIC_TAU: f64 = 0.01;
+
+pub const NUM_MUSCLES: usize = 80;
+pub const NUM_MOTORS: usize = 14;
+pub const OBS_DIM: usize = 101;
+pub const FRAME_SKIP: usize = 4;
+pub const TIMESTEP: f64 = 0.001;
+pub const MAX_EPISODE_STEPS: usize = 1000;
+/// Termination: world z of body `pelvis` below this (metres; 0.92 at the standing keyframe).
+pub const MIN_PELVIS_HEIGHT: f64 = 0.75;
+/// Termination: world z component of the root body's z axis below this (cos 36.9 deg).
+pub const MIN_UPRIGHT: f64 = 0.8;
+/// Uniform reset noise (rad) added to each tracked joint of the standing keyframe.
+pub const RESET_NOISE: f64 = 0.02;
+/// Scale of the optional velocity term r_v = exp(-0.1 sum_j (qdot*_j - qdot_j)^2) (DeepMimic's).
+pub const VELOCITY_SCALE: f64 = 0.1;
+
+/// Which actuators the policy drives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Actuation {
+    Muscle,
+    Motor,
+}
+
+/// Muscle-activation variants of the isolation battery (Table `tab:isolation`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum MuscleDynamics {
+    Filter,
+    Override,
+    SymmetricTau,
+}
+
+/// Where episodes start.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum ResetPose {
+    /// Reference-state initialisation: the skeleton posed and moving as the reference at a
+    /// seed-drawn phase, feet on the floor.
+    Reference,
+    /// MyoSuite's standing keyframe 0 at rest, reference phase 0.
+    Standing,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct MyoLegOptions {
+    pub actuation: Actuation,
+    pub muscle_dynamics: MuscleDynamics,
+    /// `false` (default) reproduces the paper's r_v = 1.
+    pub velocity_reward: bool,
+    /// Seconds per reference gait cycle.
+    pub cycle_period: f64,
+    pub reset_pose: ResetPose,
+}
+
+impl Default for MyoLegOptions {
+    fn default() -> Self {
+        Self {
+            actuation: Actuation::Muscle,
+            muscle_dynamics: MuscleDynamics::Filter,
+            velocity_reward: false,
+            cycle_period: DEFAULT_CYCLE_PERIOD,
+            reset_pose: ResetPose::Reference,
+        }
+    }
+}
+
+impl MyoLegOptions {
+    pub const KEYS: [&str; 5] = ["actuation", "muscle-dynamics", "velocity-reward", "cycle-period", "reset-pose"];
+
+    /// Parses task options (`actuation = "motor"`, ...); an unknown key or value is an error that
+    /// names it and what was expected.
+    pub fn from_options(options: &BTreeMap<String, String>) -> Result<Self> {
+        let mut out = Self::default();
+        for (key, value) in options {
+            match key.as_str() {
+                "actuation" => {
+                    out.actuation = match value.as_str() {
+                        "muscle" => Actuation::Muscle,
+                        "motor" => Actuation::Motor,
+                        v => bail!("myoleg-walk option actuation = {v:?}; expected muscle or motor"),
+                    }
+                }
+                "muscle-dynamics" => {
+                    out.muscle_dynamics = match value.as_str() {
+                        "filter" => MuscleDynamics::Filter,
+                        "override" => MuscleDynamics::Override,
+                        "symmetric-tau" => MuscleDynamics::SymmetricTau,
+                        v => bail!(
+                            "myoleg-walk option muscle-dynamics = {v:?}; expected filter, override or symmetric-tau"
+                        ),
+                    }
+                }
+                "velocity-reward" => {
+                    out.velocity_reward = match value.as_str() {
+                        "off" | "false" => false,
+                        "on" | "true" => true,
+                        v => bail!("myoleg-walk option velocity-reward = {v:?}; expected off or on"),
+                    }
+                }
+                "cycle-period" => {
+                    let p: f64 = value
+                        .parse()
+                        .ok()
+                        .filter(|p: &f64| p.is_finite() && *p > 0.0)
+                        .with_context(|| {
+                            format!("myoleg-walk option cycle-period = {value:?}; expected a positive number of seconds")
+                        })?;
+                    out.cycle_period = p;
+                }
+                "reset-pose" => {
+                    out.reset_pose = match value.as_str() {
+                        "reference" => ResetPose::Reference,
+                        "standing" => ResetPose::Standing,
+                        v => bail!("myoleg-walk option reset-pose = {v:?}; expected reference or standing"),
+                    }
+                }
+                k => bail!("unknown myoleg-walk option {k:?}; expected one of {}", Self::KEYS.join(", ")),
+            }
+        }
+        Ok(out)
+    }
+
+    pub fn action_dim(&self) -> usize {
+        match self.actuation {
+            Actuation::Muscle => NUM_MUSCLES,
+            Actuation::Motor => NUM_MOTORS,
+        }
+    }
+}
+
+/// Named slices of the 101-value observation, in order.
+pub fn obs_layout() -> [(&'static str, std::ops::Range<usize>); 9] {
+    [
+        ("qpos[2:35] (root z, root quaternion wxyz, 28 joint coordinates)", 0..33),
+        ("qvel[0:34]", 33..67),
+        ("whole-body centre-of-mass velocity (world, m/s)", 67..70),
+        ("whole-body centre-of-mass height (m)", 70..71),
+        ("foot heights: world z of talus_l, talus_r", 71..73),
+        ("feet relative to pelvis in the heading frame e (l xyz, r xyz)", 73..79),
+        ("reference feet e* at the current phase", 79..85),
+        ("reference joint angles q* of the 14 tracked joints", 85..99),
+        ("phase: sin(2 pi phi), cos(2 pi phi)", 99..101),
+    ]
+}
+
+/// `p_b - p_pelvis` rotated into the heading frame of the root (yaw of the root's x axis removed).
+pub(crate) fn heading_frame_offset(root_xmat: &[f64; 9], pelvis: &[f64; 3], body: &[f64; 3]) -> [f64; 3] {
+    let yaw = root_xmat[3].atan2(root_xmat[0]);
+    let (s, c) = yaw.sin_cos();
+    let w = [body[0] - pelvis[0], body[1] - pelvis[1], body[2] - pelvis[2]];
+    [c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]]
+}
+
+/// Sets the joints driven by joint equality constraints (the knee's coupled translations and
+/// rotations) to the values their polynomials give, so a posed skeleton satisfies them exactly.
+/// MuJoCo's joint equality: y - y0 = a0 + a1 (x - x0) + ... + a4 (x - x0)^4, with y0, x0 from qpos0.
+pub(crate) fn impose_joint_couplings(model: &MjModel, qpos: &mut [f64]) {
+    let qpos0 = model.qpos0();
+    let adr = model.jnt_qposadr();
+    for e in 0..model.ffi().neq as usize {
+        if model.eq_type()[e] != MjtEq::mjEQ_JOINT {
+            continue;
+        }
+        let (j1, j2) = (model.eq_obj1id()[e], model.eq_obj2id()[e]);
+        if j1 < 0 || j2 < 0 {
+            continue;
+        }
+        let (y, x) = (adr[j1 as usize] as usize, adr[j2 as usize] as usize);
+        let a = &model.eq_data()[e];
+        let d = qpos[x] - qpos0[x];
+        qpos[y] = qpos0[y] + a[0] + d * (a[1] + d * (a[2] + d * (a[3] + d * a[4])));
+    }
+}
+
+/// The model of one task variant: myosuite's spec plus 14 motors, compiled, terrain hidden, and
+/// the muscle time constants of the variant.
+pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Result<MjModel> {
+    let mut spec = assets.myosuite_spec()?;
+    for joint in TRACKED_JOINTS {
+        let act = spec.add_actuator().with_trntype(MjtTrn::mjTRN_JOINT);
+        act.set_name(&format!("motor_{joint}")).map_err(|e| anyhow::anyhow!("naming motor_{joint}: {e}"))?;
+        act.set_target(joint);
+        act.set_to_motor();
+        act.gear_mut()[0] = MOTOR_GEAR;
+        act.set_ctrllimited(MjtLimited::mjLIMITED_TRUE);
+        *act.ctrlrange_mut() = [-1.0, 1.0];
+    }
+    if options.muscle_dynamics == MuscleDynamics::SymmetricTau {
+        for act in spec.actuator_iter_mut() {
+            if act.dyntype() == MjtDyn::mjDYN_MUSCLE {
+                let prm = act.dynprm_mut();
+                prm[1] = SYMMETRIC_TAU;
+                prm[0] = SYMMETRIC_TAU;
+            }
+        }
+    }
+    let mut model = spec.compile().map_err(|e| anyhow::anyhow!("compiling the MyoLeg task model: {e}"))?;
+    model::hide_terrain(&mut model)?;
+    check_model(&model)?;
+    Ok(model)
+}
+
+/// The structural facts the task relies on.
+fn check_model(model: &MjModel) -> Result<()> {
+    let m = model.ffi();
+    let (nq, nv, nu, na) = (m.nq, m.nv, m.nu, m.na);
+    if (nq, nv, nu, na) != (35, 34, 94, 80) {
+        bail!("MyoLeg task model has nq {nq}, nv {nv}, nu {nu}, na {na}; expected 35, 34, 94, 80");
+    }
+    if (m.opt.timestep - TIMESTEP).abs() > 1e-15 {
+        bail!("MyoLeg model timestep {} s; expected {TIMESTEP}", m.opt.timestep);
+    }
+    for i in 0..NUM_MUSCLES {
+        if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE || model.actuator_ctrlrange()[i] != [0.0, 1.0] {
+            bail!("actuator {i} is not a muscle with ctrlrange [0, 1]");
+        }
+    }
+    Ok(())
+}
+
+/// The `myoleg-walk` task.
+pub struct MyoLegWalk {
+    spec: EnvSpec,
+    options: MyoLegOptions,
+    data: MjData<Box<MjModel>>,
+    reference: ReferenceGait,
+    tracked_qpos: [usize; 14],
+    tracked_dof: [usize; 14],
+    ee_bodies: [usize; 2],
+    pelvis: usize,
+    root: usize,
+    floor: usize,
+    /// Geoms that can touch the floor (contype != 0, not on the world body).
+    collision_geoms: Vec<usize>,
+    /// Reference phase at reset.
+    phase0: f64,
+    steps: usize,
+}
+
+impl MyoLegWalk {
+    pub const NAME: &'static str = "myoleg-walk";
+    pub const DESCRIPTION: &'static str = "MyoSuite MyoLeg (80 muscles + 14 motors, one skeleton) tracking MyoSuite's gait cycle, eq:myo_reward, 101-D observation, 250 Hz";
+    pub const OPTIONS: &'static [(&'static str, &'static str)] = &[
+        ("actuation", "muscle (default; 80-D in [0, 1], motors idle) | motor (14-D in [-1, 1], muscles unactivated)"),
+        ("muscle-dynamics", "filter (default; native tau_act 10 ms, tau_deact 40 ms) | override (activation := command) | symmetric-tau (tau_deact := tau_act = 10 ms)"),
+        ("velocity-reward", "off (default; r_v = 1 as in the paper) | on (r_v = exp(-0.1 sum (qdot* - qdot)^2))"),
+        ("cycle-period", "seconds per reference gait cycle (default 1.108333 = 133 frames at 120 Hz)"),
+        ("reset-pose", "reference (default; reference pose and velocity at a seed-drawn phase) | standing (keyframe 0, phase 0)"),
+    ];
+
+    pub fn from_options(options: &BTreeMap<String, String>) -> Result<Self> {
+        Self::new(MyoLegOptions::from_options(options)?)
+    }
+
+    pub fn new(options: MyoLegOptions) -> Result<Self> {
+        let assets = MyoSuiteAssets::locate()?;
+        Self::with_assets(&assets, options)
+    }
+
+    pub fn with_assets(assets: &MyoSuiteAssets, options: MyoLegOptions) -> Result<Self> {
+        let model = build_task_model(assets, &options)?;
+        let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).with_context(|| format!("MyoLeg model has no {n}"));
+        let mut tracked_qpos = [0; 14];
+        let mut tracked_dof = [0; 14];
+        for (k, j) in TRACKED_JOINTS.iter().enumerate() {
+            let jid = id(MjtObjBase::mjOBJ_JOINT, j)?;
+            tracked_qpos[k] = model.jnt_qposadr()[jid] as usize;
+            tracked_dof[k] = model.jnt_dofadr()[jid] as usize;
+        }
+        let ee_bodies = [id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[0])?, id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[1])?];
+        let pelvis = id(MjtObjBase::mjOBJ_BODY, "pelvis")?;
+        let root = id(MjtObjBase::mjOBJ_BODY, "root")?;
+        let floor = id(MjtObjBase::mjOBJ_GEOM, "floor")?;
+        let collision_geoms: Vec<usize> = (0..model.ffi().ngeom as usize)
+            .filter(|&g| model.geom_contype()[g] != 0 && model.geom_bodyid()[g] != 0)
+            .collect();
+        let reference = ReferenceGait::load(&assets.gait_cycle_csv(), &model, &tracked_qpos, options.cycle_period)?;
+        let action_dim = options.action_dim();
+        let (lo, hi) = match options.actuation {
+            Actuation::Muscle => (0.0, 1.0),
+            Actuation::Motor => (-1.0, 1.0),
+        };
+        let spec = EnvSpec {
+            name: Self::NAME.to_string(),
+            obs_dim: OBS_DIM,
+            action_dim,
+            action_low: vec![lo; action_dim],
+            action_high: vec![hi; action_dim],
+            control_dt: TIMESTEP * FRAME_SKIP as f64,
+            max_episode_steps: MAX_EPISODE_STEPS,
+        };
+        let data = MjData::new(Box::new(model));
+        Ok(Self {
+            spec,
+            options,
+            data,
+            reference,
+            tracked_qpos,
+            tracked_dof,
+            ee_bodies,
+            pelvis,
+            root,
+            floor,
+            collision_geoms,
+            phase0: 0.0,
+            steps: 0,
+        })
+    }
+
+    pub fn options(&self) -> &MyoLegOptions {
+        &self.options
+    }
+
+    pub fn model(&self) -> &MjModel {
+        self.data.model()
+    }
+
+    /// Read access to the simulation state (tests, replay).
+    pub fn data(&self) -> &MjData<Box<MjModel>> {
+        &self.data
+    }
+
+    pub fn reference(&self) -> &ReferenceGait {
+        &self.reference
+    }
+
+    /// Control steps since the last reset.
+    pub fn steps(&self) -> usize {
+        self.steps
+    }
+
+    /// Reference phase at the last reset.
+    pub fn initial_phase(&self) -> f64 {
+        self.phase0
+    }
+
+    /// Time into the reference cycle (seconds): the reset phase plus the elapsed control time.
+    fn time(&self) -> f64 {
+        self.phase0 * self.reference.period + self.steps as f64 * self.spec.control_dt
+    }
+
+    /// Sum of MuJoCo's warning counters; any increase during a step counts as instability (as
+    /// in `dog_stand`, after dm_control's `PhysicsError`): bad qpos/qvel/qacc/ctrl make MuJoCo
+    /// reset or zero part of the state.
+    fn warning_count(&self) -> i64 {
+        self.data.warning().iter().map(|w| w.number as i64).sum()
+    }
+
+    /// Recomputes the position-dependent quantities the observation and reward read
+    /// (after `mj_step` they describe the state before the last integration).
+    fn refresh_derived(&mut self) {
+        self.data.kinematics();
+        self.data.com_pos();
+        self.data.com_vel();
+        self.data.subtree_vel();
+    }
+
+    /// The live end effectors e, in the heading frame.
+    pub fn end_effectors(&self) -> [f64; 6] {
+        let (xpos, xmat) = (self.data.xpos(), self.data.xmat());
+        let mut e = [0.0; 6];
+        for (k, &b) in self.ee_bodies.iter().enumerate() {
+            e[3 * k..3 * k + 3].copy_from_slice(&heading_frame_offset(&xmat[self.root], &xpos[self.pelvis], &xpos[b]));
+        }
+        e
+    }
+
+    /// Angles of the 14 tracked joints.
+    pub fn tracked_q(&self) -> [f64; 14] {
+        let qpos = self.data.qpos();
+        std::array::from_fn(|j| qpos[self.tracked_qpos[j]])
+    }
+
+    /// `eq:myo_reward`: r = 20 r_ee (0.75 r_q + 0.10 r_v); per-step ceiling 17.
+    pub fn reward(&self, reference: &ReferenceFrame) -> f64 {
+        let q = self.tracked_q();
+        let sq_q: f64 = (0..14).map(|j| (reference.q[j] - q[j]).powi(2)).sum();
+        let r_q = (-0.857 * sq_q).exp();
+        let e = self.end_effectors();
+        let sq_e: f64 = (0..6).map(|i| (reference.ee[i] - e[i]).powi(2)).sum();
+        let r_ee = (-40.0 * sq_e).exp();
+        let r_v = if self.options.velocity_reward {
+            let qvel = self.data.qvel();
+            let sq_v: f64 = (0..14).map(|j| (reference.qdot[j] - qvel[self.tracked_dof[j]]).powi(2)).sum();
+            (-VELOCITY_SCALE * sq_v).exp()
+        } else {
+            // The paper's environment sets the velocity difference to zero, so r_v = 1.
+            1.0
+        };
+        20.0 * r_ee * (0.75 * r_q + 0.10 * r_v)
+    }
+
+    /// Pelvis-height or orientation violation.
+    pub fn fallen(&self) -> bool {
+        let pelvis_z = self.data.xpos()[self.pelvis][2];
+        let upright = self.data.xmat()[self.root][8];
+        !(pelvis_z >= MIN_PELVIS_HEIGHT && upright >= MIN_UPRIGHT)
+    }
+
+    fn write_obs(&self, reference: &ReferenceFrame, obs: &mut [f64]) {
+        assert_eq!(obs.len(), OBS_DIM, "myoleg-walk observation buffer has {} values, expected {OBS_DIM}", obs.len());
+        let d = &self.data;
+        obs[0..33].copy_from_slice(&d.qpos()[2..35]);
+        obs[33..67].copy_from_slice(&d.qvel()[0..34]);
+        obs[67..70].copy_from_slice(&d.subtree_linvel()[self.root]);
+        obs[70] = d.subtree_com()[self.root][2];
+        obs[71] = d.xpos()[self.ee_bodies[0]][2];
+        obs[72] = d.xpos()[self.ee_bodies[1]][2];
+        obs[73..79].copy_from_slice(&self.end_effectors());
+        obs[79..85].copy_from_slice(&reference.ee);
+        obs[85..99].copy_from_slice(&reference.q);
+        let (s, c) = (2.0 * PI * reference.phase).sin_cos();
+        obs[99] = s;
+        obs[100] = c;
+    }
+
+    fn state_finite(&self) -> bool {
+        let d = &self.data;
+        d.qpos().iter().chain(d.qvel()).chain(d.act()).all(|x| x.is_finite())
+    }
+}
+
+impl Env for MyoLegWalk {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    /// A fresh `ChaCha8Rng::seed_from_u64(seed)` per reset. MyoSuite's keyframe 0 (standing, zero
+    /// velocity, zero activation) is the base. `reset-pose = reference` (default): draw the phase
+    /// `phi0 ~ U[0, 1)`, pose the 14 tracked joints at q*(phi0) and the root at the CSV pelvis
+    /// orientation, set the tracked joint velocities to qdot*(phi0) and the root linear velocity to
+    /// the CSV pelvis velocity (heading frame to world, as myosuite's run-track reset does).
+    /// `standing`: phase 0, keyframe pose. Then, in both, 14 draws U(-0.02, 0.02) rad added to the
+    /// tracked joints in [`TRACKED_JOINTS`] order and the knee couplings re-imposed; for
+    /// `reference`, the root is lifted or lowered so the lowest collision geom is 1 mm above the
+    /// floor (exact geom distances, `mj_geomDistance`).
+    fn reset(&mut self, seed: u64, obs: &mut [f64]) {
+        self.data.reset_keyframe(0).expect("the MyoLeg model has keyframe 0");
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let reference_start = self.options.reset_pose == ResetPose::Reference;
+        self.phase0 = if reference_start { rng.random::<f64>() } else { 0.0 };
+        let frame = self.reference.at_phase(self.phase0);
+        let (tracked, tracked_dof) = (self.tracked_qpos, self.tracked_dof);
+        {
+            let qpos = self.data.qpos_mut();
+            if reference_start {
+                for (j, &adr) in tracked.iter().enumerate() {
+                    qpos[adr] = frame.q[j];
+                }
+                let [roll, pitch, yaw] = frame.pelvis_euler;
+                qpos[3..7].copy_from_slice(&reference::myosuite_euler_to_quat(roll, pitch, yaw));
+            }
+            for adr in tracked {
+                qpos[adr] += rng.random_range(-RESET_NOISE..RESET_NOISE);
+            }
+        }
+        // The borrow checker cannot see that model and qpos are disjoint; copy qpos out and in.
+        let mut qpos = self.data.qpos().to_vec();
+        impose_joint_couplings(self.data.model(), &mut qpos);
+        self.data.qpos_mut().copy_from_slice(&qpos);
+        if reference_start {
+            self.data.kinematics();
+            let x_axis = [self.data.xmat()[self.root][0], self.data.xmat()[self.root][3]];
+            let yaw = x_axis[1].atan2(x_axis[0]);
+            let (s, c) = yaw.sin_cos();
+            let v = frame.pelvis_vel;
+            let qvel = self.data.qvel_mut();
+            qvel[0] = c * v[0] - s * v[1];
+            qvel[1] = s * v[0] + c * v[1];
+            qvel[2] = v[2];
+            for (j, &dof) in tracked_dof.iter().enumerate() {
+                qvel[dof] = frame.qdot[j];
+            }
+            let floor = self.floor;
+            let geoms = self.collision_geoms.clone();
+            let lowest = geoms
+                .into_iter()
+                .map(|g| self.data.geom_distance(floor, g, 2.0, None))
+                .fold(f64::INFINITY, f64::min);
+            if lowest.is_finite() {
+                self.data.qpos_mut()[2] += 0.001 - lowest;
+            }
+        }
+        self.steps = 0;
+        self.data.forward();
+        self.refresh_derived();
+        let reference = self.reference.at(self.time());
+        self.write_obs(&reference, obs);
+    }
+
+    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
+        assert_eq!(
+            action.len(),
+            self.spec.action_dim,
+            "myoleg-walk action has {} values, expected {}",
+            action.len(),
+            self.spec.action_dim
+        );
+        let muscle = self.options.actuation == Actuation::Muscle;
+        {
+            let ctrl = self.data.ctrl_mut();
+            ctrl.fill(0.0);
+            if muscle {
+                for (c, &a) in ctrl[..NUM_MUSCLES].iter_mut().zip(action) {
+                    *c = a.clamp(0.0, 1.0);
+                }
+            } else {
+                for (c, &a) in ctrl[NUM_MUSCLES..].iter_mut().zip(action) {
+                    *c = a.clamp(-1.0, 1.0);
+                }
+            }
+        }
+        let override_act = muscle && self.options.muscle_dynamics == MuscleDynamics::Override;
+        let warnings_before = self.warning_count();
+        for _ in 0..FRAME_SKIP {
+            if override_act {
+                let cmd: [f64; NUM_MUSCLES] = std::array::from_fn(|i| self.data.ctrl()[i]);
+                self.data.act_mut()[..NUM_MUSCLES].copy_from_slice(&cmd);
+            }
+            self.data.step();
+        }
+        self.steps += 1;
+        let unstable = self.warning_count() != warnings_before || !self.state_finite();
+        self.refresh_derived();
+        let reference = self.reference.at(self.time());
+        self.write_obs(&reference, obs);
+        if unstable {
+            for x in obs.iter_mut().filter(|x| !x.is_finite()) {
+                *x = 0.0;
+            }
+            return StepOutcome { reward: 0.0, terminated: true, truncated: false, unstable: true };
+        }
+        let reward = self.reward(&reference);
+        let terminated = self.fallen();
+        let truncated = !terminated && self.steps >= MAX_EPISODE_STEPS;
+        StepOutcome { reward, terminated, truncated, unstable: false }
+    }
+}

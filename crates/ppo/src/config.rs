@@ -1,0 +1,549 @@
+//! Training configuration: the two presets of the appendix table (`tab:hyperparams`, `tab:networks`),
+//! a quick preset for the built-in task, TOML overrides and validation.
+//!
+//! A configuration is resolved in layers: preset -> TOML file -> `key=value` overrides (dotted keys,
+//! TOML values, e.g. `network.actor_hidden=[32,32]`) -> explicit CLI flags. The resolved
+//! configuration is written to `config.toml` in the run directory.
+
+use std::str::FromStr;
+
+use anyhow::{Context, bail};
+use envs::TaskSpec;
+use geometry::maps::SquashMap;
+use geometry::penalty::{MeanPenalty, matched_lambda_l2, matched_lambda_tanh2};
+use serde::{Deserialize, Serialize};
+
+use crate::head::HeadKind;
+use crate::loss::{EntropyKind, LossSettings};
+use crate::mlp::Activation;
+
+/// The experimental conditions of the paper by name.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Condition {
+    /// H(u) with `ent_coef`.
+    #[serde(rename = "latent")]
+    Latent,
+    /// No entropy term.
+    #[serde(rename = "none")]
+    None,
+    /// H(a), K-sample antithetic estimator, with `ent_coef`.
+    #[serde(rename = "executed")]
+    Executed,
+    /// No entropy; `(lambda/2) E_s sum_i tanh^2 mu_i`.
+    #[serde(rename = "tanh2-penalty")]
+    Tanh2Penalty,
+    /// No entropy; `(lambda/2) E_s sum_i mu_i^2`.
+    #[serde(rename = "l2-penalty")]
+    L2Penalty,
+}
+
+impl Condition {
+    pub const NAMES: [&'static str; 5] = ["latent", "none", "executed", "tanh2-penalty", "l2-penalty"];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Condition::Latent => "latent",
+            Condition::None => "none",
+            Condition::Executed => "executed",
+            Condition::Tanh2Penalty => "tanh2-penalty",
+            Condition::L2Penalty => "l2-penalty",
+        }
+    }
+
+    pub fn entropy(self) -> EntropyKind {
+        match self {
+            Condition::Latent => EntropyKind::Latent,
+            Condition::Executed => EntropyKind::Executed,
+            _ => EntropyKind::None,
+        }
+    }
+
+    pub fn penalty(self) -> Option<MeanPenalty> {
+        match self {
+            Condition::Tanh2Penalty => Some(MeanPenalty::Tanh2),
+            Condition::L2Penalty => Some(MeanPenalty::L2),
+            _ => None,
+        }
+    }
+}
+
+impl FromStr for Condition {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        Ok(match s {
+            "latent" => Condition::Latent,
+            "none" => Condition::None,
+            "executed" => Condition::Executed,
+            "tanh2-penalty" => Condition::Tanh2Penalty,
+            "l2-penalty" => Condition::L2Penalty,
+            other => bail!("unknown condition {other:?}; expected one of {:?}", Condition::NAMES),
+        })
+    }
+}
+
+/// How a time-limit truncation enters GAE.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Truncation {
+    /// CleanRL: `done = terminated || truncated`; nothing is bootstrapped through a truncation.
+    Cleanrl,
+    /// SB3: the reward of a timeout step gets `+ gamma * V(terminal observation)`.
+    Sb3,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Squash {
+    /// `tanh01` when the task's box is [0, 1] in every dimension, else `tanh11` (+ affine map).
+    Auto,
+    Tanh01,
+    Tanh11,
+}
+
+/// Parameter initialisation. Both are orthogonal with gains sqrt 2 (hidden), 0.01 (actor output),
+/// 1 (critic output), zero biases, log-std 0: CleanRL's `layer_init`, and SB3's `ActorCriticPolicy`
+/// (`ortho_init=True`: `mlp_extractor` sqrt 2, `action_net` 0.01, `value_net` 1, `init_weights` zeroes
+/// biases; `log_std_init=0`), read from both sources. They differ only in the order torch draws the
+/// random matrices, which a Rust reimplementation cannot reproduce anyway.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum InitScheme {
+    Cleanrl,
+    Sb3,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    F32,
+    F64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    pub actor_hidden: Vec<usize>,
+    pub critic_hidden: Vec<usize>,
+    pub activation: Activation,
+    pub init: InitScheme,
+    pub log_std_init: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    /// The preset this configuration started from (informational).
+    pub preset: String,
+    pub condition: Condition,
+    pub head: HeadKind,
+    pub seed: u64,
+    /// Environment steps (all environments together) to train for; rounded down to whole rollouts.
+    pub total_steps: u64,
+    pub num_envs: usize,
+    /// Rollout length per environment.
+    pub num_steps: usize,
+    pub minibatch_size: usize,
+    pub update_epochs: usize,
+    pub learning_rate: f64,
+    /// CleanRL: `lr * (1 - (iteration - 1) / num_iterations)`, updated once per rollout.
+    pub anneal_lr: bool,
+    pub gamma: f64,
+    pub gae_lambda: f64,
+    pub clip_coef: f64,
+    pub clip_vloss: bool,
+    pub vf_clip_coef: f64,
+    pub vf_coef: f64,
+    /// 0.5 (CleanRL's `0.5 * mean`) or 1.0 (SB3's `F.mse_loss`).
+    pub value_loss_scale: f64,
+    pub norm_adv: bool,
+    pub max_grad_norm: f64,
+    pub adam_eps: f64,
+    /// Entropy coefficient c_ent (used by `latent` and `executed`).
+    pub ent_coef: f64,
+    /// K of the executed-entropy estimator (even).
+    pub executed_samples: usize,
+    /// Penalty coefficient; absent = matched to `ent_coef` (0.0105263158 / 0.0012226438 at 1e-3).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub penalty_coef: Option<f64>,
+    pub squash: Squash,
+    /// SB3 latent interface box half-width (absent = unbounded).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latent_box: Option<f64>,
+    pub truncation: Truncation,
+    pub normalize_obs: bool,
+    pub normalize_reward: bool,
+    pub obs_clip: f64,
+    pub reward_clip: f64,
+    pub precision: Precision,
+    /// Threads stepping the environments (results do not depend on it).
+    pub env_threads: usize,
+    /// 1, or 2 to run actor and critic on separate threads in the update (results do not depend on it).
+    pub update_threads: usize,
+    /// Environment-step counts at which to checkpoint (the first rollout boundary at or after each).
+    pub checkpoint_steps: Vec<u64>,
+    /// Also checkpoint every this many environment steps (0 = never).
+    pub checkpoint_every: u64,
+    /// Write the resume state every this many rollouts.
+    pub resume_every: usize,
+    pub tensorboard: bool,
+    pub task: TaskSpec,
+    pub network: NetworkConfig,
+}
+
+impl TrainConfig {
+    pub const PRESETS: [&'static str; 3] = ["cleanrl-dog", "sb3-myoleg", "quick"];
+
+    /// A preset by name: `cleanrl-dog` and `sb3-myoleg` reproduce the appendix table field by field;
+    /// `quick` is a small CleanRL-style configuration for the built-in `bounded-reach` task.
+    pub fn preset(name: &str) -> anyhow::Result<Self> {
+        match name {
+            "cleanrl-dog" => Ok(Self::cleanrl_dog()),
+            "sb3-myoleg" => Ok(Self::sb3_myoleg()),
+            "quick" => Ok(Self::quick()),
+            other => bail!("unknown preset {other:?}; expected one of {:?}", Self::PRESETS),
+        }
+    }
+
+    /// Dog-Stand / CleanRL PPO column of `tab:hyperparams` and `tab:networks`.
+    pub fn cleanrl_dog() -> Self {
+        Self {
+            preset: "cleanrl-dog".into(),
+            condition: Condition::Latent,
+            head: HeadKind::Tanh,
+            seed: 0,
+            total_steps: 3_000_320,
+            num_envs: 1,
+            num_steps: 2048,
+            minibatch_size: 64,
+            update_epochs: 10,
+            learning_rate: 3e-4,
+            anneal_lr: true,
+            gamma: 0.99,
+            gae_lambda: 0.95,
+            clip_coef: 0.2,
+            clip_vloss: true,
+            vf_clip_coef: 0.2,
+            vf_coef: 0.5,
+            value_loss_scale: 0.5,
+            norm_adv: true,
+            max_grad_norm: 0.5,
+            adam_eps: 1e-5,
+            ent_coef: 1e-3,
+            executed_samples: 4,
+            penalty_coef: None,
+            squash: Squash::Tanh11,
+            latent_box: None,
+            truncation: Truncation::Cleanrl,
+            normalize_obs: true,
+            normalize_reward: true,
+            obs_clip: 10.0,
+            reward_clip: 10.0,
+            precision: Precision::F32,
+            env_threads: 1,
+            update_threads: 1,
+            checkpoint_steps: vec![2_015_232, 2_519_040, 3_000_320],
+            checkpoint_every: 0,
+            resume_every: 1,
+            tensorboard: true,
+            task: TaskSpec::new("dog-stand"),
+            network: NetworkConfig { actor_hidden: vec![64, 64], critic_hidden: vec![64, 64], activation: Activation::Tanh, init: InitScheme::Cleanrl, log_std_init: 0.0 },
+        }
+    }
+
+    /// MyoLeg / Stable-Baselines3 PPO column of `tab:hyperparams` and `tab:networks`.
+    pub fn sb3_myoleg() -> Self {
+        Self {
+            preset: "sb3-myoleg".into(),
+            total_steps: 145_022_976,
+            num_envs: 12,
+            num_steps: 2048,
+            minibatch_size: 128,
+            learning_rate: 1e-4,
+            anneal_lr: false,
+            gae_lambda: 0.99,
+            clip_vloss: false,
+            value_loss_scale: 1.0,
+            squash: Squash::Tanh01,
+            latent_box: Some(10.0),
+            truncation: Truncation::Sb3,
+            normalize_obs: false,
+            normalize_reward: false,
+            env_threads: 2,
+            update_threads: 2,
+            checkpoint_steps: vec![],
+            checkpoint_every: 10_027_008,
+            task: TaskSpec::new("myoleg-walk"),
+            network: NetworkConfig { actor_hidden: vec![512, 512], critic_hidden: vec![512, 512], activation: Activation::Relu, init: InitScheme::Sb3, log_std_init: 0.0 },
+            ..Self::cleanrl_dog()
+        }
+    }
+
+    /// CleanRL-style PPO sized for `bounded-reach` (learns in well under a minute on one core).
+    pub fn quick() -> Self {
+        Self {
+            preset: "quick".into(),
+            total_steps: 200_704,
+            num_envs: 8,
+            num_steps: 256,
+            minibatch_size: 256,
+            squash: Squash::Auto,
+            checkpoint_steps: vec![],
+            checkpoint_every: 0,
+            tensorboard: true,
+            task: TaskSpec::new(envs::BoundedReach::NAME),
+            ..Self::cleanrl_dog()
+        }
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.num_envs * self.num_steps
+    }
+
+    pub fn num_iterations(&self) -> u64 {
+        self.total_steps / self.batch_size() as u64
+    }
+
+    pub fn penalty(&self) -> Option<(MeanPenalty, f64)> {
+        self.condition.penalty().map(|p| {
+            let lambda = self.penalty_coef.unwrap_or(match p {
+                MeanPenalty::Tanh2 => matched_lambda_tanh2(self.ent_coef),
+                MeanPenalty::L2 => matched_lambda_l2(self.ent_coef),
+            });
+            (p, lambda)
+        })
+    }
+
+    pub fn loss_settings(&self) -> LossSettings {
+        LossSettings {
+            clip_coef: self.clip_coef,
+            clip_vloss: self.clip_vloss,
+            vf_clip_coef: self.vf_clip_coef,
+            vf_coef: self.vf_coef,
+            value_loss_scale: self.value_loss_scale,
+            norm_adv: self.norm_adv,
+            ent_coef: self.ent_coef,
+            entropy: self.condition.entropy(),
+            executed_samples: self.executed_samples,
+            penalty: self.penalty(),
+        }
+    }
+
+    /// The squash map for a task box.
+    pub fn squash_for(&self, low: &[f64], high: &[f64]) -> SquashMap {
+        match self.squash {
+            Squash::Tanh01 => SquashMap::Tanh01,
+            Squash::Tanh11 => SquashMap::Tanh11,
+            Squash::Auto => {
+                if low.iter().all(|&l| l == 0.0) && high.iter().all(|&h| h == 1.0) {
+                    SquashMap::Tanh01
+                } else {
+                    SquashMap::Tanh11
+                }
+            }
+        }
+    }
+
+    /// Checks every field that can be checked without the task; errors name the field and value.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        let positive = |name: &str, v: usize| if v == 0 { bail!("{name} = 0: expected at least 1") } else { Ok(()) };
+        positive("num_envs", self.num_envs)?;
+        positive("num_steps", self.num_steps)?;
+        positive("update_epochs", self.update_epochs)?;
+        positive("env_threads", self.env_threads)?;
+        positive("resume_every", self.resume_every)?;
+        let batch = self.batch_size();
+        if self.minibatch_size == 0 || self.minibatch_size > batch {
+            bail!("minibatch_size = {} with a rollout batch of num_envs * num_steps = {batch}: expected 1..={batch}", self.minibatch_size);
+        }
+        if batch % self.minibatch_size != 0 {
+            bail!("minibatch_size = {} does not divide the rollout batch num_envs * num_steps = {batch}", self.minibatch_size);
+        }
+        if self.norm_adv && self.minibatch_size < 2 {
+            bail!("minibatch_size = 1 with norm_adv = true: advantage normalisation needs at least 2 samples");
+        }
+        if self.total_steps < batch as u64 {
+            bail!("total_steps = {} is less than one rollout (num_envs * num_steps = {batch})", self.total_steps);
+        }
+        if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
+            bail!("learning_rate = {}: expected a finite value > 0", self.learning_rate);
+        }
+        if !(self.gamma > 0.0 && self.gamma <= 1.0) {
+            bail!("gamma = {}: expected a value in (0, 1]", self.gamma);
+        }
+        if !(0.0..=1.0).contains(&self.gae_lambda) {
+            bail!("gae_lambda = {}: expected a value in [0, 1]", self.gae_lambda);
+        }
+        for (name, v) in [("clip_coef", self.clip_coef), ("vf_clip_coef", self.vf_clip_coef), ("max_grad_norm", self.max_grad_norm), ("adam_eps", self.adam_eps), ("obs_clip", self.obs_clip), ("reward_clip", self.reward_clip)] {
+            if !(v > 0.0 && v.is_finite()) {
+                bail!("{name} = {v}: expected a finite value > 0");
+            }
+        }
+        for (name, v) in [("vf_coef", self.vf_coef), ("value_loss_scale", self.value_loss_scale), ("ent_coef", self.ent_coef)] {
+            if !(v >= 0.0 && v.is_finite()) {
+                bail!("{name} = {v}: expected a finite value >= 0");
+            }
+        }
+        if let Some(l) = self.penalty_coef {
+            if !(l >= 0.0 && l.is_finite()) {
+                bail!("penalty_coef = {l}: expected a finite value >= 0");
+            }
+        }
+        if self.executed_samples < 2 || self.executed_samples % 2 != 0 {
+            bail!("executed_samples = {}: the antithetic estimator needs an even K >= 2", self.executed_samples);
+        }
+        if !(1..=2).contains(&self.update_threads) {
+            bail!("update_threads = {}: expected 1 or 2 (actor and critic)", self.update_threads);
+        }
+        match (self.head, self.condition) {
+            (HeadKind::Clip, Condition::Executed) => bail!("condition \"executed\" with head \"clip\": clipping is not invertible and H(a) is not defined; use head \"tanh\""),
+            (HeadKind::Beta, Condition::Tanh2Penalty | Condition::L2Penalty) => bail!("condition {:?} with head \"beta\": the mean penalties act on a Gaussian mean; use head \"tanh\" or \"clip\"", self.condition.name()),
+            _ => {}
+        }
+        if let Some(b) = self.latent_box {
+            if self.head == HeadKind::Beta {
+                bail!("latent_box = {b} with head \"beta\": the latent box applies to Gaussian heads only");
+            }
+            if !(b > 0.0) {
+                bail!("latent_box = {b}: expected a half-width > 0");
+            }
+        }
+        if self.network.actor_hidden.contains(&0) || self.network.critic_hidden.contains(&0) {
+            bail!("network hidden widths {:?} / {:?}: every width must be at least 1", self.network.actor_hidden, self.network.critic_hidden);
+        }
+        if !self.network.log_std_init.is_finite() {
+            bail!("network.log_std_init = {}: expected a finite value", self.network.log_std_init);
+        }
+        if self.task.name.is_empty() {
+            bail!("task.name is empty");
+        }
+        Ok(())
+    }
+
+    pub fn to_toml(&self) -> anyhow::Result<String> {
+        Ok(toml::to_string(self)?)
+    }
+
+    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
+        Ok(toml::from_str(text)?)
+    }
+}
+
+/// Builds a configuration from a preset, an optional TOML file (a partial table over the preset),
+/// and `key=value` overrides with dotted keys and TOML values (`learning_rate=1e-3`,
+/// `network.activation="relu"`, `task.options.action-dim="8"`). Unknown keys are errors.
+pub fn resolve(preset: &str, file: Option<&str>, overrides: &[String]) -> anyhow::Result<TrainConfig> {
+    let base = TrainConfig::preset(preset)?;
+    let mut value = toml::Value::try_from(&base)?;
+    if let Some(text) = file {
+        let patch: toml::Value = toml::from_str(text).context("config file is not valid TOML")?;
+        merge(&mut value, patch);
+    }
+    for o in overrides {
+        let (key, raw) = o.split_once('=').ok_or_else(|| anyhow::anyhow!("override {o:?}: expected KEY=VALUE"))?;
+        let parsed: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
+            Ok(mut t) => t.remove("v").unwrap(),
+            // Bare words (relu, latent) are taken as strings.
+            Err(_) => toml::Value::String(raw.to_string()),
+        };
+        set_path(&mut value, key.trim(), parsed).with_context(|| format!("override {o:?}"))?;
+    }
+    let cfg: TrainConfig = value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn merge(base: &mut toml::Value, patch: toml::Value) {
+    match (base, patch) {
+        (toml::Value::Table(b), toml::Value::Table(p)) => {
+            for (k, v) in p {
+                match b.get_mut(&k) {
+                    Some(slot) if slot.is_table() && v.is_table() && k != "options" => merge(slot, v),
+                    _ => {
+                        b.insert(k, v);
+                    }
+                }
+            }
+        }
+        (b, p) => *b = p,
+    }
+}
+
+fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> anyhow::Result<()> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let mut cur = root;
+    for (i, p) in parts.iter().enumerate() {
+        let table = cur.as_table_mut().ok_or_else(|| anyhow::anyhow!("{} is not a table", parts[..i].join(".")))?;
+        if i + 1 == parts.len() {
+            // task.options values are strings.
+            let v = if i > 0 && parts[i - 1] == "options" && !v.is_str() { toml::Value::String(v.to_string().trim_matches('"').to_string()) } else { v };
+            table.insert(p.to_string(), v);
+            return Ok(());
+        }
+        if !table.contains_key(*p) {
+            if *p == "options" {
+                table.insert(p.to_string(), toml::Value::Table(Default::default()));
+            } else {
+                bail!("unknown configuration key {key:?}");
+            }
+        }
+        cur = table.get_mut(*p).unwrap();
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_reproduce_the_appendix_table() {
+        let d = TrainConfig::cleanrl_dog();
+        assert_eq!((d.num_envs, d.num_steps, d.batch_size(), d.minibatch_size, d.batch_size() / d.minibatch_size), (1, 2048, 2048, 64, 32));
+        assert_eq!((d.update_epochs, d.learning_rate, d.anneal_lr, d.gamma, d.gae_lambda), (10, 3e-4, true, 0.99, 0.95));
+        assert_eq!((d.clip_coef, d.vf_coef, d.clip_vloss, d.vf_clip_coef, d.max_grad_norm, d.adam_eps), (0.2, 0.5, true, 0.2, 0.5, 1e-5));
+        assert!(d.normalize_obs && d.normalize_reward && d.obs_clip == 10.0 && d.reward_clip == 10.0 && d.latent_box.is_none());
+        assert_eq!((d.total_steps, d.num_iterations()), (3_000_320, 1465));
+        assert_eq!(d.checkpoint_steps, vec![2_015_232, 2_519_040, 3_000_320]);
+        assert_eq!(d.network.actor_hidden, vec![64, 64]);
+        assert_eq!(d.network.activation, Activation::Tanh);
+        let m = TrainConfig::sb3_myoleg();
+        assert_eq!((m.num_envs, m.num_steps, m.batch_size(), m.minibatch_size, m.update_epochs), (12, 2048, 24_576, 128, 10));
+        assert_eq!((m.learning_rate, m.anneal_lr, m.gamma, m.gae_lambda, m.clip_coef, m.vf_coef), (1e-4, false, 0.99, 0.99, 0.2, 0.5));
+        assert!(!m.clip_vloss && !m.normalize_obs && !m.normalize_reward && m.norm_adv);
+        assert_eq!((m.latent_box, m.squash, m.truncation, m.max_grad_norm), (Some(10.0), Squash::Tanh01, Truncation::Sb3, 0.5));
+        assert_eq!((m.total_steps, m.network.activation, m.network.actor_hidden.clone()), (145_022_976, Activation::Relu, vec![512, 512]));
+        for c in [d, m, TrainConfig::quick()] {
+            c.validate().unwrap();
+            assert_eq!(TrainConfig::from_toml(&c.to_toml().unwrap()).unwrap(), c);
+        }
+    }
+
+    #[test]
+    fn matched_penalty_coefficients() {
+        let mut c = TrainConfig::quick();
+        c.condition = Condition::Tanh2Penalty;
+        assert!((c.penalty().unwrap().1 - 0.0105263158).abs() < 1e-9);
+        c.condition = Condition::L2Penalty;
+        assert!((c.penalty().unwrap().1 - 0.0012226438).abs() < 1e-9);
+        c.penalty_coef = Some(0.5);
+        assert_eq!(c.penalty().unwrap().1, 0.5);
+    }
+
+    #[test]
+    fn overrides_and_bad_input() {
+        let c = resolve("quick", Some("learning_rate = 1e-3\n[network]\nactivation = \"relu\"\n"), &["condition=executed".into(), "task.options.action-dim=4".into(), "network.actor_hidden=[8]".into()]).unwrap();
+        assert_eq!(c.learning_rate, 1e-3);
+        assert_eq!(c.network.activation, Activation::Relu);
+        assert_eq!(c.network.critic_hidden, vec![64, 64]);
+        assert_eq!(c.condition, Condition::Executed);
+        assert_eq!(c.task.options["action-dim"], "4");
+        assert_eq!(c.network.actor_hidden, vec![8]);
+        let err = |r: anyhow::Result<TrainConfig>| format!("{:#}", r.unwrap_err());
+        assert!(err(resolve("nope", None, &[])).contains("unknown preset \"nope\""));
+        assert!(err(resolve("quick", None, &["condition=entropic".into()])).contains("entropic"));
+        assert!(err(resolve("quick", None, &["minibatch_size=4096".into()])).contains("minibatch_size = 4096"));
+        assert!(err(resolve("quick", None, &["lerning_rate=1".into()])).contains("lerning_rate"));
+        assert!(err(resolve("quick", None, &["head=clip".into(), "condition=executed".into()])).contains("not invertible"));
+        assert!("bogus".parse::<Condition>().is_err());
+    }
+}

@@ -1,0 +1,436 @@
+//! The PPO minibatch objective and its exact gradient with respect to the network outputs.
+//!
+//! ```text
+//! L = L_clip + vf_coef * L_V - c_ent * mean_s H_s + L_pen
+//! L_clip = mean_s max(-A_s r_s, -A_s clip(r_s, 1 - eps, 1 + eps)),  r_s = exp(log p(x_s) - log p_old(x_s))
+//! ```
+//!
+//! * The ratio uses the latent Gaussian density at the stored latent sample (`eq:ratio`); for Beta the
+//!   Beta density at the stored `x`.
+//! * `A_s` is normalised per minibatch, `(A - mean) / (std + 1e-8)` with the unbiased std, as both
+//!   CleanRL and SB3 do.
+//! * `L_V = scale * mean_s (V_s - R_s)^2` (`scale` 0.5 in CleanRL, 1 in SB3's `F.mse_loss`) or, with value
+//!   clipping (CleanRL), `scale * mean_s max((V - R)^2, (V_old + clip(V - V_old, -c, c) - R)^2)`.
+//! * `H_s`: latent entropy H(u) (`eq:latentgrad`), executed entropy H(a) by the K-sample antithetic
+//!   estimator (`eq:ha`, appendix estimator), or nothing. For a Beta head both mean the Beta entropy
+//!   (on the box they differ by a constant).
+//! * `L_pen`: the direct mean penalties `(lambda/2) mean_s sum_i tanh^2 mu_i` or `... mu_i^2`.
+//!
+//! [`minibatch_loss`] returns `dL/d(actor output)` per state, `dL/d log sigma` and `dL/dV`, and can
+//! also return them split into the surrogate, entropy and penalty parts ([`GradientParts`]), which is
+//! what the gradient audits of the paper read (Section "Gradient diagnostics").
+
+use geometry::entropy::{antithetic_executed_entropy_into, latent_entropy};
+use geometry::penalty::MeanPenalty;
+use serde::{Deserialize, Serialize};
+
+use crate::head::{ActionHead, HeadKind, sigmoid};
+
+/// Which entropy enters the actor loss.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum EntropyKind {
+    None,
+    Latent,
+    Executed,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LossSettings {
+    pub clip_coef: f64,
+    pub clip_vloss: bool,
+    pub vf_clip_coef: f64,
+    pub vf_coef: f64,
+    pub value_loss_scale: f64,
+    pub norm_adv: bool,
+    pub ent_coef: f64,
+    pub entropy: EntropyKind,
+    /// K of the antithetic estimator (even).
+    pub executed_samples: usize,
+    pub penalty: Option<(MeanPenalty, f64)>,
+}
+
+/// One minibatch, everything in f64. Row `s` of `actor_out` has `head.actor_outputs()` values.
+pub struct Minibatch<'a> {
+    pub n: usize,
+    pub actor_out: &'a [f64],
+    pub log_std: &'a [f64],
+    pub values: &'a [f64],
+    pub samples: &'a [f64],
+    pub old_logp: &'a [f64],
+    pub advantages: &'a [f64],
+    pub returns: &'a [f64],
+    pub old_values: &'a [f64],
+    /// Executed entropy only: `n x (K/2) x d` standard normals (the antithetic halves).
+    pub entropy_eps: &'a [f64],
+}
+
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct LossStats {
+    pub pg_loss: f64,
+    pub v_loss: f64,
+    /// Mean over states of the entropy in the loss (latent H(u) when the condition has none).
+    pub entropy: f64,
+    pub entropy_loss: f64,
+    pub penalty_loss: f64,
+    pub total: f64,
+    pub approx_kl: f64,
+    pub old_approx_kl: f64,
+    pub clip_frac: f64,
+}
+
+#[derive(Clone, Debug, Default)]
+pub struct LossGrads {
+    pub d_actor_out: Vec<f64>,
+    pub d_log_std: Vec<f64>,
+    pub d_values: Vec<f64>,
+}
+
+/// The actor-side gradient of the minibatch loss split into its three terms (each including its
+/// coefficient and the 1/n of the minibatch mean): `*_out` per state (`n x actor_outputs`, i.e. with
+/// respect to mu for the Gaussian heads, to the pre-softplus concentrations for Beta), `*_log_std`
+/// summed over states (`d`). The three parts add up to [`LossGrads`] exactly (up to rounding).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GradientParts {
+    pub n: usize,
+    pub surrogate_out: Vec<f64>,
+    pub entropy_out: Vec<f64>,
+    pub penalty_out: Vec<f64>,
+    pub surrogate_log_std: Vec<f64>,
+    pub entropy_log_std: Vec<f64>,
+    pub penalty_log_std: Vec<f64>,
+}
+
+/// Loss value, statistics and gradients of one minibatch (see the module docs).
+pub fn minibatch_loss(head: &ActionHead, s: &LossSettings, mb: &Minibatch<'_>, grads: &mut LossGrads, mut parts: Option<&mut GradientParts>) -> anyhow::Result<LossStats> {
+    let n = mb.n;
+    let d = head.action_dim();
+    let w = head.actor_outputs();
+    let inv_n = 1.0 / n as f64;
+    grads.d_actor_out.clear();
+    grads.d_actor_out.resize(n * w, 0.0);
+    grads.d_log_std.clear();
+    grads.d_log_std.resize(d, 0.0);
+    grads.d_values.clear();
+    grads.d_values.resize(n, 0.0);
+    if let Some(p) = parts.as_deref_mut() {
+        p.n = n;
+        for v in [&mut p.surrogate_out, &mut p.entropy_out, &mut p.penalty_out] {
+            v.clear();
+            v.resize(n * w, 0.0);
+        }
+        for v in [&mut p.surrogate_log_std, &mut p.entropy_log_std, &mut p.penalty_log_std] {
+            v.clear();
+            v.resize(d, 0.0);
+        }
+    }
+
+    // Advantage normalisation (per minibatch, unbiased std).
+    let (adv_mean, adv_scale) = if s.norm_adv {
+        let m = mb.advantages.iter().sum::<f64>() * inv_n;
+        let var = mb.advantages.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (n as f64 - 1.0);
+        (m, 1.0 / (var.sqrt() + 1e-8))
+    } else {
+        (0.0, 1.0)
+    };
+
+    let mut st = LossStats::default();
+    let mut d_out = vec![0.0; w];
+    let mut d_ls = vec![0.0; d];
+    let mut g_mu = vec![0.0; d];
+    let mut g_ls = vec![0.0; d];
+    let half = s.executed_samples / 2;
+    for k in 0..n {
+        let out = &mb.actor_out[k * w..(k + 1) * w];
+        let x = &mb.samples[k * d..(k + 1) * d];
+        // Surrogate.
+        let logp = head.log_prob_grad(out, mb.log_std, x, &mut d_out, &mut d_ls)?;
+        let logratio = logp - mb.old_logp[k];
+        let ratio = logratio.exp();
+        let a = (mb.advantages[k] - adv_mean) * adv_scale;
+        let pg1 = -a * ratio;
+        let pg2 = -a * ratio.clamp(1.0 - s.clip_coef, 1.0 + s.clip_coef);
+        st.pg_loss += pg1.max(pg2) * inv_n;
+        let g_logp = if pg1 >= pg2 { -a * ratio * inv_n } else { 0.0 };
+        st.approx_kl += ((ratio - 1.0) - logratio) * inv_n;
+        st.old_approx_kl += -logratio * inv_n;
+        st.clip_frac += (((ratio - 1.0).abs() > s.clip_coef) as u8 as f64) * inv_n;
+        let row = &mut grads.d_actor_out[k * w..(k + 1) * w];
+        for j in 0..w {
+            row[j] += g_logp * d_out[j];
+        }
+        for i in 0..d {
+            grads.d_log_std[i] += g_logp * d_ls[i];
+        }
+        if let Some(p) = parts.as_deref_mut() {
+            for j in 0..w {
+                p.surrogate_out[k * w + j] = g_logp * d_out[j];
+            }
+            for i in 0..d {
+                p.surrogate_log_std[i] += g_logp * d_ls[i];
+            }
+        }
+
+        // Entropy: H_s and dH_s/d(out), dH_s/d log sigma.
+        let (h, has_grad) = match (s.entropy, head.kind) {
+            (_, HeadKind::Beta) => {
+                let mut h = 0.0;
+                for i in 0..d {
+                    let dist = head.beta_params(out, i)?;
+                    h += dist.entropy();
+                    let (ga, gb) = dist.entropy_grad();
+                    d_out[i] = ga * sigmoid(out[i]);
+                    d_out[d + i] = gb * sigmoid(out[d + i]);
+                }
+                (h, s.entropy != EntropyKind::None)
+            }
+            (EntropyKind::Executed, _) => {
+                let eps = &mb.entropy_eps[k * half * d..(k + 1) * half * d];
+                let h = antithetic_executed_entropy_into(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls);
+                d_out[..d].copy_from_slice(&g_mu);
+                d_ls.copy_from_slice(&g_ls);
+                (h, true)
+            }
+            (EntropyKind::Latent, _) => {
+                d_out.iter_mut().for_each(|g| *g = 0.0);
+                d_ls.iter_mut().for_each(|g| *g = 1.0);
+                (latent_entropy(mb.log_std), true)
+            }
+            (EntropyKind::None, _) => (latent_entropy(mb.log_std), false),
+        };
+        st.entropy += h * inv_n;
+        if has_grad && s.ent_coef != 0.0 {
+            let c = -s.ent_coef * inv_n;
+            for j in 0..w {
+                row[j] += c * d_out[j];
+            }
+            if head.has_log_std() {
+                for i in 0..d {
+                    grads.d_log_std[i] += c * d_ls[i];
+                }
+            }
+            if let Some(p) = parts.as_deref_mut() {
+                for j in 0..w {
+                    p.entropy_out[k * w + j] = c * d_out[j];
+                }
+                if head.has_log_std() {
+                    for i in 0..d {
+                        p.entropy_log_std[i] += c * d_ls[i];
+                    }
+                }
+            }
+        }
+
+        // Mean penalty (Gaussian heads; validated by the config).
+        if let Some((pen, lambda)) = s.penalty {
+            let mu = &out[..d];
+            st.penalty_loss += pen.value(lambda, mu) * inv_n;
+            for i in 0..d {
+                let g = pen.grad_component(lambda, mu[i]) * inv_n;
+                row[i] += g;
+                if let Some(p) = parts.as_deref_mut() {
+                    p.penalty_out[k * w + i] = g;
+                }
+            }
+        }
+
+        // Value loss.
+        let (v, r, v_old) = (mb.values[k], mb.returns[k], mb.old_values[k]);
+        let e_u = v - r;
+        let scale = s.value_loss_scale * inv_n;
+        if s.clip_vloss {
+            let dv = v - v_old;
+            let v_clip = v_old + dv.clamp(-s.vf_clip_coef, s.vf_clip_coef);
+            let e_c = v_clip - r;
+            if e_u * e_u >= e_c * e_c {
+                st.v_loss += scale * e_u * e_u;
+                grads.d_values[k] = s.vf_coef * scale * 2.0 * e_u;
+            } else {
+                st.v_loss += scale * e_c * e_c;
+                let pass = (dv.abs() <= s.vf_clip_coef) as u8 as f64;
+                grads.d_values[k] = s.vf_coef * scale * 2.0 * e_c * pass;
+            }
+        } else {
+            st.v_loss += scale * e_u * e_u;
+            grads.d_values[k] = s.vf_coef * scale * 2.0 * e_u;
+        }
+    }
+    st.entropy_loss = if s.entropy == EntropyKind::None { 0.0 } else { -s.ent_coef * st.entropy };
+    st.total = st.pg_loss + s.vf_coef * st.v_loss + st.entropy_loss + st.penalty_loss;
+    Ok(st)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use geometry::maps::SquashMap;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+    use rand_distr::{Distribution, StandardNormal};
+
+    struct Case {
+        head: ActionHead,
+        settings: LossSettings,
+        out: Vec<f64>,
+        log_std: Vec<f64>,
+        values: Vec<f64>,
+        samples: Vec<f64>,
+        old_logp: Vec<f64>,
+        adv: Vec<f64>,
+        returns: Vec<f64>,
+        old_values: Vec<f64>,
+        eps: Vec<f64>,
+    }
+
+    impl Case {
+        fn mb(&self) -> Minibatch<'_> {
+            Minibatch {
+                n: self.values.len(),
+                actor_out: &self.out,
+                log_std: &self.log_std,
+                values: &self.values,
+                samples: &self.samples,
+                old_logp: &self.old_logp,
+                advantages: &self.adv,
+                returns: &self.returns,
+                old_values: &self.old_values,
+                entropy_eps: &self.eps,
+            }
+        }
+        fn loss(&self) -> f64 {
+            minibatch_loss(&self.head, &self.settings, &self.mb(), &mut LossGrads::default(), None).unwrap().total
+        }
+    }
+
+    fn case(kind: HeadKind, entropy: EntropyKind, penalty: Option<(MeanPenalty, f64)>, clip_vloss: bool, seed: u64) -> Case {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut n01 = || -> f64 { StandardNormal.sample(&mut rng) };
+        let (n, d) = (5, 3);
+        let head = ActionHead::new(kind, SquashMap::Tanh01, vec![0.0; d], vec![1.0; d], None).unwrap();
+        let w = head.actor_outputs();
+        let out: Vec<f64> = (0..n * w).map(|_| 1.5 * n01()).collect();
+        let log_std: Vec<f64> = (0..d).map(|_| 0.3 * n01()).collect();
+        let samples: Vec<f64> = if kind == HeadKind::Beta {
+            (0..n * d).map(|_| 0.5 + 0.4 * n01().tanh()).collect()
+        } else {
+            (0..n * d).map(|_| 2.0 * n01()).collect()
+        };
+        // Old log-probs near the current ones, so that some ratios are clipped and some are not.
+        let mut old_logp = Vec::new();
+        for k in 0..n {
+            let lp = head.log_prob(&out[k * w..(k + 1) * w], &log_std, &samples[k * d..(k + 1) * d]).unwrap();
+            old_logp.push(lp + 0.3 * n01());
+        }
+        let values: Vec<f64> = (0..n).map(|_| n01()).collect();
+        let old_values: Vec<f64> = values.iter().map(|v| v + 0.3 * n01()).collect();
+        Case {
+            head,
+            settings: LossSettings {
+                clip_coef: 0.2,
+                clip_vloss,
+                vf_clip_coef: 0.2,
+                vf_coef: 0.5,
+                value_loss_scale: 0.5,
+                norm_adv: true,
+                ent_coef: 0.1,
+                entropy,
+                executed_samples: 4,
+                penalty,
+            },
+            out,
+            log_std,
+            values,
+            samples,
+            old_logp,
+            adv: (0..n).map(|_| n01()).collect(),
+            returns: (0..n).map(|_| n01()).collect(),
+            old_values,
+            eps: (0..n * 2 * d).map(|_| n01()).collect(),
+        }
+    }
+
+    fn check(c: &mut Case) {
+        let mut g = LossGrads::default();
+        let mut parts = GradientParts::default();
+        minibatch_loss(&c.head, &c.settings, &c.mb(), &mut g, Some(&mut parts)).unwrap();
+        let h = 1e-6;
+        let tol = |fd: f64, an: f64| (fd - an).abs() < 2e-6 * (1.0 + fd.abs());
+        for k in 0..c.out.len() {
+            let x = c.out[k];
+            c.out[k] = x + h;
+            let lp = c.loss();
+            c.out[k] = x - h;
+            let lm = c.loss();
+            c.out[k] = x;
+            let fd = (lp - lm) / (2.0 * h);
+            assert!(tol(fd, g.d_actor_out[k]), "out {k}: fd {fd} vs {}", g.d_actor_out[k]);
+            let sum = parts.surrogate_out[k] + parts.entropy_out[k] + parts.penalty_out[k];
+            assert!((sum - g.d_actor_out[k]).abs() < 1e-14);
+        }
+        for i in 0..c.log_std.len() {
+            let x = c.log_std[i];
+            c.log_std[i] = x + h;
+            let lp = c.loss();
+            c.log_std[i] = x - h;
+            let lm = c.loss();
+            c.log_std[i] = x;
+            let fd = (lp - lm) / (2.0 * h);
+            let an = if c.head.has_log_std() { g.d_log_std[i] } else { 0.0 };
+            assert!(tol(fd, an), "log_std {i}: fd {fd} vs {an}");
+        }
+        for k in 0..c.values.len() {
+            let x = c.values[k];
+            c.values[k] = x + h;
+            let lp = c.loss();
+            c.values[k] = x - h;
+            let lm = c.loss();
+            c.values[k] = x;
+            let fd = (lp - lm) / (2.0 * h);
+            assert!(tol(fd, g.d_values[k]), "value {k}: fd {fd} vs {}", g.d_values[k]);
+        }
+    }
+
+    /// Every condition and head: the full gradient matches f64 central differences of the loss, and
+    /// the three parts add up to it.
+    #[test]
+    fn gradients_match_finite_differences() {
+        let tanh2 = Some((MeanPenalty::Tanh2, 0.3));
+        let l2 = Some((MeanPenalty::L2, 0.2));
+        for seed in 0..4 {
+            for (kind, ent, pen) in [
+                (HeadKind::Tanh, EntropyKind::Latent, None),
+                (HeadKind::Tanh, EntropyKind::Executed, None),
+                (HeadKind::Tanh, EntropyKind::None, None),
+                (HeadKind::Tanh, EntropyKind::None, tanh2),
+                (HeadKind::Tanh, EntropyKind::None, l2),
+                (HeadKind::Clip, EntropyKind::Latent, l2),
+                (HeadKind::Beta, EntropyKind::Latent, None),
+                (HeadKind::Beta, EntropyKind::None, None),
+            ] {
+                check(&mut case(kind, ent, pen, seed % 2 == 0, seed));
+            }
+        }
+    }
+
+    /// eq:latentgrad: the latent entropy puts exactly -c_ent / n on every log sigma per state and
+    /// nothing on mu; executed entropy puts +c_ent 2 E[tanh u] / n on mu (eq:hamean, inward).
+    #[test]
+    fn entropy_parts_have_the_papers_signs() {
+        let c = case(HeadKind::Tanh, EntropyKind::Latent, None, false, 9);
+        let mut g = LossGrads::default();
+        let mut p = GradientParts::default();
+        minibatch_loss(&c.head, &c.settings, &c.mb(), &mut g, Some(&mut p)).unwrap();
+        assert!(p.entropy_out.iter().all(|&x| x == 0.0));
+        for &x in &p.entropy_log_std {
+            assert!((x + 0.1).abs() < 1e-15);
+        }
+        let mut c = case(HeadKind::Tanh, EntropyKind::Executed, None, false, 9);
+        c.out.iter_mut().for_each(|m| *m = 4.0);
+        c.log_std.iter_mut().for_each(|l| *l = -3.0);
+        minibatch_loss(&c.head, &c.settings, &c.mb(), &mut g, Some(&mut p)).unwrap();
+        // Loss gradient +2 c tanh(mu) / n > 0 pushes a positive mean down.
+        for &x in &p.entropy_out {
+            assert!((x - 2.0 * 0.1 * 4f64.tanh() / 5.0).abs() < 1e-4, "{x}");
+        }
+    }
+}

@@ -1,0 +1,315 @@
+//! A multilayer perceptron with hand-written backpropagation on `matrixmultiply`.
+//!
+//! Chosen over burn and candle by the measurements in issue 3 item 9 (faster at both network sizes,
+//! about ten crates to build, and `d loss / d output` is an ordinary buffer rather than a freed
+//! intermediate). Layout follows PyTorch's `nn.Linear`: layer `l` has a weight matrix of shape
+//! `[out, in]` (row-major) followed by a bias `[out]`, all layers concatenated into one flat
+//! parameter vector, which keeps Adam, gradient clipping and safetensors trivial.
+
+use rand::Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde::{Deserialize, Serialize};
+
+use crate::real::Real;
+
+/// Hidden-layer nonlinearity (the output layer is linear).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Activation {
+    Tanh,
+    Relu,
+}
+
+impl std::str::FromStr for Activation {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> anyhow::Result<Self> {
+        match s {
+            "tanh" => Ok(Activation::Tanh),
+            "relu" => Ok(Activation::Relu),
+            other => anyhow::bail!("unknown activation {other:?}; expected \"tanh\" or \"relu\""),
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp<T: Real> {
+    sizes: Vec<usize>,
+    activation: Activation,
+    /// All weights and biases, layer by layer: `W_0 [out, in]`, `b_0 [out]`, `W_1`, ...
+    pub params: Vec<T>,
+    /// `(weight offset, bias offset)` of every layer in `params`.
+    offsets: Vec<(usize, usize)>,
+}
+
+/// Activations saved by [`Mlp::forward`] for [`Mlp::backward`].
+#[derive(Clone, Debug, Default)]
+pub struct MlpTape<T: Real> {
+    batch: usize,
+    /// `outs[l]`: output of layer `l` (`batch x sizes[l+1]`), after the nonlinearity for hidden layers.
+    outs: Vec<Vec<T>>,
+    delta: Vec<T>,
+    delta_prev: Vec<T>,
+}
+
+impl<T: Real> MlpTape<T> {
+    /// The network output of the last forward pass (`batch x out`).
+    pub fn output(&self) -> &[T] {
+        self.outs.last().map(|v| v.as_slice()).unwrap_or(&[])
+    }
+}
+
+impl<T: Real> Mlp<T> {
+    /// A network with layer widths `sizes = [in, hidden..., out]`, all parameters zero.
+    pub fn new(sizes: &[usize], activation: Activation) -> Self {
+        assert!(sizes.len() >= 2 && sizes.iter().all(|&s| s > 0), "an MLP needs at least input and output widths > 0");
+        let mut offsets = Vec::new();
+        let mut n = 0;
+        for w in sizes.windows(2) {
+            offsets.push((n, n + w[0] * w[1]));
+            n += w[0] * w[1] + w[1];
+        }
+        Self { sizes: sizes.to_vec(), activation, params: vec![T::ZERO; n], offsets }
+    }
+
+    pub fn sizes(&self) -> &[usize] {
+        &self.sizes
+    }
+
+    pub fn activation(&self) -> Activation {
+        self.activation
+    }
+
+    pub fn num_params(&self) -> usize {
+        self.params.len()
+    }
+
+    pub fn input_dim(&self) -> usize {
+        self.sizes[0]
+    }
+
+    pub fn output_dim(&self) -> usize {
+        *self.sizes.last().unwrap()
+    }
+
+    pub fn num_layers(&self) -> usize {
+        self.offsets.len()
+    }
+
+    /// `(weights [out, in], bias [out])` of layer `l`.
+    pub fn layer(&self, l: usize) -> (&[T], &[T]) {
+        let (wo, bo) = self.offsets[l];
+        let out = self.sizes[l + 1];
+        (&self.params[wo..bo], &self.params[bo..bo + out])
+    }
+
+    /// Orthogonal weights (Saxe et al. 2014, as `torch.nn.init.orthogonal_`) scaled by `hidden_gain`
+    /// for hidden layers and `output_gain` for the last layer; zero biases. This is the
+    /// initialisation of CleanRL's `layer_init` and of SB3's `ActorCriticPolicy.init_weights`.
+    pub fn init_orthogonal<R: Rng + ?Sized>(&mut self, rng: &mut R, hidden_gain: f64, output_gain: f64) {
+        let layers = self.num_layers();
+        for l in 0..layers {
+            let (rows, cols) = (self.sizes[l + 1], self.sizes[l]);
+            let gain = if l + 1 == layers { output_gain } else { hidden_gain };
+            let w = orthogonal(rng, rows, cols);
+            let (wo, bo) = self.offsets[l];
+            for (p, x) in self.params[wo..bo].iter_mut().zip(&w) {
+                *p = T::from_f64(gain * x);
+            }
+            for p in &mut self.params[bo..bo + rows] {
+                *p = T::ZERO;
+            }
+        }
+    }
+
+    /// Forward pass over `batch` rows of `x` (`batch x in`, row-major); the output is
+    /// `tape.output()` (`batch x out`).
+    pub fn forward(&self, x: &[T], batch: usize, tape: &mut MlpTape<T>) {
+        assert_eq!(x.len(), batch * self.sizes[0], "MLP input must be batch x {}", self.sizes[0]);
+        tape.batch = batch;
+        tape.outs.resize_with(self.num_layers(), Vec::new);
+        let layers = self.num_layers();
+        for l in 0..layers {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (wo, bo) = self.offsets[l];
+            let (before, rest) = tape.outs.split_at_mut(l);
+            let input: &[T] = if l == 0 { x } else { &before[l - 1] };
+            let out = &mut rest[0];
+            out.clear();
+            // Start from the broadcast bias, then add X W^T.
+            let bias = &self.params[bo..bo + n_out];
+            for _ in 0..batch {
+                out.extend_from_slice(bias);
+            }
+            // SAFETY: input is batch x n_in, W is n_out x n_in (read as its transpose), out batch x n_out.
+            unsafe {
+                T::gemm(batch, n_in, n_out, T::ONE, input.as_ptr(), n_in as isize, 1, self.params[wo..].as_ptr(), 1, n_in as isize, T::ONE, out.as_mut_ptr(), n_out as isize, 1);
+            }
+            if l + 1 < layers {
+                match self.activation {
+                    Activation::Tanh => out.iter_mut().for_each(|v| *v = v.tanh()),
+                    Activation::Relu => out.iter_mut().for_each(|v| {
+                        if *v < T::ZERO {
+                            *v = T::ZERO
+                        }
+                    }),
+                }
+            }
+        }
+    }
+
+    /// Backward pass for the last [`Mlp::forward`] on the same `x`: given `d_out = d loss / d output`
+    /// (`batch x out`), writes `d loss / d params` into `grad` (overwritten, same layout as `params`).
+    pub fn backward(&self, x: &[T], tape: &mut MlpTape<T>, d_out: &[T], grad: &mut [T]) {
+        let batch = tape.batch;
+        assert_eq!(grad.len(), self.params.len());
+        assert_eq!(d_out.len(), batch * self.output_dim());
+        let MlpTape { outs, delta, delta_prev, .. } = tape;
+        delta.clear();
+        delta.extend_from_slice(d_out);
+        for l in (0..self.num_layers()).rev() {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (wo, bo) = self.offsets[l];
+            let input: &[T] = if l == 0 { x } else { &outs[l - 1] };
+            // dW = delta^T X  (n_out x n_in)
+            unsafe {
+                T::gemm(n_out, batch, n_in, T::ONE, delta.as_ptr(), 1, n_out as isize, input.as_ptr(), n_in as isize, 1, T::ZERO, grad[wo..].as_mut_ptr(), n_in as isize, 1);
+            }
+            let db = &mut grad[bo..bo + n_out];
+            db.iter_mut().for_each(|g| *g = T::ZERO);
+            for row in delta.chunks_exact(n_out) {
+                for (g, d) in db.iter_mut().zip(row) {
+                    *g += *d;
+                }
+            }
+            if l > 0 {
+                // d input = delta W  (batch x n_in), then through the nonlinearity of layer l-1.
+                delta_prev.clear();
+                delta_prev.resize(batch * n_in, T::ZERO);
+                unsafe {
+                    T::gemm(batch, n_out, n_in, T::ONE, delta.as_ptr(), n_out as isize, 1, self.params[wo..].as_ptr(), n_in as isize, 1, T::ZERO, delta_prev.as_mut_ptr(), n_in as isize, 1);
+                }
+                let h = &outs[l - 1];
+                match self.activation {
+                    Activation::Tanh => delta_prev.iter_mut().zip(h).for_each(|(d, &y)| *d = d.mul(T::ONE.add(T::from_f64(-1.0).mul(y.mul(y))))),
+                    Activation::Relu => delta_prev.iter_mut().zip(h).for_each(|(d, &y)| {
+                        if !(y > T::ZERO) {
+                            *d = T::ZERO
+                        }
+                    }),
+                }
+                std::mem::swap(delta, delta_prev);
+            }
+        }
+    }
+}
+
+/// A `rows x cols` matrix (row-major) with orthonormal rows (`rows <= cols`) or columns
+/// (`rows >= cols`): QR of a standard normal matrix with the sign of R's diagonal folded in, which is
+/// what `torch.nn.init.orthogonal_` computes. Modified Gram-Schmidt in f64 gives that same Q.
+pub fn orthogonal<R: Rng + ?Sized>(rng: &mut R, rows: usize, cols: usize) -> Vec<f64> {
+    let (tall, short) = if rows >= cols { (rows, cols) } else { (cols, rows) };
+    // q: `short` vectors of length `tall`.
+    let mut q: Vec<Vec<f64>> = (0..short).map(|_| (0..tall).map(|_| StandardNormal.sample(rng)).collect()).collect();
+    for j in 0..short {
+        for i in 0..j {
+            let dot: f64 = q[j].iter().zip(&q[i]).map(|(a, b)| a * b).sum();
+            let qi = q[i].clone();
+            q[j].iter_mut().zip(&qi).for_each(|(a, b)| *a -= dot * b);
+        }
+        let norm = q[j].iter().map(|a| a * a).sum::<f64>().sqrt();
+        q[j].iter_mut().for_each(|a| *a /= norm);
+    }
+    let mut w = vec![0.0; rows * cols];
+    for r in 0..rows {
+        for c in 0..cols {
+            w[r * cols + c] = if rows >= cols { q[c][r] } else { q[r][c] };
+        }
+    }
+    w
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    fn loss(net: &Mlp<f64>, x: &[f64], batch: usize, weights: &[f64]) -> f64 {
+        let mut tape = MlpTape::default();
+        net.forward(x, batch, &mut tape);
+        tape.output().iter().zip(weights).map(|(o, w)| o * w + 0.5 * o * o).sum()
+    }
+
+    #[test]
+    fn backward_matches_finite_differences() {
+        for act in [Activation::Tanh, Activation::Relu] {
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut net = Mlp::<f64>::new(&[5, 7, 6, 3], act);
+            net.init_orthogonal(&mut rng, 2f64.sqrt(), 1.0);
+            for p in &mut net.params {
+                { let e: f64 = StandardNormal.sample(&mut rng); *p += 0.1 * e; }
+            }
+            let batch = 4;
+            let x: Vec<f64> = (0..batch * 5).map(|_| StandardNormal.sample(&mut rng)).collect();
+            let wts: Vec<f64> = (0..batch * 3).map(|_| StandardNormal.sample(&mut rng)).collect();
+            let mut tape = MlpTape::default();
+            net.forward(&x, batch, &mut tape);
+            let d_out: Vec<f64> = tape.output().iter().zip(&wts).map(|(o, w)| w + o).collect();
+            let mut grad = vec![0.0; net.num_params()];
+            net.backward(&x, &mut tape, &d_out, &mut grad);
+            let h = 1e-6;
+            for k in 0..net.num_params() {
+                let mut plus = net.clone();
+                plus.params[k] += h;
+                let mut minus = net.clone();
+                minus.params[k] -= h;
+                let fd = (loss(&plus, &x, batch, &wts) - loss(&minus, &x, batch, &wts)) / (2.0 * h);
+                assert!((fd - grad[k]).abs() < 1e-6 * (1.0 + fd.abs()), "{act:?} param {k}: fd {fd} vs {}", grad[k]);
+            }
+        }
+    }
+
+    #[test]
+    fn orthogonal_is_orthonormal_and_layout_matches_torch_linear() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        for (r, c) in [(4, 7), (7, 4), (5, 5)] {
+            let w = orthogonal(&mut rng, r, c);
+            let (n, m, rowwise) = if r <= c { (r, c, true) } else { (c, r, false) };
+            for i in 0..n {
+                for j in 0..n {
+                    let dot: f64 = (0..m).map(|k| if rowwise { w[i * c + k] * w[j * c + k] } else { w[k * c + i] * w[k * c + j] }).sum();
+                    assert!((dot - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
+                }
+            }
+        }
+        // Parameter count of the paper's Dog actor (223-64-64-38) and critic.
+        let actor = Mlp::<f32>::new(&[223, 64, 64, 38], Activation::Tanh);
+        let critic = Mlp::<f32>::new(&[223, 64, 64, 1], Activation::Tanh);
+        assert_eq!(actor.num_params() + critic.num_params() + 38, 39_565);
+        let actor = Mlp::<f32>::new(&[101, 512, 512, 80], Activation::Relu);
+        let critic = Mlp::<f32>::new(&[101, 512, 512, 1], Activation::Relu);
+        assert_eq!(actor.num_params() + critic.num_params() + 80, 671_393);
+    }
+
+    #[test]
+    fn forward_matches_naive_loops() {
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let mut net = Mlp::<f64>::new(&[3, 4, 2], Activation::Tanh);
+        net.init_orthogonal(&mut rng, 1.3, 0.7);
+        for p in &mut net.params {
+            *p += 0.05;
+        }
+        let x = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
+        let mut tape = MlpTape::default();
+        net.forward(&x, 2, &mut tape);
+        let (w0, b0) = net.layer(0);
+        let (w1, b1) = net.layer(1);
+        for b in 0..2 {
+            let h: Vec<f64> = (0..4).map(|o| (b0[o] + (0..3).map(|i| w0[o * 3 + i] * x[b * 3 + i]).sum::<f64>()).tanh()).collect();
+            for o in 0..2 {
+                let y = b1[o] + (0..4).map(|i| w1[o * 4 + i] * h[i]).sum::<f64>();
+                assert!((y - tape.output()[b * 2 + o]).abs() < 1e-14);
+            }
+        }
+    }
+}

@@ -1,0 +1,75 @@
+//! The floating-point type of the network hot path.
+//!
+//! Networks ([`crate::mlp::Mlp`]) are generic over [`Real`] so that the same code runs in `f64`
+//! (every gradient test, finite differences) and in `f32` (the default training precision, chosen
+//! by the update benchmark in BENCHMARKS.md). Everything outside the network layers (losses,
+//! distributions, GAE, normalisers, Adam moments) is computed in `f64`.
+
+use std::fmt::Debug;
+
+pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + std::ops::AddAssign {
+    /// `"f32"` or `"f64"`, as written in configs and safetensors metadata.
+    const NAME: &'static str;
+    const ZERO: Self;
+    const ONE: Self;
+    fn from_f64(x: f64) -> Self;
+    fn to_f64(self) -> f64;
+    fn tanh(self) -> Self;
+    fn add(self, o: Self) -> Self;
+    fn mul(self, o: Self) -> Self;
+    /// `C = alpha * A B + beta * C` with arbitrary strides (matrixmultiply's sgemm/dgemm).
+    ///
+    /// # Safety
+    /// The pointers and strides must describe valid `m x k`, `k x n` and `m x n` matrices.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn gemm(m: usize, k: usize, n: usize, alpha: Self, a: *const Self, rsa: isize, csa: isize, b: *const Self, rsb: isize, csb: isize, beta: Self, c: *mut Self, rsc: isize, csc: isize);
+    fn safetensors_dtype() -> safetensors::Dtype;
+    fn to_le_bytes_vec(xs: &[Self]) -> Vec<u8>;
+    fn from_le_bytes_slice(b: &[u8]) -> Vec<Self>;
+}
+
+macro_rules! impl_real {
+    ($t:ty, $name:literal, $gemm:path, $dtype:expr, $n:literal) => {
+        impl Real for $t {
+            const NAME: &'static str = $name;
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            #[inline]
+            fn from_f64(x: f64) -> Self {
+                x as $t
+            }
+            #[inline]
+            fn to_f64(self) -> f64 {
+                self as f64
+            }
+            #[inline]
+            fn tanh(self) -> Self {
+                <$t>::tanh(self)
+            }
+            #[inline]
+            fn add(self, o: Self) -> Self {
+                self + o
+            }
+            #[inline]
+            fn mul(self, o: Self) -> Self {
+                self * o
+            }
+            #[inline]
+            unsafe fn gemm(m: usize, k: usize, n: usize, alpha: Self, a: *const Self, rsa: isize, csa: isize, b: *const Self, rsb: isize, csb: isize, beta: Self, c: *mut Self, rsc: isize, csc: isize) {
+                unsafe { $gemm(m, k, n, alpha, a, rsa, csa, b, rsb, csb, beta, c, rsc, csc) }
+            }
+            fn safetensors_dtype() -> safetensors::Dtype {
+                $dtype
+            }
+            fn to_le_bytes_vec(xs: &[Self]) -> Vec<u8> {
+                xs.iter().flat_map(|x| x.to_le_bytes()).collect()
+            }
+            fn from_le_bytes_slice(b: &[u8]) -> Vec<Self> {
+                b.chunks_exact($n).map(|c| <$t>::from_le_bytes(c.try_into().unwrap())).collect()
+            }
+        }
+    };
+}
+
+impl_real!(f32, "f32", matrixmultiply::sgemm, safetensors::Dtype::F32, 4);
+impl_real!(f64, "f64", matrixmultiply::dgemm, safetensors::Dtype::F64, 8);

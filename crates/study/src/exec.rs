@@ -1,0 +1,297 @@
+//! The study directory and the local executor.
+//!
+//! Layout of a study directory:
+//! ```text
+//! study.toml            the spec, written once; a rerun with a different spec is refused
+//! .lock                 held (flock) by the one runner working on the directory
+//! runs/<label>-s<seed>/ training runs (checkpoints, metrics, resolved config)
+//! results/<kind>/*.json evaluation and audit results
+//! jobs/<id>.done.json   a job's done record: command, outputs and their SHA-256
+//! logs/<id>.log         stdout+stderr of the job's last attempt
+//! manifest.json, report/
+//! ```
+//! A job is done exactly when its done record exists and every output it lists still has the
+//! recorded hash. Done records are written atomically after the job's command exited 0, so a
+//! SIGKILL at any moment leaves either a complete record or none; unfinished training runs resume
+//! from their last checkpoint (`bppo train --resume`), finished ones are never rerun.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::fsutil::{atomic_write, files_below, sha256_file};
+use crate::plan::{Job, JobKind, Plan};
+use crate::spec::StudySpec;
+
+pub struct StudyDir {
+    pub root: PathBuf,
+    pub spec: StudySpec,
+    pub plan: Plan,
+}
+
+/// Holding this keeps other runners out of the directory; released when dropped or when the
+/// process dies (the kernel drops the flock), so a SIGKILLed runner never leaves a stale lock.
+pub struct StudyLock {
+    _file: File,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct DoneRecord {
+    pub id: String,
+    pub kind: JobKind,
+    pub command: Vec<String>,
+    pub finished_unix: u64,
+    /// Output files (relative to the study dir) and their SHA-256.
+    pub outputs: BTreeMap<String, String>,
+}
+
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum JobState {
+    Done,
+    /// Not done and all dependencies done.
+    Ready,
+    /// Waiting for dependencies.
+    Blocked,
+    /// Recorded as done but an output no longer matches its hash (or is missing).
+    Corrupt(Vec<String>),
+}
+
+impl StudyDir {
+    /// Opens an existing study directory (reading its `study.toml`).
+    pub fn open(root: &Path) -> Result<Self> {
+        let spec_path = root.join("study.toml");
+        if !spec_path.exists() {
+            bail!("{} is not a study directory (no study.toml); create one with `bppo study run SPEC --dir DIR`", root.display());
+        }
+        let text = std::fs::read_to_string(&spec_path).with_context(|| format!("reading {}", spec_path.display()))?;
+        let spec = StudySpec::parse(&text, &spec_path.display().to_string())?;
+        let plan = Plan::new(&spec);
+        Ok(Self { root: root.to_path_buf(), spec, plan })
+    }
+
+    /// Creates the directory for `spec`, or reopens it if it already holds the same spec.
+    pub fn create_or_open(root: &Path, spec: &StudySpec) -> Result<Self> {
+        let spec_path = root.join("study.toml");
+        if spec_path.exists() {
+            let existing = Self::open(root)?;
+            if &existing.spec != spec {
+                bail!(
+                    "{} already holds study {:?} with a different spec; use another --dir (nothing was changed)",
+                    root.display(),
+                    existing.spec.name
+                );
+            }
+            return Ok(existing);
+        }
+        if root.exists() && std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))?.next().is_some() {
+            bail!("{} exists, is not empty and is not a study directory; choose an empty or new --dir", root.display());
+        }
+        std::fs::create_dir_all(root).with_context(|| format!("creating study directory {}", root.display()))?;
+        let text = toml::to_string_pretty(spec)?;
+        atomic_write(&spec_path, text.as_bytes())?;
+        Ok(Self { root: root.to_path_buf(), spec: spec.clone(), plan: Plan::new(spec) })
+    }
+
+    pub fn lock(&self) -> Result<StudyLock> {
+        let path = self.root.join(".lock");
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)
+            .with_context(|| format!("opening lock {}", path.display()))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                bail!(
+                    "study directory {} is in use by another runner ({}); wait for it or stop it",
+                    self.root.display(),
+                    holder.trim()
+                );
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(e).context(format!("locking {}", path.display())),
+        }
+        file.set_len(0)?;
+        use std::io::Write;
+        let mut f = &file;
+        let _ = writeln!(f, "pid {}", std::process::id());
+        Ok(StudyLock { _file: file })
+    }
+
+    fn done_path(&self, id: &str) -> PathBuf {
+        self.root.join("jobs").join(format!("{id}.done.json"))
+    }
+
+    pub fn log_path(&self, id: &str) -> PathBuf {
+        self.root.join("logs").join(format!("{id}.log"))
+    }
+
+    pub fn done_record(&self, id: &str) -> Result<Option<DoneRecord>> {
+        let path = self.done_path(id);
+        if !path.exists() {
+            return Ok(None);
+        }
+        let text = std::fs::read_to_string(&path)?;
+        let rec = serde_json::from_str(&text).with_context(|| format!("done record {} is unreadable", path.display()))?;
+        Ok(Some(rec))
+    }
+
+    /// Files whose current hash differs from the done record (or that are missing).
+    pub fn verify(&self, rec: &DoneRecord) -> Vec<String> {
+        let mut bad = Vec::new();
+        for (rel, want) in &rec.outputs {
+            match sha256_file(&self.root.join(rel)) {
+                Ok(got) if &got == want => {}
+                Ok(_) => bad.push(format!("{rel} (SHA-256 differs from the done record)")),
+                Err(_) => bad.push(format!("{rel} (missing)")),
+            }
+        }
+        bad
+    }
+
+    pub fn states(&self) -> Result<BTreeMap<String, JobState>> {
+        let mut done = BTreeSet::new();
+        let mut states = BTreeMap::new();
+        for job in &self.plan.jobs {
+            if let Some(rec) = self.done_record(&job.id)? {
+                let bad = self.verify(&rec);
+                if bad.is_empty() {
+                    done.insert(job.id.clone());
+                    states.insert(job.id.clone(), JobState::Done);
+                } else {
+                    states.insert(job.id.clone(), JobState::Corrupt(bad));
+                }
+            }
+        }
+        for job in &self.plan.jobs {
+            if states.contains_key(&job.id) {
+                continue;
+            }
+            let ready = job.deps.iter().all(|d| done.contains(d));
+            states.insert(job.id.clone(), if ready { JobState::Ready } else { JobState::Blocked });
+        }
+        Ok(states)
+    }
+
+    /// Runs one job to completion and writes its done record. Used by both executors.
+    pub fn run_job(&self, job: &Job, bppo: &Path) -> Result<()> {
+        let out = self.root.join(&job.output);
+        let resume = job.kind == JobKind::Train && out.join("config.json").exists();
+        let args = self.plan.command(&self.spec, job, &self.root, resume);
+        let log_path = self.log_path(&job.id);
+        std::fs::create_dir_all(log_path.parent().unwrap())?;
+        let log = File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+        let mut cmd = Command::new(bppo);
+        cmd.args(&args).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log);
+        die_with_parent(&mut cmd);
+        let status = cmd.status().with_context(|| format!("starting {} for job {}", bppo.display(), job.id))?;
+        if !status.success() {
+            bail!("job {} failed ({status}); see {}", job.id, log_path.display());
+        }
+        let mut outputs = BTreeMap::new();
+        if out.is_dir() {
+            for rel in files_below(&out)? {
+                let full = format!("{}/{rel}", job.output);
+                outputs.insert(full.clone(), sha256_file(&self.root.join(&full))?);
+            }
+        } else {
+            outputs.insert(job.output.clone(), sha256_file(&out).with_context(|| format!("job {} exited 0 but wrote no {}", job.id, job.output))?);
+        }
+        let rec = DoneRecord {
+            id: job.id.clone(),
+            kind: job.kind,
+            command: std::iter::once("bppo".to_string()).chain(args).collect(),
+            finished_unix: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
+            outputs,
+        };
+        atomic_write(&self.done_path(&job.id), serde_json::to_string_pretty(&rec)?.as_bytes())
+    }
+
+    /// Runs every unfinished job with at most `jobs` at a time, in dependency order. Jobs whose
+    /// dependencies failed are skipped and reported; finished jobs are never rerun.
+    pub fn run_local(&self, bppo: &Path, jobs: usize, mut progress: impl FnMut(&str)) -> Result<()> {
+        let jobs = jobs.max(1);
+        let states = self.states()?;
+        if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
+            bail!("job {id} is recorded done but its outputs changed: {}; run `bppo study status` and remove the damaged run or result deliberately", bad.join(", "));
+        }
+        let mut done: BTreeSet<String> =
+            states.iter().filter(|(_, s)| **s == JobState::Done).map(|(id, _)| id.clone()).collect();
+        let mut failed: BTreeMap<String, String> = BTreeMap::new();
+        let mut running: BTreeSet<String> = BTreeSet::new();
+        let (tx, rx) = mpsc::channel::<(String, Result<()>)>();
+        std::thread::scope(|scope| -> Result<()> {
+            loop {
+                let blocked_by_failure = |job: &Job, failed: &BTreeMap<String, String>| job.deps.iter().any(|d| failed.contains_key(d) || failed.contains_key(&format!("skipped:{d}")));
+                // Propagate failures to dependents so the loop terminates.
+                for job in &self.plan.jobs {
+                    if !done.contains(&job.id) && !failed.contains_key(&job.id) && blocked_by_failure(job, &failed) {
+                        failed.insert(job.id.clone(), "skipped: a dependency failed".into());
+                    }
+                }
+                while running.len() < jobs {
+                    let next = self.plan.jobs.iter().find(|j| {
+                        !done.contains(&j.id)
+                            && !running.contains(&j.id)
+                            && !failed.contains_key(&j.id)
+                            && j.deps.iter().all(|d| done.contains(d))
+                    });
+                    let Some(job) = next else { break };
+                    running.insert(job.id.clone());
+                    progress(&format!("start {}", job.id));
+                    let tx = tx.clone();
+                    scope.spawn(move || {
+                        let r = self.run_job(job, bppo);
+                        let _ = tx.send((job.id.clone(), r));
+                    });
+                }
+                if running.is_empty() {
+                    break;
+                }
+                let (id, result) = rx.recv().expect("worker threads hold a sender");
+                running.remove(&id);
+                match result {
+                    Ok(()) => {
+                        progress(&format!("done  {id}"));
+                        done.insert(id);
+                    }
+                    Err(e) => {
+                        progress(&format!("FAIL  {id}: {e:#}"));
+                        failed.insert(id, format!("{e:#}"));
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        if !failed.is_empty() {
+            let list: Vec<String> = failed.iter().map(|(id, why)| format!("{id}: {why}")).collect();
+            bail!("{} job(s) did not finish:\n  {}", failed.len(), list.join("\n  "));
+        }
+        Ok(())
+    }
+}
+
+/// Children die with the runner: a SIGKILLed `bppo study run` must not leave training processes
+/// writing into run directories that the next runner resumes.
+fn die_with_parent(cmd: &mut Command) {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        unsafe {
+            cmd.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+    }
+}

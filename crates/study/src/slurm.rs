@@ -1,0 +1,157 @@
+//! The Slurm executor: one array job for the unfinished training runs, one dependent array job for
+//! the evaluations and audits, and a report job after both, submitted with `sbatch`. Every array
+//! task runs `bppo study run-job DIR --list LIST --index $SLURM_ARRAY_TASK_ID`, the same code
+//! path as the local executor, so done records, resumption and integrity checks are identical.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use anyhow::{Context, Result, bail};
+use serde::{Deserialize, Serialize};
+
+use crate::exec::{JobState, StudyDir};
+use crate::fsutil::atomic_write;
+use crate::plan::JobKind;
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct Submission {
+    /// Slurm job ids: training array, analysis array, report.
+    pub train: Option<String>,
+    pub analysis: Option<String>,
+    pub report: Option<String>,
+}
+
+#[derive(Clone, Debug)]
+pub struct SlurmOptions {
+    /// Extra `#SBATCH` lines (e.g. `--partition=cpu`, `--time=48:00:00`).
+    pub extra: Vec<String>,
+    pub cpus_per_task: u32,
+}
+
+impl Default for SlurmOptions {
+    fn default() -> Self {
+        Self { extra: Vec::new(), cpus_per_task: 1 }
+    }
+}
+
+fn sbatch(script: &Path, dependency: Option<String>) -> Result<String> {
+    let mut cmd = Command::new("sbatch");
+    cmd.arg("--parsable");
+    if let Some(d) = dependency {
+        cmd.arg(format!("--dependency={d}"));
+    }
+    cmd.arg(script);
+    let out = cmd.output().context("running sbatch (is Slurm installed and on PATH?)")?;
+    if !out.status.success() {
+        bail!("sbatch {} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim());
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    let id = text.trim().split(';').next().unwrap_or("").to_string();
+    if id.is_empty() {
+        bail!("sbatch {} printed no job id", script.display());
+    }
+    Ok(id)
+}
+
+fn script(dir: &StudyDir, name: &str, body: &str, array: Option<usize>, opts: &SlurmOptions) -> String {
+    let log = dir.root.join("logs").join(format!("slurm-{name}-%A_%a.out"));
+    let mut s = format!("#!/bin/bash\n#SBATCH --job-name=bppo-{}-{name}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n", dir.spec.name, log.display(), opts.cpus_per_task);
+    if let Some(n) = array {
+        s.push_str(&format!("#SBATCH --array=0-{}\n", n - 1));
+    }
+    for e in &opts.extra {
+        s.push_str(&format!("#SBATCH {e}\n"));
+    }
+    s.push_str("set -euo pipefail\n");
+    s.push_str(body);
+    s.push('\n');
+    s
+}
+
+/// Submits every unfinished job. Returns the submission (also stored in `slurm/submission.json`).
+pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submission> {
+    let states = dir.states()?;
+    if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
+        bail!("job {id} is recorded done but its outputs changed: {}", bad.join(", "));
+    }
+    let pending = |kinds: &[JobKind]| -> Vec<String> {
+        dir.plan.jobs.iter().filter(|j| kinds.contains(&j.kind) && states[&j.id] != JobState::Done).map(|j| j.id.clone()).collect()
+    };
+    let train = pending(&[JobKind::Train]);
+    let analysis = pending(&[JobKind::Eval, JobKind::Margins, JobKind::CommonStates, JobKind::Gradients]);
+    let sdir = dir.root.join("slurm");
+    std::fs::create_dir_all(&sdir)?;
+    std::fs::create_dir_all(dir.root.join("logs"))?;
+    let root = dir.root.canonicalize()?;
+    let exe = bppo.canonicalize().unwrap_or_else(|_| bppo.to_path_buf());
+    let mut sub = Submission::default();
+    let write_list = |name: &str, ids: &[String]| -> Result<PathBuf> {
+        let p = sdir.join(format!("{name}.list"));
+        atomic_write(&p, (ids.join("\n") + "\n").as_bytes())?;
+        Ok(p)
+    };
+    if !train.is_empty() {
+        let list = write_list("train", &train)?;
+        let body = format!("exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"", exe.display(), root.display(), list.display());
+        let path = sdir.join("train.sbatch");
+        atomic_write(&path, script(dir, "train", &body, Some(train.len()), opts).as_bytes())?;
+        sub.train = Some(sbatch(&path, None)?);
+    }
+    if !analysis.is_empty() {
+        let list = write_list("analysis", &analysis)?;
+        let body = format!("exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"", exe.display(), root.display(), list.display());
+        let path = sdir.join("analysis.sbatch");
+        atomic_write(&path, script(dir, "analysis", &body, Some(analysis.len()), opts).as_bytes())?;
+        sub.analysis = Some(sbatch(&path, sub.train.as_ref().map(|t| format!("afterok:{t}")))?);
+    }
+    let body = format!("exec {} study report {}", exe.display(), root.display());
+    let path = sdir.join("report.sbatch");
+    atomic_write(&path, script(dir, "report", &body, None, opts).as_bytes())?;
+    let dep = sub.analysis.as_ref().or(sub.train.as_ref()).map(|t| format!("afterany:{t}"));
+    sub.report = Some(sbatch(&path, dep)?);
+    atomic_write(&sdir.join("submission.json"), serde_json::to_string_pretty(&sub)?.as_bytes())?;
+    Ok(sub)
+}
+
+/// Scheduler view of the last submission: `squeue` for live jobs, `sacct` for finished ones.
+pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
+    let p = dir.root.join("slurm/submission.json");
+    if !p.exists() {
+        return Ok(None);
+    }
+    let sub: Submission = serde_json::from_str(&std::fs::read_to_string(&p)?)?;
+    let ids: Vec<String> = [sub.train, sub.analysis, sub.report].into_iter().flatten().collect();
+    let mut out = format!("slurm jobs: {}\n", ids.join(", "));
+    let joined = ids.join(",");
+    match Command::new("squeue").args(["-h", "-j", &joined, "-o", "%i %j %T %R"]).output() {
+        Ok(o) => out.push_str(&format!("squeue:\n{}", String::from_utf8_lossy(&o.stdout))),
+        Err(e) => out.push_str(&format!("squeue unavailable: {e}\n")),
+    }
+    // Clusters without slurmdbd have no accounting storage; the job-completion log still answers.
+    let sacct = |extra: &[&str]| {
+        Command::new("sacct").args(extra).args(["-n", "-P", "-X", "-j", &joined, "-o", "JobID,JobName,State,ExitCode"]).output()
+    };
+    match sacct(&[]) {
+        Ok(o) if o.status.success() && !String::from_utf8_lossy(&o.stderr).contains("disabled") => {
+            out.push_str(&format!("sacct:\n{}", String::from_utf8_lossy(&o.stdout)))
+        }
+        Ok(_) => match sacct(&["-c"]) {
+            Ok(o) => out.push_str(&format!("sacct (job completion log):\n{}", String::from_utf8_lossy(&o.stdout))),
+            Err(e) => out.push_str(&format!("sacct unavailable: {e}\n")),
+        },
+        Err(e) => out.push_str(&format!("sacct unavailable: {e}\n")),
+    }
+    Ok(Some(out))
+}
+
+/// Runs the `index`-th job of a list file (one job id per line); the array-task entry point.
+pub fn run_listed(dir: &StudyDir, list: &Path, index: usize, bppo: &Path) -> Result<()> {
+    let text = std::fs::read_to_string(list).with_context(|| format!("reading job list {}", list.display()))?;
+    let ids: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    let id = ids.get(index).with_context(|| format!("index {index} is outside job list {} ({} jobs)", list.display(), ids.len()))?;
+    let job = dir.plan.job(id).with_context(|| format!("job {id:?} from {} is not in the study plan", list.display()))?;
+    if dir.states()?.get(*id) == Some(&JobState::Done) {
+        return Ok(());
+    }
+    dir.run_job(job, bppo)
+}

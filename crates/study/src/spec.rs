@@ -1,0 +1,278 @@
+//! Study specifications: which runs (conditions x seeds), how long, which checkpoints, and which
+//! analyses. A spec is a TOML file or the name of a built-in (`quick`, `paper-dog`, `paper-myoleg`).
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use anyhow::{Context, Result, bail};
+use envs::TaskSpec;
+use serde::{Deserialize, Serialize};
+
+/// Built-in specs, selectable by name.
+pub const BUILTIN: &[(&str, &str)] = &[
+    ("quick", include_str!("builtin/quick.toml")),
+    ("paper-dog", include_str!("builtin/paper-dog.toml")),
+    ("paper-myoleg", include_str!("builtin/paper-myoleg.toml")),
+];
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudySpec {
+    pub name: String,
+    pub task: TaskSpec,
+    /// Trainer preset (`cleanrl-dog`, `sb3-myoleg`).
+    pub preset: String,
+    pub seeds: Vec<u64>,
+    /// Environment steps per run (a condition may override).
+    pub steps: u64,
+    /// Step-matched checkpoints the trainer writes (a condition may override).
+    pub checkpoints: Vec<u64>,
+    /// Checkpoints that are evaluated and audited; a subset of `checkpoints`.
+    pub evaluate_at: Vec<u64>,
+    pub conditions: Vec<ConditionSpec>,
+    #[serde(default)]
+    pub analyses: Analyses,
+    /// Extra trainer overrides (`key = value`, passed as `--set key=value`) applied to every run.
+    #[serde(default)]
+    pub overrides: BTreeMap<String, toml::Value>,
+}
+
+/// One row of the study: an entropy condition (or mean penalty) with its policy head and task options.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConditionSpec {
+    /// Unique label used in run names and tables (`latent`, `filter`, ...).
+    pub label: String,
+    /// Trainer condition: `latent`, `none`, `executed`, `tanh2-penalty`, `l2-penalty`.
+    pub condition: String,
+    /// Policy head: `tanh` (default), `clip`, `beta`.
+    #[serde(default)]
+    pub head: Option<String>,
+    #[serde(default)]
+    pub task_options: BTreeMap<String, String>,
+    #[serde(default)]
+    pub steps: Option<u64>,
+    #[serde(default)]
+    pub checkpoints: Option<Vec<u64>>,
+    #[serde(default)]
+    pub evaluate_at: Option<Vec<u64>>,
+    #[serde(default)]
+    pub overrides: BTreeMap<String, toml::Value>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Analyses {
+    /// Stochastic and deterministic episodes per canonical evaluation (the paper: 30 + 30).
+    #[serde(default = "default_episodes")]
+    pub episodes: u32,
+    #[serde(default = "yes")]
+    pub eval: bool,
+    #[serde(default = "yes")]
+    pub margins: bool,
+    #[serde(default)]
+    pub common_states: bool,
+    /// Episodes each policy donates to the common-state audit (the paper: 10).
+    #[serde(default = "default_donor_episodes")]
+    pub common_state_episodes: u32,
+    /// Independent frozen buffers for the gradient audit; 0 disables it.
+    #[serde(default)]
+    pub gradient_buffers: u32,
+    /// Seeds whose checkpoints get the gradient audit (default: all).
+    #[serde(default)]
+    pub gradient_seeds: Option<Vec<u64>>,
+}
+
+fn default_episodes() -> u32 {
+    30
+}
+fn default_donor_episodes() -> u32 {
+    10
+}
+fn yes() -> bool {
+    true
+}
+
+impl Default for Analyses {
+    fn default() -> Self {
+        Self {
+            episodes: default_episodes(),
+            eval: true,
+            margins: true,
+            common_states: false,
+            common_state_episodes: default_donor_episodes(),
+            gradient_buffers: 0,
+            gradient_seeds: None,
+        }
+    }
+}
+
+/// A condition with every per-condition default resolved.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ResolvedCondition {
+    pub label: String,
+    pub condition: String,
+    pub head: String,
+    pub task: TaskSpec,
+    pub steps: u64,
+    pub checkpoints: Vec<u64>,
+    pub evaluate_at: Vec<u64>,
+    pub overrides: BTreeMap<String, toml::Value>,
+}
+
+const CONDITIONS: &[&str] = &["latent", "none", "executed", "tanh2-penalty", "l2-penalty"];
+const HEADS: &[&str] = &["tanh", "clip", "beta"];
+
+impl StudySpec {
+    /// `arg` is a path to a TOML file or the name of a built-in spec.
+    pub fn load(arg: &str) -> Result<Self> {
+        if let Some((_, text)) = BUILTIN.iter().find(|(name, _)| *name == arg) {
+            return Self::parse(text, &format!("built-in spec {arg:?}"));
+        }
+        let path = Path::new(arg);
+        if !path.exists() {
+            let names: Vec<_> = BUILTIN.iter().map(|(n, _)| *n).collect();
+            bail!("study spec {arg:?} is neither a file nor a built-in spec (built-ins: {})", names.join(", "));
+        }
+        let text = std::fs::read_to_string(path).with_context(|| format!("reading study spec {}", path.display()))?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    pub fn parse(text: &str, origin: &str) -> Result<Self> {
+        let spec: StudySpec = toml::from_str(text).with_context(|| format!("parsing study spec {origin}"))?;
+        spec.validate().with_context(|| format!("invalid study spec {origin}"))?;
+        Ok(spec)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if self.name.is_empty() || !self.name.chars().all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_') {
+            bail!("name {:?} must be non-empty and use only letters, digits, '-' and '_'", self.name);
+        }
+        if self.seeds.is_empty() {
+            bail!("seeds is empty; expected at least one training seed");
+        }
+        let mut seen = std::collections::BTreeSet::new();
+        for s in &self.seeds {
+            if !seen.insert(s) {
+                bail!("seed {s} is listed twice in seeds");
+            }
+        }
+        if self.conditions.is_empty() {
+            bail!("conditions is empty; expected at least one [[conditions]] table");
+        }
+        let mut labels = std::collections::BTreeSet::new();
+        for c in self.resolved_conditions() {
+            if !labels.insert(c.label.clone()) {
+                bail!("condition label {:?} is used twice", c.label);
+            }
+            if c.label.is_empty() || !c.label.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_') {
+                bail!("condition label {:?} must use only letters, digits, '-' and '_'", c.label);
+            }
+            if !CONDITIONS.contains(&c.condition.as_str()) {
+                bail!("condition {:?} of {:?} is unknown; expected one of {}", c.condition, c.label, CONDITIONS.join(", "));
+            }
+            if !HEADS.contains(&c.head.as_str()) {
+                bail!("head {:?} of {:?} is unknown; expected one of {}", c.head, c.label, HEADS.join(", "));
+            }
+            if c.steps == 0 {
+                bail!("steps of {:?} is 0; expected a positive step budget", c.label);
+            }
+            for &ck in &c.checkpoints {
+                if ck == 0 || ck > c.steps {
+                    bail!("checkpoint {ck} of {:?} is outside 1..={} (the step budget)", c.label, c.steps);
+                }
+            }
+            for &e in &c.evaluate_at {
+                if !c.checkpoints.contains(&e) {
+                    bail!(
+                        "evaluate_at step {e} of {:?} is not one of its checkpoints {:?}",
+                        c.label,
+                        c.checkpoints
+                    );
+                }
+            }
+        }
+        if self.analyses.episodes == 0 {
+            bail!("analyses.episodes is 0; expected at least one evaluation episode");
+        }
+        if self.analyses.common_states && self.analyses.common_state_episodes == 0 {
+            bail!("analyses.common_state_episodes is 0 while common_states is enabled");
+        }
+        if let Some(gs) = &self.analyses.gradient_seeds {
+            for s in gs {
+                if !self.seeds.contains(s) {
+                    bail!("gradient seed {s} is not one of the study seeds {:?}", self.seeds);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    pub fn resolved_conditions(&self) -> Vec<ResolvedCondition> {
+        self.conditions
+            .iter()
+            .map(|c| {
+                let mut task = self.task.clone();
+                for (k, v) in &c.task_options {
+                    task.options.insert(k.clone(), v.clone());
+                }
+                let mut overrides = self.overrides.clone();
+                overrides.extend(c.overrides.clone());
+                ResolvedCondition {
+                    label: c.label.clone(),
+                    condition: c.condition.clone(),
+                    head: c.head.clone().unwrap_or_else(|| "tanh".into()),
+                    task,
+                    steps: c.steps.unwrap_or(self.steps),
+                    checkpoints: c.checkpoints.clone().unwrap_or_else(|| self.checkpoints.clone()),
+                    evaluate_at: c.evaluate_at.clone().unwrap_or_else(|| self.evaluate_at.clone()),
+                    overrides,
+                }
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn builtins_parse_and_validate() {
+        for (name, _) in BUILTIN {
+            let spec = StudySpec::load(name).unwrap();
+            assert_eq!(&spec.name, name);
+        }
+        let dog = StudySpec::load("paper-dog").unwrap();
+        assert_eq!(dog.steps, 3_000_320);
+        assert_eq!(dog.checkpoints, vec![2_015_232, 2_519_040, 3_000_320]);
+        assert_eq!(dog.conditions.len(), 5);
+        assert_eq!(dog.analyses.gradient_buffers, 30);
+        let myo = StudySpec::load("paper-myoleg").unwrap();
+        assert_eq!(myo.steps, 145_022_976);
+        let motor = &myo.resolved_conditions()[0];
+        assert_eq!(motor.steps, 78_000_000);
+        assert_eq!(motor.task.options["actuation"], "motor");
+    }
+
+    #[test]
+    fn bad_specs_name_the_bad_value() {
+        let base = StudySpec::load("quick").unwrap();
+        let mut s = base.clone();
+        s.conditions[0].condition = "entropyish".into();
+        assert!(format!("{:#}", s.validate().unwrap_err()).contains("entropyish"));
+        let mut s = base.clone();
+        s.evaluate_at = vec![12345];
+        assert!(format!("{:#}", s.validate().unwrap_err()).contains("12345"));
+        let mut s = base.clone();
+        s.seeds = vec![1, 1];
+        assert!(s.validate().is_err());
+        let mut s = base;
+        s.conditions[1].label = s.conditions[0].label.clone();
+        assert!(s.validate().is_err());
+        let err = StudySpec::load("no-such-spec").unwrap_err();
+        assert!(format!("{err:#}").contains("no-such-spec"));
+        let err = StudySpec::parse("name = \"x\"\nbogus = 1\n", "inline").unwrap_err();
+        assert!(format!("{err:#}").contains("bogus"));
+    }
+}

@@ -1,0 +1,171 @@
+//! Executor semantics with a stand-in for the `bppo` binary (a shell script that writes the files
+//! each command declares). The real binary end to end is tested in `crates/bppo/tests/study_cli.rs`.
+
+use std::os::unix::fs::PermissionsExt;
+use std::path::{Path, PathBuf};
+
+use study::StudyDir;
+use study::exec::JobState;
+use study::spec::StudySpec;
+
+const SPEC: &str = r#"
+name = "tiny"
+task = { name = "bounded-reach" }
+preset = "cleanrl-dog"
+seeds = [0, 1]
+steps = 100
+checkpoints = [50, 100]
+evaluate_at = [100]
+[[conditions]]
+label = "latent"
+condition = "latent"
+[[conditions]]
+label = "executed"
+condition = "executed"
+[analyses]
+episodes = 2
+margins = true
+common_states = true
+gradient_buffers = 2
+"#;
+
+/// Appends its arguments to `$FAKE_LOG`, then writes what the command would write. Fails when an
+/// argument contains `$FAKE_FAIL`.
+const FAKE: &str = r#"#!/bin/bash
+set -eu
+echo "$*" >> "$FAKE_LOG"
+out=""; json=""; prev=""
+for a in "$@"; do
+  case "$prev" in --out|--resume) out="$a";; --json) json="$a";; esac
+  prev="$a"
+done
+# A failing training run has already created its run directory, as a killed trainer would.
+if [ "$1" = train ]; then mkdir -p "$out"; echo '{"condition":"x"}' > "$out/config.json"; fi
+if [ -n "${FAKE_FAIL:-}" ] && [[ "$*" == *"$FAKE_FAIL"* ]]; then echo "forced failure" >&2; exit 3; fi
+if [ "$1" = train ]; then
+  printf 'global_step,mean_log_std\n50,-0.1\n100,-0.2\n' > "$out/metrics.csv"
+else
+  mkdir -p "$(dirname "$json")"
+  echo '{"schema":"fake","geometry":{"p11":0.5,"p10":0.4,"p01":0.1,"p00":0.0,"mean_log_std":-0.2},"stochastic":{"return_mean":1.0}}' > "$json"
+fi
+"#;
+
+fn setup() -> (tempfile::TempDir, PathBuf, PathBuf) {
+    let tmp = tempfile::tempdir().unwrap();
+    let fake = tmp.path().join("fake-bppo");
+    std::fs::write(&fake, FAKE).unwrap();
+    std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let log = tmp.path().join("calls.log");
+    (tmp, fake, log)
+}
+
+fn calls(log: &Path) -> Vec<String> {
+    std::fs::read_to_string(log).unwrap_or_default().lines().map(String::from).collect()
+}
+
+// The stand-in reads FAKE_LOG / FAKE_FAIL from the environment; tests in this file run one at a
+// time through this lock because the environment is process-wide.
+static ENV: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+#[test]
+fn runs_everything_once_then_nothing() {
+    let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, fake, log) = setup();
+    unsafe { std::env::set_var("FAKE_LOG", &log) };
+    unsafe { std::env::remove_var("FAKE_FAIL") };
+    let spec = StudySpec::parse(SPEC, "test").unwrap();
+    let dir = tmp.path().join("study");
+    let study = StudyDir::create_or_open(&dir, &spec).unwrap();
+    study.run_local(&fake, 2, |_| {}).unwrap();
+    let n = calls(&log).len();
+    // 4 trainings, 4 evals, 4 margins, 4 gradients, 2 common-state audits.
+    assert_eq!(n, 18, "{:?}", calls(&log));
+    assert!(study.states().unwrap().values().all(|s| *s == JobState::Done));
+    // A second run does no work.
+    let study = StudyDir::create_or_open(&dir, &spec).unwrap();
+    study.run_local(&fake, 2, |_| {}).unwrap();
+    assert_eq!(calls(&log).len(), n);
+    // The report is built from these results and names no problems.
+    let rep = study::report::build_report(&study).unwrap();
+    assert!(rep.problems.is_empty(), "{:?}", rep.problems);
+    assert!(rep.markdown.contains("50.00"), "P11 of the fake results should appear: {}", rep.markdown);
+    assert!(dir.join("report/index.html").exists());
+    assert!(dir.join("report/figures/four-cells.png").exists());
+    study::manifest::write_manifest(&study, &rep).unwrap();
+}
+
+#[test]
+fn failures_block_dependents_and_resume_retrains_with_resume_flag() {
+    let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, fake, log) = setup();
+    unsafe { std::env::set_var("FAKE_LOG", &log) };
+    unsafe { std::env::set_var("FAKE_FAIL", "executed-s1") };
+    let spec = StudySpec::parse(SPEC, "test").unwrap();
+    let dir = tmp.path().join("study");
+    let study = StudyDir::create_or_open(&dir, &spec).unwrap();
+    let err = study.run_local(&fake, 1, |_| {}).unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(msg.contains("train-executed-s1"), "{msg}");
+    assert!(msg.contains("skipped"), "dependents of the failed run are skipped: {msg}");
+    // The failed run's dependents never started.
+    assert!(!calls(&log).iter().any(|c| c.contains("eval") && c.contains("executed-s1")));
+    // Fix the cause and rerun: only the unfinished jobs run, and training resumes its run dir
+    // (the failed attempt created it).
+    unsafe { std::env::remove_var("FAKE_FAIL") };
+    let before = calls(&log).len();
+    study.run_local(&fake, 1, |_| {}).unwrap();
+    let after: Vec<String> = calls(&log)[before..].to_vec();
+    assert!(after.iter().any(|c| c.starts_with("train --resume") && c.contains("executed-s1")), "{after:?}");
+    assert!(!after.iter().any(|c| c.contains("latent-s0") && c.starts_with("train")), "{after:?}");
+}
+
+#[test]
+fn corrupt_and_unrecorded_files_are_named_not_used() {
+    let _g = ENV.lock().unwrap_or_else(|e| e.into_inner());
+    let (tmp, fake, log) = setup();
+    unsafe { std::env::set_var("FAKE_LOG", &log) };
+    unsafe { std::env::remove_var("FAKE_FAIL") };
+    let spec = StudySpec::parse(SPEC, "test").unwrap();
+    let dir = tmp.path().join("study");
+    let study = StudyDir::create_or_open(&dir, &spec).unwrap();
+    study.run_local(&fake, 2, |_| {}).unwrap();
+    // Corrupt a checkpoint-like file of one run and truncate one result.
+    std::fs::write(dir.join("runs/latent-s0/config.json"), "tampered").unwrap();
+    std::fs::remove_file(dir.join("jobs/eval-executed-s1-100.done.json")).unwrap();
+    std::fs::write(dir.join("results/eval/executed-s1-100.json"), "{\"half\": ").unwrap();
+    let st = study::status::status(&study).unwrap();
+    let text = st.problems.join("\n");
+    assert!(text.contains("runs/latent-s0/config.json"), "{text}");
+    assert!(text.contains("results/eval/executed-s1-100.json"), "{text}");
+    let rep = study::report::build_report(&study).unwrap();
+    let text = rep.problems.join("\n");
+    assert!(text.contains("runs/latent-s0/config.json"), "{text}");
+    assert!(text.contains("executed-s1-100.json"), "{text}");
+    // The executor refuses to build on a corrupt run.
+    let err = study.run_local(&fake, 1, |_| {}).unwrap_err();
+    assert!(format!("{err:#}").contains("train-latent-s0"), "{err:#}");
+}
+
+#[test]
+fn second_runner_is_locked_out_and_other_spec_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = StudySpec::parse(SPEC, "test").unwrap();
+    let dir = tmp.path().join("study");
+    let study = StudyDir::create_or_open(&dir, &spec).unwrap();
+    let _held = study.lock().unwrap();
+    let other = StudyDir::open(&dir).unwrap();
+    let err = other.lock().err().expect("second lock must fail");
+    assert!(format!("{err:#}").contains("in use"), "{err:#}");
+    let mut changed = spec.clone();
+    changed.steps = 200;
+    changed.checkpoints = vec![200];
+    changed.evaluate_at = vec![200];
+    let err = StudyDir::create_or_open(&dir, &changed).err().expect("different spec must be refused");
+    assert!(format!("{err:#}").contains("different spec"), "{err:#}");
+    // A non-empty directory that is not a study is refused too.
+    let junk = tmp.path().join("junk");
+    std::fs::create_dir_all(&junk).unwrap();
+    std::fs::write(junk.join("keep.txt"), "precious").unwrap();
+    assert!(StudyDir::create_or_open(&junk, &spec).is_err());
+    assert_eq!(std::fs::read_to_string(junk.join("keep.txt")).unwrap(), "precious");
+}

@@ -1,0 +1,259 @@
+//! `cargo xtask <command>`: project chores that plain cargo cannot do.
+//!
+//! - `setup`: the pinned Python environment (`.venv`, from `python/requirements.lock`) and the
+//!   directory `.mujoco/lib` that `mujoco-rs` links against (symlinks to the `mujoco==3.17.0`
+//!   wheel's `libmujoco.so.3.17.0`). Idempotent; a no-op in well under a second when done.
+//! - `test [ARGS...]`: `setup`, then `cargo test --workspace [ARGS...]` with the environment the
+//!   Python parity tests need (`BPPO_PYTHON`, `MUJOCO_GL=disable`).
+//! - `lock`: re-resolves `python/requirements.in` in a scratch venv and rewrites
+//!   `python/requirements.lock` (a maintainer's command; commit the result).
+//!
+//! Every failure is reported as one line naming what is missing and how to get it.
+
+use std::ffi::OsString;
+use std::fs;
+use std::path::{Path, PathBuf};
+use std::process::{Command, ExitCode};
+
+/// The libmujoco file inside the `mujoco` wheel; `mujoco-rs` 7.0.0+mj-3.17.0 binds exactly this.
+const LIBMUJOCO: &str = "libmujoco.so.3.17.0";
+const LOCK: &str = "python/requirements.lock";
+const REQUIREMENTS_IN: &str = "python/requirements.in";
+/// Copy of the lock that the venv was last installed from; setup skips pip when it matches.
+const STAMP: &str = ".venv/.bppo-installed.lock";
+
+type Result<T> = std::result::Result<T, String>;
+
+fn main() -> ExitCode {
+    let mut args = std::env::args_os().skip(1);
+    let command = args.next().map(|a| a.to_string_lossy().into_owned());
+    let rest: Vec<OsString> = args.collect();
+    let root = repo_root();
+    let result = match command.as_deref() {
+        Some("setup") => setup(&root).map(|_| ExitCode::SUCCESS),
+        Some("test") => setup(&root).and_then(|env| test(&root, &env, &rest)),
+        Some("lock") => lock(&root).map(|_| ExitCode::SUCCESS),
+        Some("quickstart") => setup(&root).and_then(|env| quickstart(&root, &env, &rest)),
+        other => Err(format!(
+            "unknown xtask command {:?}; expected one of: setup, test [CARGO TEST ARGS...], quickstart [STUDY RUN ARGS...], lock",
+            other.unwrap_or("")
+        )),
+    };
+    match result {
+        Ok(code) => code,
+        Err(message) => {
+            eprintln!("xtask error: {message}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("xtask lives in the workspace root").to_path_buf()
+}
+
+/// What setup produced, for the commands that run after it.
+pub struct PythonEnv {
+    /// `.venv/bin/python`, absolute.
+    pub python: PathBuf,
+    /// `.mujoco/lib`, absolute.
+    pub mujoco_lib_dir: PathBuf,
+}
+
+fn setup(root: &Path) -> Result<PythonEnv> {
+    let venv = root.join(".venv");
+    let python = venv.join("bin/python");
+    if !python.exists() {
+        let python3 = find_python3()?;
+        eprintln!("xtask: creating {} with {}", venv.display(), python3);
+        run_quiet(Command::new(&python3).args(["-m", "venv"]).arg(&venv)).map_err(|e| {
+            format!("`{python3} -m venv .venv` failed ({e}); on Debian/Ubuntu install python3-venv")
+        })?;
+    }
+    let lock_path = root.join(LOCK);
+    let lock = fs::read(&lock_path).map_err(|e| format!("cannot read {}: {e}", lock_path.display()))?;
+    let stamp_path = root.join(STAMP);
+    let up_to_date = fs::read(&stamp_path).map(|s| s == lock).unwrap_or(false);
+    if !up_to_date {
+        if Command::new(&python).args(["-m", "pip", "--version"]).output().map(|o| !o.status.success()).unwrap_or(true) {
+            return Err(format!(
+                "pip is missing from {} (run `{} -m ensurepip`, or delete .venv and install python3-venv)",
+                venv.display(),
+                python.display()
+            ));
+        }
+        eprintln!("xtask: installing {LOCK} into .venv (pinned mujoco, dm_control, myosuite, ...)");
+        let status = Command::new(&python)
+            .args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", "-r"])
+            .arg(&lock_path)
+            .status()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        if !status.success() {
+            return Err(format!(
+                "`pip install -r {LOCK}` failed ({status}); the lock was resolved for CPython 3.11 on linux x86_64"
+            ));
+        }
+        write_atomic(&stamp_path, &lock)?;
+    }
+
+    let wheel_lib = find_wheel_libmujoco(&venv)?;
+    let lib_dir = root.join(".mujoco/lib");
+    fs::create_dir_all(&lib_dir).map_err(|e| format!("cannot create {}: {e}", lib_dir.display()))?;
+    // Relative targets keep the link valid when the checkout is moved as a whole.
+    let target = relative_to(&wheel_lib, &lib_dir)?;
+    for name in ["libmujoco.so", LIBMUJOCO] {
+        ensure_symlink(&lib_dir.join(name), &target)?;
+    }
+    if !lib_dir.join("libmujoco.so").is_file() {
+        return Err(format!("{} does not resolve to {}", lib_dir.join("libmujoco.so").display(), wheel_lib.display()));
+    }
+    Ok(PythonEnv { python, mujoco_lib_dir: lib_dir })
+}
+
+fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let status = Command::new(cargo)
+        .current_dir(root)
+        .args(["test", "--workspace"])
+        .args(args)
+        // The parity tests run dm_control through this interpreter; they fail (never skip) without it.
+        .env("BPPO_PYTHON", &env.python)
+        .env("MUJOCO_GL", "disable")
+        .env("MUJOCO_DYNAMIC_LINK_DIR", &env.mujoco_lib_dir)
+        .status()
+        .map_err(|e| format!("cannot run cargo test: {e}"))?;
+    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// The README's main job: a release build, then the `quick` study (resumed if interrupted), ending
+/// with the path of its report on stdout.
+fn quickstart(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let status = Command::new(&cargo)
+        .current_dir(root)
+        .args(["build", "--release", "--package", "bppo"])
+        .env("MUJOCO_DYNAMIC_LINK_DIR", &env.mujoco_lib_dir)
+        .status()
+        .map_err(|e| format!("cannot run cargo build: {e}"))?;
+    if !status.success() {
+        return Ok(ExitCode::from(1));
+    }
+    let bppo = root.join("target/release/bppo");
+    eprintln!("xtask: running `bppo study run quick --dir studies/quick` (about ten minutes on two cores)");
+    let status = Command::new(&bppo)
+        .current_dir(root)
+        .args(["study", "run", "quick", "--dir", "studies/quick"])
+        .args(args)
+        .env("MUJOCO_GL", "disable")
+        .status()
+        .map_err(|e| format!("cannot run {}: {e}", bppo.display()))?;
+    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// Re-resolves `python/requirements.in` in a scratch venv and writes the frozen set to the lock.
+fn lock(root: &Path) -> Result<()> {
+    let python3 = find_python3()?;
+    let scratch = root.join("target/xtask-lock-venv");
+    if scratch.exists() {
+        fs::remove_dir_all(&scratch).map_err(|e| format!("cannot remove {}: {e}", scratch.display()))?;
+    }
+    run_quiet(Command::new(&python3).args(["-m", "venv"]).arg(&scratch))
+        .map_err(|e| format!("`{python3} -m venv` failed ({e}); on Debian/Ubuntu install python3-venv"))?;
+    let python = scratch.join("bin/python");
+    let status = Command::new(&python)
+        .args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", "-r"])
+        .arg(root.join(REQUIREMENTS_IN))
+        .status()
+        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+    if !status.success() {
+        return Err(format!("`pip install -r {REQUIREMENTS_IN}` failed ({status})"));
+    }
+    let out = Command::new(&python)
+        .args(["-m", "pip", "freeze", "--disable-pip-version-check"])
+        .output()
+        .map_err(|e| format!("pip freeze: {e}"))?;
+    if !out.status.success() {
+        return Err("pip freeze failed".into());
+    }
+    let version = Command::new(&python).args(["-c", "import platform; print(platform.python_version())"]).output();
+    let version = version.map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string()).unwrap_or_default();
+    let mut text = format!(
+        "# Generated by `cargo xtask lock` from {REQUIREMENTS_IN} (pip freeze of a fresh venv, Python {version}, {} {}).\n\
+         # `cargo xtask setup` installs exactly this set.\n",
+        std::env::consts::OS,
+        std::env::consts::ARCH
+    );
+    text.push_str(&String::from_utf8_lossy(&out.stdout));
+    write_atomic(&root.join(LOCK), text.as_bytes())?;
+    eprintln!("xtask: wrote {LOCK}; commit it");
+    Ok(())
+}
+
+fn find_python3() -> Result<String> {
+    let candidate = std::env::var("BPPO_PYTHON3").unwrap_or_else(|_| "python3".into());
+    match Command::new(&candidate).arg("--version").output() {
+        Ok(o) if o.status.success() => Ok(candidate),
+        _ => Err(format!(
+            "`{candidate}` not found; install Python 3.11 with venv and pip (e.g. apt-get install python3 python3-venv) or set BPPO_PYTHON3"
+        )),
+    }
+}
+
+fn find_wheel_libmujoco(venv: &Path) -> Result<PathBuf> {
+    let lib = venv.join("lib");
+    let entries = fs::read_dir(&lib).map_err(|e| format!("cannot read {}: {e}", lib.display()))?;
+    for entry in entries.flatten() {
+        let candidate = entry.path().join("site-packages/mujoco").join(LIBMUJOCO);
+        if candidate.is_file() {
+            return Ok(candidate);
+        }
+    }
+    Err(format!(
+        "{LIBMUJOCO} not found under {}/python3*/site-packages/mujoco (is mujoco==3.17.0 installed in .venv?)",
+        lib.display()
+    ))
+}
+
+fn ensure_symlink(link: &Path, target: &Path) -> Result<()> {
+    if fs::read_link(link).map(|t| t == target).unwrap_or(false) {
+        return Ok(());
+    }
+    let tmp = link.with_extension("tmp-link");
+    let _ = fs::remove_file(&tmp);
+    std::os::unix::fs::symlink(target, &tmp).map_err(|e| format!("cannot create symlink {}: {e}", tmp.display()))?;
+    fs::rename(&tmp, link).map_err(|e| format!("cannot rename {} to {}: {e}", tmp.display(), link.display()))
+}
+
+/// `target` expressed relative to directory `from` (both absolute, no symlinks in between that matter).
+fn relative_to(target: &Path, from: &Path) -> Result<PathBuf> {
+    let t: Vec<_> = target.components().collect();
+    let f: Vec<_> = from.components().collect();
+    let common = t.iter().zip(&f).take_while(|(a, b)| a == b).count();
+    if common == 0 {
+        return Err(format!("{} and {} share no prefix", target.display(), from.display()));
+    }
+    let mut rel = PathBuf::new();
+    for _ in common..f.len() {
+        rel.push("..");
+    }
+    for c in &t[common..] {
+        rel.push(c);
+    }
+    Ok(rel)
+}
+
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut file = fs::File::create(&tmp).map_err(|e| format!("cannot create {}: {e}", tmp.display()))?;
+    file.write_all(bytes).and_then(|_| file.sync_all()).map_err(|e| format!("cannot write {}: {e}", tmp.display()))?;
+    fs::rename(&tmp, path).map_err(|e| format!("cannot rename {} to {}: {e}", tmp.display(), path.display()))
+}
+
+fn run_quiet(cmd: &mut Command) -> std::result::Result<(), String> {
+    match cmd.output() {
+        Ok(o) if o.status.success() => Ok(()),
+        Ok(o) => Err(String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("failed").to_string()),
+        Err(e) => Err(e.to_string()),
+    }
+}
