@@ -8,7 +8,7 @@ ndarray-npy. Run with the project's venv: `.venv/bin/python tools/dm_control_dum
 
   trajectory --seed S --steps T --action-seed A --out DIR
       reset(seed=S), then T uniform(-1, 1) actions from numpy's default_rng(A). Writes
-      init_qpos/init_qvel/init_act (state right after reset), actions [T,38], obs [T+1,223],
+      init_qpos/init_qvel/init_act (state right after reset; also init_state.npz), actions [T,38], obs [T+1,223],
       reward [T], qpos [T+1,nq], qvel [T+1,nv], act [T+1,na], truncated [T], terminated [T],
       stand_height [2], body_weight [1], and meta.json (stand heights, body weight, sizes, versions).
   reset-samples --episodes N --out DIR
@@ -79,6 +79,9 @@ def trajectory(args):
     save(args.out, "init_qpos", qpos0)
     save(args.out, "init_qvel", qvel0)
     save(args.out, "init_act", act0)
+    # The same state as one archive, the format of `bppo env replay --init`.
+    np.savez(os.path.join(args.out, "init_state.tmp.npz"), qpos=qpos0, qvel=qvel0, act=act0)
+    os.replace(os.path.join(args.out, "init_state.tmp.npz"), os.path.join(args.out, "init_state.npz"))
     save(args.out, "actions", actions[: len(rew)])
     save(args.out, "obs", np.asarray(obs, dtype=np.float64))
     save(args.out, "reward", np.asarray(rew, dtype=np.float64))
@@ -137,15 +140,15 @@ def bench(args):
     rng = np.random.default_rng(0)
     actions = rng.uniform(-1.0, 1.0, size=(args.steps, 38))
     done_resets = 0
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     for t in range(args.steps):
         _, _, te, tr, _ = env.step(actions[t])
         if te or tr:
             env.reset(seed=t)
             done_resets += 1
-    elapsed = time.perf_counter() - start
-    print(json.dumps({"steps": args.steps, "seconds": elapsed, "steps_per_s": args.steps / elapsed,
-                      "resets": done_resets}))
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    print(json.dumps({"steps": args.steps, "seconds": elapsed, "cpu_seconds": cpu,
+                      "steps_per_s": args.steps / elapsed, "resets": done_resets}))
 
 
 def main():

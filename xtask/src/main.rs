@@ -3,7 +3,8 @@
 //! - `setup`: the pinned Python environment (`.venv`, from `python/requirements.lock`) and the
 //!   directory `.mujoco/lib` that `mujoco-rs` links against (symlinks to the `mujoco==3.17.0`
 //!   wheel's `libmujoco.so.3.17.0`). Idempotent; a no-op in well under a second when done.
-//! - `test [ARGS...]`: `setup`, then `cargo test --workspace [ARGS...]` with the environment the
+//! - `test [ARGS...]`: `setup`, then `cargo test --workspace [ARGS...]` (without `--workspace`
+//!   when ARGS name a package with `-p`) with the environment the
 //!   Python parity tests need (`BPPO_PYTHON`, `MUJOCO_GL=disable`).
 //! - `lock`: re-resolves `python/requirements.in` in a scratch venv and rewrites
 //!   `python/requirements.lock` (a maintainer's command; commit the result).
@@ -30,7 +31,10 @@ fn main() -> ExitCode {
     let rest: Vec<OsString> = args.collect();
     let root = repo_root();
     let result = match command.as_deref() {
-        Some("setup") => setup(&root).map(|_| ExitCode::SUCCESS),
+        Some("setup") => setup(&root).map(|env| {
+            eprintln!("xtask: {} and {} are ready", env.python.display(), env.mujoco_lib_dir.display());
+            ExitCode::SUCCESS
+        }),
         Some("test") => setup(&root).and_then(|env| test(&root, &env, &rest)),
         Some("lock") => lock(&root).map(|_| ExitCode::SUCCESS),
         Some("quickstart") => setup(&root).and_then(|env| quickstart(&root, &env, &rest)),
@@ -110,16 +114,22 @@ fn setup(root: &Path) -> Result<PythonEnv> {
     Ok(PythonEnv { python, mujoco_lib_dir: lib_dir })
 }
 
+/// `MUJOCO_DYNAMIC_LINK_DIR` and the rpaths come from `.cargo/config.toml`; setting the variable
+/// here as well would risk a different spelling of the same path, which makes mujoco-rs rebuild.
 fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
-    let status = Command::new(cargo)
-        .current_dir(root)
-        .args(["test", "--workspace"])
+    // `cargo xtask test -p X` narrows the run to a package; otherwise the whole workspace.
+    let narrowed = args.iter().any(|a| a == "-p" || a == "--package" || a.to_string_lossy().starts_with("--package="));
+    let mut cmd = Command::new(cargo);
+    cmd.current_dir(root).arg("test");
+    if !narrowed {
+        cmd.arg("--workspace");
+    }
+    let status = cmd
         .args(args)
         // The parity tests run dm_control through this interpreter; they fail (never skip) without it.
         .env("BPPO_PYTHON", &env.python)
         .env("MUJOCO_GL", "disable")
-        .env("MUJOCO_DYNAMIC_LINK_DIR", &env.mujoco_lib_dir)
         .status()
         .map_err(|e| format!("cannot run cargo test: {e}"))?;
     Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })

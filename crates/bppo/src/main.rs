@@ -23,10 +23,18 @@ enum Command {
     Geometry(cmd::geometry::GeometryArgs),
     /// Latent and executed entropy, by quadrature and by the antithetic estimator.
     Entropy(cmd::geometry::EntropyArgs),
+    /// The canonical evaluator: stochastic and deterministic episodes of one frozen checkpoint.
+    Eval(cmd::eval::EvalArgs),
+    /// The paper's audits: margins, common-states, gradients.
+    Audit(cmd::eval::AuditArgs),
     /// Studies: specs, local and Slurm executors, status, manifest and report.
     Study(cmd::study::StudyArgs),
     /// Tasks: list, info, replay (dm_control parity), bench.
     Env(cmd::env::EnvArgs),
+    /// Train PPO (entropy conditions latent/none/executed/tanh2-penalty/l2-penalty; heads tanh/clip/beta).
+    Train(cmd::train::TrainArgs),
+    /// Performance measurements (PPO update phase, ...).
+    Bench(cmd::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,7 +50,11 @@ fn main() -> ExitCode {
         Command::Geometry(args) => cmd::geometry::run_geometry(args),
         Command::Entropy(args) => cmd::geometry::run_entropy(args),
         Command::Study(args) => cmd::study::run_study(args),
+        Command::Eval(args) => cmd::eval::run_eval(args),
+        Command::Audit(args) => cmd::eval::run_audit(args),
         Command::Env(args) => cmd::env::run_env(args),
+        Command::Train(args) => cmd::train::run_train(args),
+        Command::Bench(args) => cmd::bench::run_bench(args),
     };
     match result {
         Ok(code) => code,

@@ -43,6 +43,18 @@ fn main() {
     let margins: Vec<RangeMargin> = [0.05, 0.01, 0.10].iter().map(|&m| RangeMargin::new(m).unwrap()).collect();
     println!("geometry bench: N = {N}, d = {D}, {} cells, {REPS} reps (median / min / max ms)", N * D);
 
+    // Baselines measured in the same run: a bare pass over the means (memory floor) and a pass
+    // doing only the two normal-CDF calls per cell that eq:p11 needs (arithmetic floor).
+    let (floor_pass, lo, hi) = median_ms(|| {
+        black_box(mu.iter().map(|m| m.abs()).sum::<f64>());
+    });
+    println!("baseline: one pass sum |mu|:                  {floor_pass:8.2} / {lo:8.2} / {hi:8.2}");
+    let (floor_cdf, lo, hi) = median_ms(|| {
+        let u = 0.9f64.atanh();
+        black_box(mu.iter().map(|m| geometry::special::normal_cdf(-u - m) + geometry::special::normal_cdf(m - u)).sum::<f64>());
+    });
+    println!("baseline: 2 normal_cdf per cell:              {floor_cdf:8.2} / {lo:8.2} / {hi:8.2}");
+
     let b = PolicyBatch::new(&mu, &ls_d, N, D).unwrap();
     let (med, lo, hi) = median_ms(|| {
         for m in &margins {
@@ -55,7 +67,7 @@ fn main() {
     let (med, lo, hi) = median_ms(|| {
         black_box(FourCells::tanh(&b, margins[0]));
     });
-    println!("tanh, log_std [d], cells at one margin:        {med:8.2} / {lo:8.2} / {hi:8.2}");
+    println!("tanh, log_std [d], cells at one margin:        {med:8.2} / {lo:8.2} / {hi:8.2}   ({:.2}x the 2-CDF baseline)", med / floor_cdf);
 
     let (med, lo, hi) = median_ms(|| {
         black_box(MeanStatistics::compute(&b, ActionBox::SYMMETRIC));

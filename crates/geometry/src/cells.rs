@@ -12,7 +12,7 @@ use crate::margin::{AbsoluteMargin, RangeMargin};
 use crate::special::normal_cdf;
 
 /// A batch of Gaussian policy parameters on N visited states: `mu` row-major [N, d] and
-/// `log_std` either state-independent [d] or state-dependent [N, d].
+/// `log_std` either state-independent `[d]` or state-dependent `[N, d]`.
 #[derive(Debug, Clone, Copy)]
 pub struct PolicyBatch<'a> {
     mu: &'a [f64],
@@ -64,19 +64,15 @@ impl<'a> PolicyBatch<'a> {
     pub fn log_std(&self) -> &'a [f64] {
         self.log_std
     }
-    /// Whether log sigma is state-dependent ([N, d]).
+    /// Whether log sigma was given per state ([N, d]); with N = 1 the two shapes coincide and the
+    /// batch reports a shared `[d]` vector.
     pub fn state_dependent_std(&self) -> bool {
-        self.log_std.len() != self.action_dim || self.n_states == 1
+        self.log_std.len() != self.action_dim
     }
     /// log sigma of cell (state s, dimension i).
     #[inline]
     pub fn log_std_at(&self, s: usize, i: usize) -> f64 {
         if self.log_std.len() == self.action_dim { self.log_std[i] } else { self.log_std[s * self.action_dim + i] }
-    }
-
-    fn cells(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
-        let d = self.action_dim;
-        self.mu.iter().enumerate().map(move |(k, &m)| (m, self.log_std_at(k / d, k % d)))
     }
 
     /// Mean of f(log sigma) over all N*d cells; computed on the [d] vector when it is shared.
@@ -128,19 +124,21 @@ impl FourCells {
 
     /// Near-boundary set {u <= lo_t} U {u >= hi_t} with lo_t < centre < hi_t.
     fn interval(batch: &PolicyBatch<'_>, lo_t: f64, hi_t: f64, centre: f64) -> FourCells {
-        let tail = |m: f64, ls: f64| {
-            let inv_sigma = (-ls).exp();
-            normal_cdf((lo_t - m) * inv_sigma) + normal_cdf((m - hi_t) * inv_sigma)
-        };
+        let tail = |m: f64, inv_sigma: f64| normal_cdf((lo_t - m) * inv_sigma) + normal_cdf((m - hi_t) * inv_sigma);
+        // 1/sigma once per entry of log_std (d of them when it is shared across states).
+        let inv_sigma: Vec<f64> = batch.log_std.iter().map(|l| (-l).exp()).collect();
         let n = (batch.n_states * batch.action_dim) as f64;
         let (mut s11, mut s10) = (0.0, 0.0);
-        for (m, ls) in batch.cells() {
-            s11 += tail(m, ls);
+        let d = batch.action_dim;
+        let shared = inv_sigma.len() == d;
+        for (k, &m) in batch.mu.iter().enumerate() {
+            let is = if shared { inv_sigma[k % d] } else { inv_sigma[k] };
+            s11 += tail(m, is);
             if m <= lo_t || m >= hi_t {
                 s10 += 1.0;
             }
         }
-        let p01 = batch.mean_over_log_std(|ls| tail(centre, ls));
+        let p01 = inv_sigma.iter().map(|&is| tail(centre, is)).sum::<f64>() / inv_sigma.len() as f64;
         let p00 = if centre <= lo_t || centre >= hi_t { 1.0 } else { 0.0 };
         Self::from_cells(s11 / n, s10 / n, p01, p00)
     }
@@ -158,7 +156,7 @@ pub struct MeanStatistics {
     /// Fraction of mean components outside `outside_box` (strictly below lo or above hi).
     pub frac_mu_outside: f64,
     pub outside_box: ActionBox,
-    /// Mean log sigma over all N*d cells (equal to the mean of the [d] vector when shared).
+    /// Mean log sigma over all N*d cells (equal to the mean of the `[d]` vector when shared).
     pub mean_log_std: f64,
 }
 

@@ -5,8 +5,11 @@
 //! repeats the K-sample estimator `repeats` times and compares its mean and standard deviation
 //! with the quadrature reference:
 //! * **no drift**: |mean_K - H_quad| <= 5 SE (SE = std_K / sqrt(repeats)), for H(a) and both gradients;
-//! * **1/sqrt(K) shrinkage**: for K >= 4, std_K sqrt(K/2) / std_2 within [0.9, 1.1] (K = 2 is one
-//!   antithetic pair; K = 1 is a single plain draw, which no antithetic pair can beat: std_2 <= std_1);
+//! * **1/sqrt(K) shrinkage**: for K >= 4, the ratio std_K sqrt(K/2) / std_2 is 1 within 5 of its
+//!   standard errors (K/2 i.i.d. antithetic pairs make it exactly 1 in expectation; the relative
+//!   standard error of a sample std is sqrt((kurtosis - 1) / (4 n)) by the delta method, with the
+//!   sample kurtosis). K = 1 is a single plain draw, which one antithetic pair cannot be worse than
+//!   (Var of a pair mean = (Var + Cov)/2 <= Var): std_2 <= std_1 within the same 5-SE band;
 //! * **quadrature agreement**: adaptive Gauss-Kronrod agrees with the fine trapezoidal rule to
 //!   1e-12 on the whole grid, and with 150-node Gauss-Hermite to 1e-12 for sigma <= 1 (Gauss-Hermite
 //!   is reported but not required to agree for wider latents, where it converges slowly);
@@ -17,6 +20,9 @@
 //! Random draws: for grid point g and sample count K the stream is
 //! `ChaCha8Rng::seed_from_u64(seed)` with `set_stream(64 g + K)`; each repeat draws ceil(K/2)
 //! (antithetic) or 1 (K = 1) standard normals with `rand_distr::StandardNormal`.
+
+// `!(x <= tol)` is deliberate throughout: a NaN must count as a failure.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -42,6 +48,8 @@ pub struct EstimateSummary {
     pub quadrature: f64,
     /// (mean - quadrature) / (std / sqrt(repeats)); 0 when std = 0 and the mean is exact.
     pub z: f64,
+    /// Relative standard error of `std`, sqrt((kurtosis - 1) / (4 repeats)).
+    pub std_rel_se: f64,
 }
 
 /// One (grid point, K) cell of the sweep.
@@ -55,6 +63,8 @@ pub struct EstimatorRow {
     pub grad_log_std: EstimateSummary,
     /// std_K sqrt(K/2) / std_2 for the entropy (1 under exact 1/sqrt(K) shrinkage); None for K = 1.
     pub std_ratio_to_k2: Option<f64>,
+    /// Allowed |ratio - 1|: 5 sqrt(rel_se_K^2 + rel_se_2^2); None for K <= 2.
+    pub std_ratio_tolerance: Option<f64>,
 }
 
 /// Stable versus naive log-Jacobian at one u.
@@ -101,7 +111,10 @@ fn summarize(xs: &[f64], quadrature: f64) -> EstimateSummary {
     let se = std / n.sqrt();
     let err = mean - quadrature;
     let z = if se > 0.0 { err / se } else if err.abs() <= 1e-12 { 0.0 } else { f64::INFINITY.copysign(err) };
-    EstimateSummary { mean, std, quadrature, z }
+    let m2 = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+    let m4 = xs.iter().map(|x| (x - mean).powi(4)).sum::<f64>() / n;
+    let std_rel_se = if m2 > 0.0 { ((m4 / (m2 * m2) - 1.0).max(0.0) / (4.0 * n)).sqrt() } else { 0.0 };
+    EstimateSummary { mean, std, quadrature, z, std_rel_se }
 }
 
 /// Runs the check with `repeats` estimator draws per (grid point, K) (20 000 by default in the CLI).
@@ -135,7 +148,8 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
             let h11 = executed_entropy_component(SquashMap::Tanh11, mu, ls, QuadratureMethod::Adaptive).entropy;
             affine_err = affine_err.max((h11 - h01 - std::f64::consts::LN_2).abs());
 
-            let mut std_k2 = None;
+            let mut std_k2: Option<(f64, f64)> = None;
+            let mut std_k1: Option<(f64, f64)> = None;
             for &k in &CHECK_SAMPLE_COUNTS {
                 let mut rng = ChaCha8Rng::seed_from_u64(seed);
                 rng.set_stream(64 * g + k as u64);
@@ -164,14 +178,21 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
                     grad_mu: summarize(&gms, reference.grad_mu),
                     grad_log_std: summarize(&gss, reference.grad_log_std),
                     std_ratio_to_k2: None,
+                    std_ratio_tolerance: None,
                 };
                 let mut row = row;
+                if k == 1 {
+                    std_k1 = Some((row.entropy.std, row.entropy.std_rel_se));
+                }
                 if k == 2 {
-                    std_k2 = Some(row.entropy.std);
+                    std_k2 = Some((row.entropy.std, row.entropy.std_rel_se));
                 }
                 if k >= 2 {
-                    let s2 = std_k2.expect("K = 2 runs before larger K");
+                    let (s2, r2) = std_k2.expect("K = 2 runs before larger K");
                     row.std_ratio_to_k2 = Some(if s2 > 0.0 { row.entropy.std * (k as f64 / 2.0).sqrt() / s2 } else { 1.0 });
+                    if k > 2 {
+                        row.std_ratio_tolerance = Some(5.0 * (row.entropy.std_rel_se.powi(2) + r2 * r2).sqrt());
+                    }
                 }
                 for (name, s) in [("H(a)", row.entropy), ("dH/dmu", row.grad_mu), ("dH/dlog sigma", row.grad_log_std)] {
                     if !(s.z.abs() <= 5.0) {
@@ -183,17 +204,17 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
                 }
                 if k >= 4 {
                     let r = row.std_ratio_to_k2.expect("set for K >= 2");
-                    if !(0.9..=1.1).contains(&r) {
-                        failures.push(format!("1/sqrt(K): at mu={mu}, sigma={sigma}, K={k}: std ratio {r:.4}, expected within [0.9, 1.1]"));
+                    let tol = row.std_ratio_tolerance.expect("set for K > 2");
+                    if !((r - 1.0).abs() <= tol) {
+                        failures.push(format!("1/sqrt(K): at mu={mu}, sigma={sigma}, K={k}: std ratio {r:.4}, expected 1 +- {tol:.4}"));
                     }
                 }
                 rows.push(row);
             }
-            let s1 = rows.iter().rev().find(|r| r.k == 1 && r.mu == mu && r.sigma == sigma).map(|r| r.entropy.std);
-            if let (Some(s1), Some(s2)) = (s1, std_k2) {
-                if s2 > s1 * 1.05 {
-                    failures.push(format!("antithetic: at mu={mu}, sigma={sigma}: std(K=2) {s2:.4e} exceeds std(K=1) {s1:.4e}"));
-                }
+            if let (Some((s1, r1)), Some((s2, r2))) = (std_k1, std_k2)
+                && s2 > s1 * (1.0 + 5.0 * (r1 * r1 + r2 * r2).sqrt())
+            {
+                failures.push(format!("antithetic: at mu={mu}, sigma={sigma}: std(K=2) {s2:.4e} exceeds std(K=1) {s1:.4e}"));
             }
             g += 1;
         }

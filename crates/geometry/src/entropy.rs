@@ -36,7 +36,7 @@ fn check_lengths(mu: &[f64], log_std: &[f64], eps: &[f64], grad_mu: &[f64], grad
     assert_eq!(grad_mu.len(), d, "grad_mu has length {} but mu has length {d}", grad_mu.len());
     assert_eq!(grad_log_std.len(), d, "grad_log_std has length {} but mu has length {d}", grad_log_std.len());
     assert!(
-        !eps.is_empty() && eps.len() % d == 0,
+        !eps.is_empty() && eps.len().is_multiple_of(d),
         "eps has length {} which is not a positive multiple of d = {d}",
         eps.len()
     );

@@ -2,6 +2,9 @@
 //! Gauss-Hermite with many nodes, and adaptive Gauss-Kronrod (G7/K15) on a truncated interval.
 //! Tests validate them against each other; the entropy reference uses Gauss-Kronrod.
 
+// Index loops over parallel fixed-size arrays (nodes, weights, vector components) read clearer here.
+#![allow(clippy::needless_range_loop)]
+
 use std::f64::consts::PI;
 use std::sync::OnceLock;
 

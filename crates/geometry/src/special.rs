@@ -8,8 +8,11 @@ pub const HALF_LOG_2PI_E: f64 = 1.418_938_533_204_672_7;
 
 /// Standard normal CDF, Phi(x) = erfc(-x / sqrt 2) / 2. Using erfc keeps full relative accuracy
 /// in the lower tail, which matters for the near-boundary probabilities of `eq:p11`.
+///
+/// erfc is `libm`'s port of the fdlibm/musl implementation (< 1 ulp); statrs 0.19's erfc has
+/// relative errors up to ~1e-10, too coarse for the quadrature cross-checks.
 pub fn normal_cdf(x: f64) -> f64 {
-    0.5 * statrs::function::erf::erfc(-x * FRAC_1_SQRT_2)
+    0.5 * libm::erfc(-x * FRAC_1_SQRT_2)
 }
 
 /// Upper tail 1 - Phi(x) = Phi(-x), computed without cancellation.

@@ -50,7 +50,7 @@ impl TemporalCounts {
     /// Adds one episode, `y` row-major [T, d] with T >= 1 and every entry finite.
     pub fn add_episode(&mut self, y: &[f64], margin: RangeMargin) -> Result<(), GeometryError> {
         let d = self.action_dim;
-        if y.is_empty() || y.len() % d != 0 {
+        if y.is_empty() || !y.len().is_multiple_of(d) {
             return Err(GeometryError::BadShape { what: "action sequence".into(), got: y.len(), expected: format!("T*d with T >= 1, d = {d}") });
         }
         if let Some((i, v)) = y.iter().enumerate().find(|(_, v)| !v.is_finite()) {

@@ -439,30 +439,3 @@ pub fn build_dog_stand_model() -> anyhow::Result<MjModel> {
     spec.compile().map_err(|e| anyhow::anyhow!("cannot compile the dog-stand model: {e}"))
 }
 
-/// The raw-physics ceiling for benchmarks: control steps per second of a bare loop on the same model
-/// (`ctrl = action`, then 3 x `mj_step`; no observation, reward or warning checks), with episodes of
-/// 1000 steps started from `DogStand::reset(episode)` states. `actions` holds `steps * 38` values.
-pub fn raw_physics_steps_per_second(steps: usize, actions: &[f64]) -> anyhow::Result<f64> {
-    assert_eq!(actions.len(), steps * DogStand::ACTION_DIM);
-    let mut dog = DogStand::new()?;
-    let mut data = MjData::new(Box::new(dog_stand_model()?.clone()));
-    let mut obs = vec![0.0; DogStand::OBS_DIM];
-    let mut episode = 0u64;
-    let start = std::time::Instant::now();
-    for t in 0..steps {
-        if t % DogStand::MAX_EPISODE_STEPS == 0 {
-            dog.reset(episode, &mut obs);
-            episode += 1;
-            data.reset();
-            data.qpos_mut().copy_from_slice(dog.qpos());
-            data.qvel_mut().copy_from_slice(dog.qvel());
-            data.act_mut().copy_from_slice(dog.act());
-            data.forward();
-        }
-        data.ctrl_mut().copy_from_slice(&actions[t * DogStand::ACTION_DIM..(t + 1) * DogStand::ACTION_DIM]);
-        for _ in 0..DogStand::SUBSTEPS {
-            data.step();
-        }
-    }
-    Ok(steps as f64 / start.elapsed().as_secs_f64())
-}

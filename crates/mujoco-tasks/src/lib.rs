@@ -6,6 +6,7 @@
 //! repository.
 
 pub mod assets;
+pub mod bench;
 pub mod dog_stand;
 pub mod myoleg;
 pub mod registry;

@@ -125,7 +125,13 @@ impl Default for MyoLegOptions {
 }
 
 impl MyoLegOptions {
-    pub const KEYS: [&str; 5] = ["actuation", "muscle-dynamics", "velocity-reward", "cycle-period", "reset-pose"];
+    pub const KEYS: [&str; 5] = [
+        "actuation",
+        "muscle-dynamics",
+        "velocity-reward",
+        "cycle-period",
+        "reset-pose",
+    ];
 
     /// Parses task options (`actuation = "motor"`, ...); an unknown key or value is an error that
     /// names it and what was expected.
@@ -137,7 +143,9 @@ impl MyoLegOptions {
                     out.actuation = match value.as_str() {
                         "muscle" => Actuation::Muscle,
                         "motor" => Actuation::Motor,
-                        v => bail!("myoleg-walk option actuation = {v:?}; expected muscle or motor"),
+                        v => {
+                            bail!("myoleg-walk option actuation = {v:?}; expected muscle or motor")
+                        }
                     }
                 }
                 "muscle-dynamics" => {
@@ -154,7 +162,9 @@ impl MyoLegOptions {
                     out.velocity_reward = match value.as_str() {
                         "off" | "false" => false,
                         "on" | "true" => true,
-                        v => bail!("myoleg-walk option velocity-reward = {v:?}; expected off or on"),
+                        v => {
+                            bail!("myoleg-walk option velocity-reward = {v:?}; expected off or on")
+                        }
                     }
                 }
                 "cycle-period" => {
@@ -171,10 +181,15 @@ impl MyoLegOptions {
                     out.reset_pose = match value.as_str() {
                         "reference" => ResetPose::Reference,
                         "standing" => ResetPose::Standing,
-                        v => bail!("myoleg-walk option reset-pose = {v:?}; expected reference or standing"),
+                        v => bail!(
+                            "myoleg-walk option reset-pose = {v:?}; expected reference or standing"
+                        ),
                     }
                 }
-                k => bail!("unknown myoleg-walk option {k:?}; expected one of {}", Self::KEYS.join(", ")),
+                k => bail!(
+                    "unknown myoleg-walk option {k:?}; expected one of {}",
+                    Self::KEYS.join(", ")
+                ),
             }
         }
         Ok(out)
@@ -191,12 +206,18 @@ impl MyoLegOptions {
 /// Named slices of the 101-value observation, in order.
 pub fn obs_layout() -> [(&'static str, std::ops::Range<usize>); 9] {
     [
-        ("qpos[2:35] (root z, root quaternion wxyz, 28 joint coordinates)", 0..33),
+        (
+            "qpos[2:35] (root z, root quaternion wxyz, 28 joint coordinates)",
+            0..33,
+        ),
         ("qvel[0:34]", 33..67),
         ("whole-body centre-of-mass velocity (world, m/s)", 67..70),
         ("whole-body centre-of-mass height (m)", 70..71),
         ("foot heights: world z of talus_l, talus_r", 71..73),
-        ("feet relative to pelvis in the heading frame e (l xyz, r xyz)", 73..79),
+        (
+            "feet relative to pelvis in the heading frame e (l xyz, r xyz)",
+            73..79,
+        ),
         ("reference feet e* at the current phase", 79..85),
         ("reference joint angles q* of the 14 tracked joints", 85..99),
         ("phase: sin(2 pi phi), cos(2 pi phi)", 99..101),
@@ -204,10 +225,18 @@ pub fn obs_layout() -> [(&'static str, std::ops::Range<usize>); 9] {
 }
 
 /// `p_b - p_pelvis` rotated into the heading frame of the root (yaw of the root's x axis removed).
-pub(crate) fn heading_frame_offset(root_xmat: &[f64; 9], pelvis: &[f64; 3], body: &[f64; 3]) -> [f64; 3] {
+pub(crate) fn heading_frame_offset(
+    root_xmat: &[f64; 9],
+    pelvis: &[f64; 3],
+    body: &[f64; 3],
+) -> [f64; 3] {
     let yaw = root_xmat[3].atan2(root_xmat[0]);
     let (s, c) = yaw.sin_cos();
-    let w = [body[0] - pelvis[0], body[1] - pelvis[1], body[2] - pelvis[2]];
+    let w = [
+        body[0] - pelvis[0],
+        body[1] - pelvis[1],
+        body[2] - pelvis[2],
+    ];
     [c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]]
 }
 
@@ -238,7 +267,8 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
     let mut spec = assets.myosuite_spec()?;
     for joint in TRACKED_JOINTS {
         let act = spec.add_actuator().with_trntype(MjtTrn::mjTRN_JOINT);
-        act.set_name(&format!("motor_{joint}")).map_err(|e| anyhow::anyhow!("naming motor_{joint}: {e}"))?;
+        act.set_name(&format!("motor_{joint}"))
+            .map_err(|e| anyhow::anyhow!("naming motor_{joint}: {e}"))?;
         act.set_target(joint);
         act.set_to_motor();
         act.gear_mut()[0] = MOTOR_GEAR;
@@ -254,7 +284,9 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
             }
         }
     }
-    let mut model = spec.compile().map_err(|e| anyhow::anyhow!("compiling the MyoLeg task model: {e}"))?;
+    let mut model = spec
+        .compile()
+        .map_err(|e| anyhow::anyhow!("compiling the MyoLeg task model: {e}"))?;
     model::hide_terrain(&mut model)?;
     check_model(&model)?;
     Ok(model)
@@ -268,10 +300,15 @@ fn check_model(model: &MjModel) -> Result<()> {
         bail!("MyoLeg task model has nq {nq}, nv {nv}, nu {nu}, na {na}; expected 35, 34, 94, 80");
     }
     if (m.opt.timestep - TIMESTEP).abs() > 1e-15 {
-        bail!("MyoLeg model timestep {} s; expected {TIMESTEP}", m.opt.timestep);
+        bail!(
+            "MyoLeg model timestep {} s; expected {TIMESTEP}",
+            m.opt.timestep
+        );
     }
     for i in 0..NUM_MUSCLES {
-        if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE || model.actuator_ctrlrange()[i] != [0.0, 1.0] {
+        if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE
+            || model.actuator_ctrlrange()[i] != [0.0, 1.0]
+        {
             bail!("actuator {i} is not a muscle with ctrlrange [0, 1]");
         }
     }
@@ -301,11 +338,26 @@ impl MyoLegWalk {
     pub const NAME: &'static str = "myoleg-walk";
     pub const DESCRIPTION: &'static str = "MyoSuite MyoLeg (80 muscles + 14 motors, one skeleton) tracking MyoSuite's gait cycle, eq:myo_reward, 101-D observation, 250 Hz";
     pub const OPTIONS: &'static [(&'static str, &'static str)] = &[
-        ("actuation", "muscle (default; 80-D in [0, 1], motors idle) | motor (14-D in [-1, 1], muscles unactivated)"),
-        ("muscle-dynamics", "filter (default; native tau_act 10 ms, tau_deact 40 ms) | override (activation := command) | symmetric-tau (tau_deact := tau_act = 10 ms)"),
-        ("velocity-reward", "off (default; r_v = 1 as in the paper) | on (r_v = exp(-0.1 sum (qdot* - qdot)^2))"),
-        ("cycle-period", "seconds per reference gait cycle (default 1.108333 = 133 frames at 120 Hz)"),
-        ("reset-pose", "reference (default; reference pose and velocity at a seed-drawn phase) | standing (keyframe 0, phase 0)"),
+        (
+            "actuation",
+            "muscle (default; 80-D in [0, 1], motors idle) | motor (14-D in [-1, 1], muscles unactivated)",
+        ),
+        (
+            "muscle-dynamics",
+            "filter (default; native tau_act 10 ms, tau_deact 40 ms) | override (activation := command) | symmetric-tau (tau_deact := tau_act = 10 ms)",
+        ),
+        (
+            "velocity-reward",
+            "off (default; r_v = 1 as in the paper) | on (r_v = exp(-0.1 sum (qdot* - qdot)^2))",
+        ),
+        (
+            "cycle-period",
+            "seconds per reference gait cycle (default 1.108333 = 133 frames at 120 Hz)",
+        ),
+        (
+            "reset-pose",
+            "reference (default; reference pose and velocity at a seed-drawn phase) | standing (keyframe 0, phase 0)",
+        ),
     ];
 
     pub fn from_options(options: &BTreeMap<String, String>) -> Result<Self> {
@@ -319,7 +371,11 @@ impl MyoLegWalk {
 
     pub fn with_assets(assets: &MyoSuiteAssets, options: MyoLegOptions) -> Result<Self> {
         let model = build_task_model(assets, &options)?;
-        let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).with_context(|| format!("MyoLeg model has no {n}"));
+        let id = |t: MjtObjBase, n: &str| {
+            model
+                .name_to_id(t, n)
+                .with_context(|| format!("MyoLeg model has no {n}"))
+        };
         let mut tracked_qpos = [0; 14];
         let mut tracked_dof = [0; 14];
         for (k, j) in TRACKED_JOINTS.iter().enumerate() {
@@ -327,14 +383,22 @@ impl MyoLegWalk {
             tracked_qpos[k] = model.jnt_qposadr()[jid] as usize;
             tracked_dof[k] = model.jnt_dofadr()[jid] as usize;
         }
-        let ee_bodies = [id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[0])?, id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[1])?];
+        let ee_bodies = [
+            id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[0])?,
+            id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[1])?,
+        ];
         let pelvis = id(MjtObjBase::mjOBJ_BODY, "pelvis")?;
         let root = id(MjtObjBase::mjOBJ_BODY, "root")?;
         let floor = id(MjtObjBase::mjOBJ_GEOM, "floor")?;
         let collision_geoms: Vec<usize> = (0..model.ffi().ngeom as usize)
             .filter(|&g| model.geom_contype()[g] != 0 && model.geom_bodyid()[g] != 0)
             .collect();
-        let reference = ReferenceGait::load(&assets.gait_cycle_csv(), &model, &tracked_qpos, options.cycle_period)?;
+        let reference = ReferenceGait::load(
+            &assets.gait_cycle_csv(),
+            &model,
+            &tracked_qpos,
+            options.cycle_period,
+        )?;
         let action_dim = options.action_dim();
         let (lo, hi) = match options.actuation {
             Actuation::Muscle => (0.0, 1.0),
@@ -384,6 +448,22 @@ impl MyoLegWalk {
         &self.reference
     }
 
+    pub fn qpos(&self) -> &[f64] {
+        self.data.qpos()
+    }
+
+    pub fn qvel(&self) -> &[f64] {
+        self.data.qvel()
+    }
+
+    pub fn act(&self) -> &[f64] {
+        self.data.act()
+    }
+
+    pub fn ctrl(&self) -> &[f64] {
+        self.data.ctrl()
+    }
+
     /// Control steps since the last reset.
     pub fn steps(&self) -> usize {
         self.steps
@@ -420,7 +500,11 @@ impl MyoLegWalk {
         let (xpos, xmat) = (self.data.xpos(), self.data.xmat());
         let mut e = [0.0; 6];
         for (k, &b) in self.ee_bodies.iter().enumerate() {
-            e[3 * k..3 * k + 3].copy_from_slice(&heading_frame_offset(&xmat[self.root], &xpos[self.pelvis], &xpos[b]));
+            e[3 * k..3 * k + 3].copy_from_slice(&heading_frame_offset(
+                &xmat[self.root],
+                &xpos[self.pelvis],
+                &xpos[b],
+            ));
         }
         e
     }
@@ -441,7 +525,9 @@ impl MyoLegWalk {
         let r_ee = (-40.0 * sq_e).exp();
         let r_v = if self.options.velocity_reward {
             let qvel = self.data.qvel();
-            let sq_v: f64 = (0..14).map(|j| (reference.qdot[j] - qvel[self.tracked_dof[j]]).powi(2)).sum();
+            let sq_v: f64 = (0..14)
+                .map(|j| (reference.qdot[j] - qvel[self.tracked_dof[j]]).powi(2))
+                .sum();
             (-VELOCITY_SCALE * sq_v).exp()
         } else {
             // The paper's environment sets the velocity difference to zero, so r_v = 1.
@@ -458,7 +544,12 @@ impl MyoLegWalk {
     }
 
     fn write_obs(&self, reference: &ReferenceFrame, obs: &mut [f64]) {
-        assert_eq!(obs.len(), OBS_DIM, "myoleg-walk observation buffer has {} values, expected {OBS_DIM}", obs.len());
+        assert_eq!(
+            obs.len(),
+            OBS_DIM,
+            "myoleg-walk observation buffer has {} values, expected {OBS_DIM}",
+            obs.len()
+        );
         let d = &self.data;
         obs[0..33].copy_from_slice(&d.qpos()[2..35]);
         obs[33..67].copy_from_slice(&d.qvel()[0..34]);
@@ -476,7 +567,11 @@ impl MyoLegWalk {
 
     fn state_finite(&self) -> bool {
         let d = &self.data;
-        d.qpos().iter().chain(d.qvel()).chain(d.act()).all(|x| x.is_finite())
+        d.qpos()
+            .iter()
+            .chain(d.qvel())
+            .chain(d.act())
+            .all(|x| x.is_finite())
     }
 }
 
@@ -495,10 +590,16 @@ impl Env for MyoLegWalk {
     /// `reference`, the root is lifted or lowered so the lowest collision geom is 1 mm above the
     /// floor (exact geom distances, `mj_geomDistance`).
     fn reset(&mut self, seed: u64, obs: &mut [f64]) {
-        self.data.reset_keyframe(0).expect("the MyoLeg model has keyframe 0");
+        self.data
+            .reset_keyframe(0)
+            .expect("the MyoLeg model has keyframe 0");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let reference_start = self.options.reset_pose == ResetPose::Reference;
-        self.phase0 = if reference_start { rng.random::<f64>() } else { 0.0 };
+        self.phase0 = if reference_start {
+            rng.random::<f64>()
+        } else {
+            0.0
+        };
         let frame = self.reference.at_phase(self.phase0);
         let (tracked, tracked_dof) = (self.tracked_qpos, self.tracked_dof);
         {
@@ -520,7 +621,10 @@ impl Env for MyoLegWalk {
         self.data.qpos_mut().copy_from_slice(&qpos);
         if reference_start {
             self.data.kinematics();
-            let x_axis = [self.data.xmat()[self.root][0], self.data.xmat()[self.root][3]];
+            let x_axis = [
+                self.data.xmat()[self.root][0],
+                self.data.xmat()[self.root][3],
+            ];
             let yaw = x_axis[1].atan2(x_axis[0]);
             let (s, c) = yaw.sin_cos();
             let v = frame.pelvis_vel;
@@ -588,11 +692,85 @@ impl Env for MyoLegWalk {
             for x in obs.iter_mut().filter(|x| !x.is_finite()) {
                 *x = 0.0;
             }
-            return StepOutcome { reward: 0.0, terminated: true, truncated: false, unstable: true };
+            return StepOutcome {
+                reward: 0.0,
+                terminated: true,
+                truncated: false,
+                unstable: true,
+            };
         }
         let reward = self.reward(&reference);
         let terminated = self.fallen();
         let truncated = !terminated && self.steps >= MAX_EPISODE_STEPS;
-        StepOutcome { reward, terminated, truncated, unstable: false }
+        StepOutcome {
+            reward,
+            terminated,
+            truncated,
+            unstable: false,
+        }
     }
+}
+
+/// The raw `mj_step` ceiling for the benchmark (`bppo env bench --task myoleg-walk`): the same
+/// physics workload as `steps` control steps of `myoleg-walk` under `actions` (row-major,
+/// `steps x action_dim`), i.e. the same episode starts and the same `ctrl`, but nothing besides
+/// `FRAME_SKIP` x `mj_step` per control step (no observation, reward, override write or checks).
+/// Returns (task control steps/s, raw control steps/s), both measured here on one thread.
+pub fn task_and_raw_steps_per_second(
+    options: &MyoLegOptions,
+    steps: usize,
+    actions: &[f64],
+) -> Result<(f64, f64)> {
+    let mut env = MyoLegWalk::new(options.clone())?;
+    let dim = env.spec.action_dim;
+    if actions.len() != steps * dim {
+        bail!("{} action values for {steps} steps of {dim}", actions.len());
+    }
+    let mut obs = vec![0.0; OBS_DIM];
+    // Task loop, recording the state at every episode start and every ctrl vector.
+    // (control step, qpos, qvel, act) at each episode start.
+    type EpisodeStart = (usize, Vec<f64>, Vec<f64>, Vec<f64>);
+    let mut starts: Vec<EpisodeStart> = Vec::new();
+    let mut ctrl = Vec::with_capacity(steps * 94);
+    let mut episode = 0u64;
+    let start = std::time::Instant::now();
+    env.reset(episode, &mut obs);
+    let mut begin = 0;
+    for t in 0..steps {
+        if t == begin {
+            starts.push((
+                t,
+                env.qpos().to_vec(),
+                env.qvel().to_vec(),
+                env.act().to_vec(),
+            ));
+        }
+        let out = env.step(&actions[t * dim..(t + 1) * dim], &mut obs);
+        ctrl.extend_from_slice(env.ctrl());
+        if out.done() {
+            episode += 1;
+            env.reset(episode, &mut obs);
+            begin = t + 1;
+        }
+    }
+    let task_rate = steps as f64 / start.elapsed().as_secs_f64();
+    let mut data = MjData::new(Box::new(env.model().clone()));
+    let nu = data.ctrl().len();
+    let mut next = 0;
+    let start = std::time::Instant::now();
+    for t in 0..steps {
+        if next < starts.len() && starts[next].0 == t {
+            let (_, q, v, a) = &starts[next];
+            data.reset();
+            data.qpos_mut().copy_from_slice(q);
+            data.qvel_mut().copy_from_slice(v);
+            data.act_mut().copy_from_slice(a);
+            next += 1;
+        }
+        data.ctrl_mut().copy_from_slice(&ctrl[t * nu..(t + 1) * nu]);
+        for _ in 0..FRAME_SKIP {
+            data.step();
+        }
+    }
+    Ok((task_rate, steps as f64 / start.elapsed().as_secs_f64()))
 }

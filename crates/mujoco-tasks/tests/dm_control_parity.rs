@@ -58,7 +58,7 @@ fn replay_against_dm_control(seed: u64) {
     let mut env = DogStand::new().unwrap();
     let model = env.model().ffi();
     for (key, value) in [("nq", model.nq), ("nv", model.nv), ("nu", model.nu), ("na", model.na), ("nbody", model.nbody), ("ngeom", model.ngeom), ("njnt", model.njnt)] {
-        assert_eq!(meta[key].as_i64().unwrap(), value as i64, "model size {key}");
+        assert_eq!(meta[key].as_i64().unwrap(), value, "model size {key}");
     }
     assert_eq!(meta["timestep"].as_f64().unwrap(), DogStand::PHYSICS_TIMESTEP);
     assert_eq!(meta["control_timestep"].as_f64().unwrap(), DogStand::CONTROL_TIMESTEP);

@@ -325,6 +325,7 @@ impl TrainConfig {
             entropy: self.condition.entropy(),
             executed_samples: self.executed_samples,
             penalty: self.penalty(),
+            fast_math: self.precision == Precision::F32,
         }
     }
 

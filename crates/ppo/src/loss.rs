@@ -48,6 +48,9 @@ pub struct LossSettings {
     /// K of the antithetic estimator (even).
     pub executed_samples: usize,
     pub penalty: Option<(MeanPenalty, f64)>,
+    /// Use [`crate::fastmath::antithetic_executed_entropy_fast`] (the f32 training path).
+    #[serde(default)]
+    pub fast_math: bool,
 }
 
 /// One minibatch, everything in f64. Row `s` of `actor_out` has `head.actor_outputs()` values.
@@ -186,7 +189,11 @@ pub fn minibatch_loss(head: &ActionHead, s: &LossSettings, mb: &Minibatch<'_>, g
             }
             (EntropyKind::Executed, _) => {
                 let eps = &mb.entropy_eps[k * half * d..(k + 1) * half * d];
-                let h = antithetic_executed_entropy_into(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls);
+                let h = if s.fast_math {
+                    crate::fastmath::antithetic_executed_entropy_fast(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls)
+                } else {
+                    antithetic_executed_entropy_into(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls)
+                };
                 d_out[..d].copy_from_slice(&g_mu);
                 d_ls.copy_from_slice(&g_ls);
                 (h, true)
@@ -336,6 +343,7 @@ mod tests {
                 entropy,
                 executed_samples: 4,
                 penalty,
+                fast_math: false,
             },
             out,
             log_std,

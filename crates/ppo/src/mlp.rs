@@ -145,14 +145,7 @@ impl<T: Real> Mlp<T> {
                 T::gemm(batch, n_in, n_out, T::ONE, input.as_ptr(), n_in as isize, 1, self.params[wo..].as_ptr(), 1, n_in as isize, T::ONE, out.as_mut_ptr(), n_out as isize, 1);
             }
             if l + 1 < layers {
-                match self.activation {
-                    Activation::Tanh => out.iter_mut().for_each(|v| *v = v.tanh()),
-                    Activation::Relu => out.iter_mut().for_each(|v| {
-                        if *v < T::ZERO {
-                            *v = T::ZERO
-                        }
-                    }),
-                }
+                activate(self.activation, out);
             }
         }
     }
@@ -188,19 +181,72 @@ impl<T: Real> Mlp<T> {
                 unsafe {
                     T::gemm(batch, n_out, n_in, T::ONE, delta.as_ptr(), n_out as isize, 1, self.params[wo..].as_ptr(), n_in as isize, 1, T::ZERO, delta_prev.as_mut_ptr(), n_in as isize, 1);
                 }
-                let h = &outs[l - 1];
-                match self.activation {
-                    Activation::Tanh => delta_prev.iter_mut().zip(h).for_each(|(d, &y)| *d = d.mul(T::ONE.add(T::from_f64(-1.0).mul(y.mul(y))))),
-                    Activation::Relu => delta_prev.iter_mut().zip(h).for_each(|(d, &y)| {
-                        if !(y > T::ZERO) {
-                            *d = T::ZERO
-                        }
-                    }),
-                }
+                activation_backward(self.activation, delta_prev, &outs[l - 1]);
                 std::mem::swap(delta, delta_prev);
             }
         }
     }
+}
+
+// The elementwise loops below are compiled a second time for AVX2 and picked at run time; no FMA is
+// enabled, so both versions give identical bits.
+macro_rules! avx2_dispatch {
+    ($portable:ident, $avx2:ident, ($($arg:ident: $ty:ty),*)) => {
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx2")]
+        unsafe fn $avx2<T: Real>($($arg: $ty),*) {
+            $portable($($arg),*)
+        }
+    };
+}
+
+#[inline(always)]
+fn activate_portable<T: Real>(act: Activation, out: &mut [T]) {
+    match act {
+        Activation::Tanh => out.iter_mut().for_each(|v| *v = v.tanh()),
+        Activation::Relu => out.iter_mut().for_each(|v| {
+            if *v < T::ZERO {
+                *v = T::ZERO
+            }
+        }),
+    }
+}
+
+#[inline(always)]
+fn activation_backward_portable<T: Real>(act: Activation, delta: &mut [T], h: &[T]) {
+    match act {
+        Activation::Tanh => delta.iter_mut().zip(h).for_each(|(d, &y)| *d = d.mul(T::ONE.add(T::from_f64(-1.0).mul(y.mul(y))))),
+        Activation::Relu => delta.iter_mut().zip(h).for_each(|(d, &y)| {
+            if !(y > T::ZERO) {
+                *d = T::ZERO
+            }
+        }),
+    }
+}
+
+avx2_dispatch!(activate_portable, activate_avx2, (act: Activation, out: &mut [T]));
+avx2_dispatch!(activation_backward_portable, activation_backward_avx2, (act: Activation, delta: &mut [T], h: &[T]));
+
+fn activate<T: Real>(act: Activation, out: &mut [T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available (checked above).
+            return unsafe { activate_avx2(act, out) };
+        }
+    }
+    activate_portable(act, out)
+}
+
+fn activation_backward<T: Real>(act: Activation, delta: &mut [T], h: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available (checked above).
+            return unsafe { activation_backward_avx2(act, delta, h) };
+        }
+    }
+    activation_backward_portable(act, delta, h)
 }
 
 /// A `rows x cols` matrix (row-major) with orthonormal rows (`rows <= cols`) or columns

@@ -14,9 +14,15 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
     const ONE: Self;
     fn from_f64(x: f64) -> Self;
     fn to_f64(self) -> f64;
+    /// The hidden-layer tanh: libm for f64, [`crate::fastmath::tanh_f32`] for f32.
     fn tanh(self) -> Self;
+    /// Whether the loss should use the fast transcendentals ([`crate::fastmath`]): true for f32.
+    const FAST_MATH: bool;
     fn add(self, o: Self) -> Self;
     fn mul(self, o: Self) -> Self;
+    fn sub(self, o: Self) -> Self;
+    fn div(self, o: Self) -> Self;
+    fn sqrt(self) -> Self;
     /// `C = alpha * A B + beta * C` with arbitrary strides (matrixmultiply's sgemm/dgemm).
     ///
     /// # Safety
@@ -29,9 +35,10 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
 }
 
 macro_rules! impl_real {
-    ($t:ty, $name:literal, $gemm:path, $dtype:expr, $n:literal) => {
+    ($t:ty, $name:literal, $gemm:path, $dtype:expr, $n:literal, $tanh:path, $fast:literal) => {
         impl Real for $t {
             const NAME: &'static str = $name;
+            const FAST_MATH: bool = $fast;
             const ZERO: Self = 0.0;
             const ONE: Self = 1.0;
             #[inline]
@@ -44,7 +51,7 @@ macro_rules! impl_real {
             }
             #[inline]
             fn tanh(self) -> Self {
-                <$t>::tanh(self)
+                $tanh(self)
             }
             #[inline]
             fn add(self, o: Self) -> Self {
@@ -53,6 +60,18 @@ macro_rules! impl_real {
             #[inline]
             fn mul(self, o: Self) -> Self {
                 self * o
+            }
+            #[inline]
+            fn sub(self, o: Self) -> Self {
+                self - o
+            }
+            #[inline]
+            fn div(self, o: Self) -> Self {
+                self / o
+            }
+            #[inline]
+            fn sqrt(self) -> Self {
+                <$t>::sqrt(self)
             }
             #[inline]
             unsafe fn gemm(m: usize, k: usize, n: usize, alpha: Self, a: *const Self, rsa: isize, csa: isize, b: *const Self, rsb: isize, csb: isize, beta: Self, c: *mut Self, rsc: isize, csc: isize) {
@@ -71,5 +90,5 @@ macro_rules! impl_real {
     };
 }
 
-impl_real!(f32, "f32", matrixmultiply::sgemm, safetensors::Dtype::F32, 4);
-impl_real!(f64, "f64", matrixmultiply::dgemm, safetensors::Dtype::F64, 8);
+impl_real!(f32, "f32", matrixmultiply::sgemm, safetensors::Dtype::F32, 4, crate::fastmath::tanh_f32, true);
+impl_real!(f64, "f64", matrixmultiply::dgemm, safetensors::Dtype::F64, 8, f64::tanh, false);

@@ -183,7 +183,7 @@ impl StudyDir {
     /// Runs one job to completion and writes its done record. Used by both executors.
     pub fn run_job(&self, job: &Job, bppo: &Path) -> Result<()> {
         let out = self.root.join(&job.output);
-        let resume = job.kind == JobKind::Train && out.join("config.json").exists();
+        let resume = job.kind == JobKind::Train && out.join("config.toml").exists();
         let args = self.plan.command(&self.spec, job, &self.root, resume);
         let log_path = self.log_path(&job.id);
         std::fs::create_dir_all(log_path.parent().unwrap())?;

@@ -98,6 +98,12 @@ impl Plan {
                 }
             }
         }
+        // The margins audit checks its 5% row against the canonical evaluation of its checkpoint.
+        if spec.analyses.eval {
+            for j in jobs.iter_mut().filter(|j| j.kind == JobKind::Margins) {
+                j.deps.push(j.id.replacen("margins-", "eval-", 1));
+            }
+        }
         if spec.analyses.common_states && conditions.len() > 1 {
             // One audit per (seed, step) over every condition that evaluates that step.
             for &seed in &spec.seeds {
@@ -144,13 +150,10 @@ impl Plan {
             JobKind::Train => {
                 let c = self.condition(job.label.as_deref().unwrap()).unwrap();
                 if resume {
-                    args.extend(["train".into(), "--resume".into(), p(&job.output)]);
+                    args.extend(["train".into(), "--quiet".into(), "--resume".into(), p(&job.output)]);
                     return args;
                 }
-                args.extend(["train".into(), "--task".into(), c.task.name.clone()]);
-                for (k, v) in &c.task.options {
-                    args.extend(["--task-option".into(), format!("{k}={v}")]);
-                }
+                args.extend(["train".into(), "--quiet".into(), "--task".into(), c.task.name.clone()]);
                 args.extend([
                     "--preset".into(),
                     spec.preset.clone(),
@@ -162,13 +165,17 @@ impl Plan {
                     job.seed.unwrap().to_string(),
                     "--steps".into(),
                     c.steps.to_string(),
-                    "--checkpoint-steps".into(),
-                    c.checkpoints.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(","),
+                    "--set".into(),
+                    format!("checkpoint_steps=[{}]", c.checkpoints.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")),
                 ]);
                 for (k, v) in &c.overrides {
-                    args.extend(["--set".into(), format!("{k}={}", toml_inline(v))]);
+                    args.extend(["--set".into(), format!("{k}={v}")]);
                 }
                 args.extend(["--out".into(), p(&job.output)]);
+                // Task options go last: `bppo train` takes them as trailing `--KEY VALUE` pairs.
+                for (k, v) in &c.task.options {
+                    args.extend([format!("--{k}"), v.clone()]);
+                }
             }
             JobKind::Eval => {
                 args.extend(["eval".into(), p(&job.runs[0]), "--checkpoint".into(), step.unwrap()]);
@@ -177,7 +184,13 @@ impl Plan {
             }
             JobKind::Margins => {
                 args.extend(["audit".into(), "margins".into(), p(&job.runs[0])]);
-                args.extend(["--checkpoint".into(), step.unwrap()]);
+                args.extend(["--checkpoint".into(), step.clone().unwrap()]);
+                // The 5% row is checked against the canonical evaluation of the same checkpoint.
+                let label = job.label.as_deref().unwrap();
+                let eval = format!("results/eval/{label}-s{}-{}.json", job.seed.unwrap(), step.unwrap());
+                if spec.analyses.eval {
+                    args.extend(["--eval-json".into(), p(&eval)]);
+                }
                 args.extend(["--episodes".into(), spec.analyses.episodes.to_string()]);
                 args.extend(["--json".into(), p(&job.output)]);
             }
@@ -190,6 +203,8 @@ impl Plan {
             JobKind::CommonStates => {
                 args.extend(["audit".into(), "common-states".into()]);
                 args.extend(job.runs.iter().map(|r| p(r)));
+                let labels: Vec<&str> = job.runs.iter().map(|r| r.trim_start_matches("runs/").rsplit_once("-s").map_or(r.as_str(), |x| x.0)).collect();
+                args.extend(["--labels".into(), labels.join(",")]);
                 args.extend(["--checkpoint".into(), step.unwrap()]);
                 args.extend(["--episodes".into(), spec.analyses.common_state_episodes.to_string()]);
                 args.extend(["--json".into(), p(&job.output)]);
@@ -203,12 +218,6 @@ impl Plan {
     }
 }
 
-fn toml_inline(v: &toml::Value) -> String {
-    match v {
-        toml::Value::String(s) => s.clone(),
-        other => other.to_string(),
-    }
-}
 
 #[cfg(test)]
 mod tests {
@@ -242,12 +251,11 @@ mod tests {
         let job = plan.job("train-motor-s1").unwrap();
         let args = plan.command(&spec, job, Path::new("/s"), false).join(" ");
         assert!(args.contains("--task myoleg-walk"), "{args}");
-        assert!(args.contains("--task-option actuation=motor"), "{args}");
+        assert!(args.ends_with("--out /s/runs/motor-s1 --actuation motor"), "{args}");
         assert!(args.contains("--head clip"), "{args}");
         assert!(args.contains("--steps 78000000"), "{args}");
-        assert!(args.contains("--checkpoint-steps 78000000"), "{args}");
-        assert!(args.ends_with("--out /s/runs/motor-s1"), "{args}");
+        assert!(args.contains("--set checkpoint_steps=[78000000]"), "{args}");
         let resume = plan.command(&spec, job, Path::new("/s"), true).join(" ");
-        assert_eq!(resume, "train --resume /s/runs/motor-s1");
+        assert_eq!(resume, "train --quiet --resume /s/runs/motor-s1");
     }
 }

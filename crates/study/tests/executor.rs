@@ -40,7 +40,7 @@ for a in "$@"; do
   prev="$a"
 done
 # A failing training run has already created its run directory, as a killed trainer would.
-if [ "$1" = train ]; then mkdir -p "$out"; echo '{"condition":"x"}' > "$out/config.json"; fi
+if [ "$1" = train ]; then mkdir -p "$out"; echo 'condition = "x"' > "$out/config.toml"; fi
 if [ -n "${FAKE_FAIL:-}" ] && [[ "$*" == *"$FAKE_FAIL"* ]]; then echo "forced failure" >&2; exit 3; fi
 if [ "$1" = train ]; then
   printf 'global_step,mean_log_std\n50,-0.1\n100,-0.2\n' > "$out/metrics.csv"
@@ -115,7 +115,7 @@ fn failures_block_dependents_and_resume_retrains_with_resume_flag() {
     let before = calls(&log).len();
     study.run_local(&fake, 1, |_| {}).unwrap();
     let after: Vec<String> = calls(&log)[before..].to_vec();
-    assert!(after.iter().any(|c| c.starts_with("train --resume") && c.contains("executed-s1")), "{after:?}");
+    assert!(after.iter().any(|c| c.starts_with("train --quiet --resume") && c.contains("executed-s1")), "{after:?}");
     assert!(!after.iter().any(|c| c.contains("latent-s0") && c.starts_with("train")), "{after:?}");
 }
 
@@ -130,16 +130,16 @@ fn corrupt_and_unrecorded_files_are_named_not_used() {
     let study = StudyDir::create_or_open(&dir, &spec).unwrap();
     study.run_local(&fake, 2, |_| {}).unwrap();
     // Corrupt a checkpoint-like file of one run and truncate one result.
-    std::fs::write(dir.join("runs/latent-s0/config.json"), "tampered").unwrap();
+    std::fs::write(dir.join("runs/latent-s0/config.toml"), "tampered").unwrap();
     std::fs::remove_file(dir.join("jobs/eval-executed-s1-100.done.json")).unwrap();
     std::fs::write(dir.join("results/eval/executed-s1-100.json"), "{\"half\": ").unwrap();
     let st = study::status::status(&study).unwrap();
     let text = st.problems.join("\n");
-    assert!(text.contains("runs/latent-s0/config.json"), "{text}");
+    assert!(text.contains("runs/latent-s0/config.toml"), "{text}");
     assert!(text.contains("results/eval/executed-s1-100.json"), "{text}");
     let rep = study::report::build_report(&study).unwrap();
     let text = rep.problems.join("\n");
-    assert!(text.contains("runs/latent-s0/config.json"), "{text}");
+    assert!(text.contains("runs/latent-s0/config.toml"), "{text}");
     assert!(text.contains("executed-s1-100.json"), "{text}");
     // The executor refuses to build on a corrupt run.
     let err = study.run_local(&fake, 1, |_| {}).unwrap_err();

@@ -14,7 +14,7 @@ use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use envs::vec_env::VecStep;
 use envs::{Env, EnvFactory, TaskSpec, VecEnv};
-use mujoco_tasks::{DogStand, TaskRegistry};
+use mujoco_tasks::{DogStand, MyoLegWalk, TaskRegistry};
 use ndarray::{Array1, Array2};
 use ndarray_npy::{NpzReader, ReadNpyExt, WriteNpyExt};
 use rand::{RngExt, SeedableRng};
@@ -52,17 +52,17 @@ struct ReplayArgs {
     #[arg(long)]
     task: String,
     /// Reset with this seed (the task's own reset distribution).
-    #[arg(long, conflicts_with = "init", required_unless_present = "init")]
+    #[arg(long)]
     seed: Option<u64>,
     /// Start from a captured state: an .npz with arrays `qpos`, `qvel`, `act` (MuJoCo tasks).
     #[arg(long)]
     init: Option<PathBuf>,
     /// Executed actions, an .npy of shape [T, action_dim] (float64 or float32).
     #[arg(long)]
-    actions: PathBuf,
+    actions: Option<PathBuf>,
     /// Output directory (created; must not exist or be empty).
     #[arg(long)]
-    out: PathBuf,
+    out: Option<PathBuf>,
     #[arg(trailing_var_arg = true, allow_hyphen_values = true, value_name = "--KEY VALUE")]
     options: Vec<String>,
 }
@@ -96,6 +96,47 @@ pub fn run_env(args: EnvArgs) -> anyhow::Result<ExitCode> {
         EnvCommand::Info(a) => info(a),
         EnvCommand::Replay(a) => replay(a),
         EnvCommand::Bench(a) => bench(a),
+    }
+}
+
+/// Removes `--KEY VALUE` / `--KEY=VALUE` from trailing arguments and returns the value. clap's
+/// trailing capture begins at the first flag it does not know (a task option), so a subcommand's
+/// own flags written after a task option arrive here and are taken back with this.
+fn take_flag(rest: &mut Vec<String>, key: &str) -> anyhow::Result<Option<String>> {
+    let flag = format!("--{key}");
+    let prefix = format!("--{key}=");
+    let Some(i) = rest.iter().position(|a| *a == flag || a.starts_with(&prefix)) else {
+        return Ok(None);
+    };
+    let arg = rest.remove(i);
+    let value = match arg.strip_prefix(&prefix) {
+        Some(v) => v.to_string(),
+        None => {
+            if i >= rest.len() {
+                bail!("{flag} needs a value");
+            }
+            rest.remove(i)
+        }
+    };
+    if rest.iter().any(|a| *a == flag || a.starts_with(&prefix)) {
+        bail!("{flag} given twice");
+    }
+    Ok(Some(value))
+}
+
+/// A subcommand flag given either where clap parsed it or among the trailing arguments.
+fn flag_or_trailing<T: std::str::FromStr>(parsed: Option<T>, rest: &mut Vec<String>, key: &str) -> anyhow::Result<Option<T>>
+where
+    T::Err: std::fmt::Display,
+{
+    let trailing = take_flag(rest, key)?;
+    match (parsed, trailing) {
+        (Some(_), Some(_)) => bail!("--{key} given twice"),
+        (Some(v), None) => Ok(Some(v)),
+        (None, Some(text)) => {
+            text.parse().map(Some).map_err(|e| anyhow::anyhow!("invalid value {text:?} for --{key}: {e}"))
+        }
+        (None, None) => Ok(None),
     }
 }
 
@@ -151,6 +192,9 @@ fn info(a: InfoArgs) -> anyhow::Result<ExitCode> {
         println!("observation order  {}", keys.join(", "));
         println!("stand heights      {:?} (0.9 x torso, pelvis z at the default pose)", dog.stand_height());
         println!("body weight        {} N", dog.body_weight());
+    }
+    if s.name == MyoLegWalk::NAME {
+        myoleg_info(&spec)?;
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -218,32 +262,45 @@ fn rows(data: Vec<f64>, width: usize) -> Array2<f64> {
     Array2::from_shape_vec((n, width), data).expect("row-major buffer")
 }
 
-fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
+fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
+    let seed = flag_or_trailing(a.seed, &mut a.options, "seed")?;
+    let init = flag_or_trailing(a.init.take(), &mut a.options, "init")?;
+    let actions_path: PathBuf = flag_or_trailing(a.actions.take(), &mut a.options, "actions")?
+        .context("missing --actions A.npy (executed actions, shape [T, action_dim])")?;
+    let out_dir: PathBuf = flag_or_trailing(a.out.take(), &mut a.options, "out")?.context("missing --out DIR")?;
+    let (seed, init_path) = match (seed, init) {
+        (Some(_), Some(_)) => bail!("give either --seed S or --init STATE.npz, not both"),
+        (None, None) => bail!("missing the start state: give --seed S or --init STATE.npz"),
+        other => other,
+    };
     let spec = task_spec(&a.task, &a.options)?;
+    if spec.name == MyoLegWalk::NAME {
+        return replay_myoleg(seed, init_path.as_deref(), &actions_path, &out_dir, &spec);
+    }
     if spec.name != DogStand::NAME {
         bail!("env replay supports --task {} (got {:?}): it records MuJoCo state", DogStand::NAME, spec.name);
     }
     let mut env = DogStand::from_options(&spec.options)?;
-    let actions = read_actions(&a.actions, DogStand::ACTION_DIM)?;
+    let actions = read_actions(&actions_path, DogStand::ACTION_DIM)?;
     if actions.nrows() > DogStand::MAX_EPISODE_STEPS {
         bail!(
             "{}: {} actions, but a {} episode ends after {} steps",
-            a.actions.display(),
+            actions_path.display(),
             actions.nrows(),
             DogStand::NAME,
             DogStand::MAX_EPISODE_STEPS
         );
     }
-    let init = a.init.as_deref().map(read_init_state).transpose()?;
-    prepare_out_dir(&a.out)?;
+    let init = init_path.as_deref().map(read_init_state).transpose()?;
+    prepare_out_dir(&out_dir)?;
 
     let mut obs = vec![0.0; DogStand::OBS_DIM];
-    match (&init, a.seed) {
+    match (&init, seed) {
         (Some([qpos, qvel, act]), _) => env
             .reset_to_state(qpos, qvel, act, &mut obs)
-            .with_context(|| format!("--init {}", a.init.as_ref().unwrap().display()))?,
+            .with_context(|| format!("--init {}", init_path.as_ref().unwrap().display()))?,
         (None, Some(seed)) => env.reset(seed, &mut obs),
-        (None, None) => unreachable!("clap requires --seed or --init"),
+        (None, None) => unreachable!("checked above"),
     }
     let (nq, nv, na) = (env.qpos().len(), env.qvel().len(), env.act().len());
     let (mut all_obs, mut rewards) = (obs.clone(), Vec::new());
@@ -262,130 +319,236 @@ fn replay(a: ReplayArgs) -> anyhow::Result<ExitCode> {
             break;
         }
     }
-    write_npy_atomic(&a.out, "obs", &rows(all_obs, DogStand::OBS_DIM))?;
-    write_npy_atomic(&a.out, "reward", &Array1::from(rewards.clone()))?;
-    write_npy_atomic(&a.out, "qpos", &rows(qpos, nq))?;
-    write_npy_atomic(&a.out, "qvel", &rows(qvel, nv))?;
-    write_npy_atomic(&a.out, "act", &rows(act, na))?;
+    write_npy_atomic(&out_dir, "obs", &rows(all_obs, DogStand::OBS_DIM))?;
+    write_npy_atomic(&out_dir, "reward", &Array1::from(rewards.clone()))?;
+    write_npy_atomic(&out_dir, "qpos", &rows(qpos, nq))?;
+    write_npy_atomic(&out_dir, "qvel", &rows(qvel, nv))?;
+    write_npy_atomic(&out_dir, "act", &rows(act, na))?;
     let total: f64 = rewards.iter().sum();
     match unstable_at {
         Some(t) => {
-            eprintln!("physics became unstable at step {t}; wrote {} steps to {}", t + 1, a.out.display());
+            eprintln!("physics became unstable at step {t}; wrote {} steps to {}", t + 1, out_dir.display());
             Ok(ExitCode::from(1))
         }
         None => {
-            println!("replayed {} steps of {} (return {total:.6}) into {}", rewards.len(), spec.name, a.out.display());
+            println!("replayed {} steps of {} (return {total:.6}) into {}", rewards.len(), spec.name, out_dir.display());
             Ok(ExitCode::SUCCESS)
         }
     }
 }
 
 // ------------------------------------------------------------------------------------------------
-// Benchmark
+// Benchmark (the measurements live in `mujoco_tasks::bench`, shared with its `cargo bench` target)
+
+fn bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
+    if a.task == MyoLegWalk::NAME {
+        return bench_myoleg(a);
+    }
+    if a.task != DogStand::NAME {
+        bail!("env bench supports --task {} (got {:?})", DogStand::NAME, a.task);
+    }
+    let settings = mujoco_tasks::bench::BenchSettings {
+        steps: a.steps,
+        repeats: a.repeats,
+        python: if a.no_python { None } else { Some(a.python.unwrap_or_else(mujoco_tasks::bench::default_python)) },
+    };
+    let report = mujoco_tasks::bench::run(&settings)?;
+    print!("{report}");
+    Ok(ExitCode::SUCCESS)
+}
+
+// ------------------------------------------------------------------------------------------------
+// myoleg-walk (info lines, replay, benchmark)
+
+fn myoleg_info(spec: &TaskSpec) -> anyhow::Result<()> {
+    use mujoco_tasks::myoleg;
+    let env = MyoLegWalk::from_options(&spec.options)?;
+    let m = env.model().ffi();
+    let o = env.options();
+    println!(
+        "physics timestep   {} s, frame skip {} ({} Hz control)",
+        m.opt.timestep,
+        myoleg::FRAME_SKIP,
+        1.0 / env.spec().control_dt
+    );
+    println!(
+        "model              nq {} nv {} nu {} ({} muscles + {} motors) na {} nbody {} njnt {} ngeom {}",
+        m.nq,
+        m.nv,
+        m.nu,
+        myoleg::NUM_MUSCLES,
+        myoleg::NUM_MOTORS,
+        m.na,
+        m.nbody,
+        m.njnt,
+        m.ngeom
+    );
+    println!("actuation          {:?}; muscle dynamics {:?}", o.actuation, o.muscle_dynamics);
+    let dynprm = env.model().actuator_dynprm()[0];
+    println!("muscle dynprm      tau_act {} s, tau_deact {} s (muscle 0; all 80 equal)", dynprm[0], dynprm[1]);
+    println!("motors             {} on {} (gear {} N m)", myoleg::NUM_MOTORS, myoleg::TRACKED_JOINTS.join(", "), myoleg::MOTOR_GEAR);
+    println!(
+        "reference          {} rows of sample_gait_cycle.csv, cycle period {} s; reset {:?}",
+        env.reference().rows(),
+        env.reference().period,
+        o.reset_pose
+    );
+    println!(
+        "reward             eq:myo_reward, r_v {} (ceiling 17)",
+        if o.velocity_reward { "= exp(-0.1 sum (qdot* - qdot)^2)" } else { "= 1 (paper)" }
+    );
+    println!(
+        "termination        pelvis z < {} m or root up-axis z < {}",
+        myoleg::MIN_PELVIS_HEIGHT,
+        myoleg::MIN_UPRIGHT
+    );
+    for (name, range) in myoleg::obs_layout() {
+        println!("observation {:>3}..{:<3} {name}", range.start, range.end);
+    }
+    Ok(())
+}
+
+/// `env replay --task myoleg-walk`: the same files as for dog-stand; the replay stops where the
+/// episode ends (fall, instability or the 1000-step limit).
+fn replay_myoleg(
+    seed: Option<u64>,
+    init: Option<&Path>,
+    actions_path: &Path,
+    out_dir: &Path,
+    spec: &TaskSpec,
+) -> anyhow::Result<ExitCode> {
+    if let Some(init) = init {
+        bail!(
+            "--init {} is not supported for --task {}; use --seed (its reset also sets the reference phase)",
+            init.display(),
+            MyoLegWalk::NAME
+        );
+    }
+    let seed = seed.context("missing --seed S")?;
+    let mut env = MyoLegWalk::from_options(&spec.options)?;
+    let (dim, obs_dim) = (env.spec().action_dim, env.spec().obs_dim);
+    let actions = read_actions(actions_path, dim)?;
+    if actions.nrows() > env.spec().max_episode_steps {
+        bail!(
+            "{}: {} actions, but a {} episode ends after {} steps",
+            actions_path.display(),
+            actions.nrows(),
+            MyoLegWalk::NAME,
+            env.spec().max_episode_steps
+        );
+    }
+    let (lo, hi) = (env.spec().action_low[0], env.spec().action_high[0]);
+    if let Some(v) = actions.iter().find(|v| !(lo..=hi).contains(*v)) {
+        bail!("{}: action value {v} is outside the executed action box [{lo}, {hi}] of this actuation", actions_path.display());
+    }
+    prepare_out_dir(out_dir)?;
+    let mut obs = vec![0.0; obs_dim];
+    env.reset(seed, &mut obs);
+    let (nq, nv, na) = (env.qpos().len(), env.qvel().len(), env.act().len());
+    let (mut all_obs, mut rewards) = (obs.clone(), Vec::new());
+    let (mut qpos, mut qvel, mut act) = (env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec());
+    let mut ended = None;
+    for (t, row) in actions.rows().into_iter().enumerate() {
+        let out = env.step(&row.to_vec(), &mut obs);
+        all_obs.extend_from_slice(&obs);
+        rewards.push(out.reward);
+        qpos.extend_from_slice(env.qpos());
+        qvel.extend_from_slice(env.qvel());
+        act.extend_from_slice(env.act());
+        if out.done() {
+            ended = Some((t, out));
+            break;
+        }
+    }
+    write_npy_atomic(out_dir, "obs", &rows(all_obs, obs_dim))?;
+    write_npy_atomic(out_dir, "reward", &Array1::from(rewards.clone()))?;
+    write_npy_atomic(out_dir, "qpos", &rows(qpos, nq))?;
+    write_npy_atomic(out_dir, "qvel", &rows(qvel, nv))?;
+    write_npy_atomic(out_dir, "act", &rows(act, na))?;
+    let total: f64 = rewards.iter().sum();
+    match ended {
+        Some((t, out)) if out.unstable => {
+            eprintln!("physics became unstable at step {t}; wrote {} steps to {}", t + 1, out_dir.display());
+            Ok(ExitCode::from(1))
+        }
+        Some((t, out)) => {
+            let why = if out.terminated { "terminated (pelvis height or orientation)" } else { "truncated" };
+            println!(
+                "episode {why} at step {t}; replayed {} of {} actions of {} (return {total:.6}) into {}",
+                t + 1,
+                actions.nrows(),
+                spec.name,
+                out_dir.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        None => {
+            println!("replayed {} steps of {} (return {total:.6}) into {}", rewards.len(), spec.name, out_dir.display());
+            Ok(ExitCode::SUCCESS)
+        }
+    }
+}
 
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
 }
 
-/// Same action sequence for every variant: uniform in [-1, 1] from a fixed seed.
-fn bench_actions(steps: usize, dim: usize) -> Vec<f64> {
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
-    (0..steps * dim).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect()
-}
-
-fn bench_native(steps: usize, actions: &[f64]) -> anyhow::Result<f64> {
-    let mut env = DogStand::new()?;
-    let mut obs = vec![0.0; DogStand::OBS_DIM];
-    let mut episode = 0u64;
-    let start = Instant::now();
-    env.reset(episode, &mut obs);
-    for t in 0..steps {
-        let out = env.step(&actions[t * 38..(t + 1) * 38], &mut obs);
-        if out.done() {
-            episode += 1;
-            env.reset(episode, &mut obs);
-        }
-    }
-    Ok(steps as f64 / start.elapsed().as_secs_f64())
-}
-
-/// Environment steps per second (all instances together) through `envs::VecEnv`.
-fn bench_vec(steps: usize, actions: &[f64], num_envs: usize, threads: usize) -> anyhow::Result<f64> {
-    let mut venv = VecEnv::new(&TaskRegistry, &TaskSpec::new(DogStand::NAME), num_envs, 0, threads)?;
-    let mut out = VecStep::default();
-    let per_env = steps / num_envs;
-    let mut batch = vec![0.0; num_envs * 38];
-    let start = Instant::now();
-    for t in 0..per_env {
-        for i in 0..num_envs {
-            let src = ((t * num_envs + i) % steps) * 38;
-            batch[i * 38..(i + 1) * 38].copy_from_slice(&actions[src..src + 38]);
-        }
-        venv.step(&batch, &mut out);
-    }
-    Ok((per_env * num_envs) as f64 / start.elapsed().as_secs_f64())
-}
-
-fn default_python() -> PathBuf {
-    std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"))
-}
-
-fn bench_dm_control(python: &Path, steps: usize) -> anyhow::Result<f64> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/dm_control_dump.py");
-    let out = std::process::Command::new(python)
-        .arg(&script)
-        .args(["bench", "--steps", &steps.to_string()])
-        .env("MUJOCO_GL", "disable")
-        .output()
-        .with_context(|| format!("cannot run {} (use --no-python to skip dm_control)", python.display()))?;
-    if !out.status.success() {
-        bail!("dm_control benchmark failed: {}", String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or(""));
-    }
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).context("dm_control benchmark output")?;
-    v["steps_per_s"].as_f64().context("dm_control benchmark printed no steps_per_s")
-}
-
-fn bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
-    if a.task != DogStand::NAME {
-        bail!("env bench supports --task {} (got {:?})", DogStand::NAME, a.task);
-    }
+/// Control steps/s of `myoleg-walk` (both actuations) against the raw `mj_step` x4 ceiling on
+/// the same trajectories, and through `VecEnv` with 1 and 2 environments.
+fn bench_myoleg(a: BenchArgs) -> anyhow::Result<ExitCode> {
+    use mujoco_tasks::myoleg::{Actuation, MyoLegOptions, task_and_raw_steps_per_second};
     if a.steps < 2 || a.repeats == 0 {
         bail!("--steps must be at least 2 and --repeats at least 1 (got {} and {})", a.steps, a.repeats);
     }
-    let actions = bench_actions(a.steps, DogStand::ACTION_DIM);
-    let python = a.python.clone().unwrap_or_else(default_python);
-    // Warm-up (model compile, caches), not timed.
-    bench_native(200, &actions)?;
-    let mut results: Vec<(&str, Vec<f64>)> = vec![
-        ("raw mj_step x3 (ceiling)", vec![]),
-        ("native DogStand (Env::step)", vec![]),
-        ("VecEnv, 1 env", vec![]),
-        ("VecEnv, 2 envs, 1 thread", vec![]),
-        ("VecEnv, 2 envs, 2 threads", vec![]),
-    ];
-    if !a.no_python {
-        results.push(("dm_control via Gymnasium+Shimmy (Python)", vec![]));
-    }
-    // Interleave variants so that background load affects them alike.
-    for _ in 0..a.repeats {
-        results[0].1.push(mujoco_tasks::dog_stand::raw_physics_steps_per_second(a.steps, &actions)?);
-        results[1].1.push(bench_native(a.steps, &actions)?);
-        results[2].1.push(bench_vec(a.steps, &actions, 1, 1)?);
-        results[3].1.push(bench_vec(a.steps, &actions, 2, 1)?);
-        results[4].1.push(bench_vec(a.steps, &actions, 2, 2)?);
-        if !a.no_python {
-            results[5].1.push(bench_dm_control(&python, a.steps)?);
+    for actuation in [Actuation::Muscle, Actuation::Motor] {
+        let options = MyoLegOptions { actuation, ..MyoLegOptions::default() };
+        let name = if actuation == Actuation::Muscle { "muscle" } else { "motor" };
+        let task = TaskSpec::new(MyoLegWalk::NAME).with("actuation", name);
+        let (dim, lo, hi) = (options.action_dim(), if name == "muscle" { 0.0 } else { -1.0 }, 1.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
+        let actions: Vec<f64> = (0..a.steps * dim).map(|_| lo + (hi - lo) * rng.random::<f64>()).collect();
+        let vec_rate = |num_envs: usize, threads: usize| -> anyhow::Result<f64> {
+            let mut venv = VecEnv::new(&TaskRegistry, &task, num_envs, 0, threads)?;
+            let mut out = VecStep::default();
+            let per_env = a.steps / num_envs;
+            let mut batch = vec![0.0; num_envs * dim];
+            let start = Instant::now();
+            for t in 0..per_env {
+                for i in 0..num_envs {
+                    let src = ((t * num_envs + i) % a.steps) * dim;
+                    batch[i * dim..(i + 1) * dim].copy_from_slice(&actions[src..src + dim]);
+                }
+                venv.step(&batch, &mut out);
+            }
+            Ok((per_env * num_envs) as f64 / start.elapsed().as_secs_f64())
+        };
+        task_and_raw_steps_per_second(&options, a.steps.min(200), &actions[..a.steps.min(200) * dim])?;
+        let mut results: Vec<(&str, Vec<f64>)> = vec![
+            ("raw mj_step x4 (ceiling, same trajectories)", vec![]),
+            ("native MyoLegWalk (Env::step)", vec![]),
+            ("VecEnv, 1 env", vec![]),
+            ("VecEnv, 2 envs, 1 thread", vec![]),
+            ("VecEnv, 2 envs, 2 threads", vec![]),
+        ];
+        for _ in 0..a.repeats {
+            let (task_rate, raw_rate) = task_and_raw_steps_per_second(&options, a.steps, &actions)?;
+            results[0].1.push(raw_rate);
+            results[1].1.push(task_rate);
+            results[2].1.push(vec_rate(1, 1)?);
+            results[3].1.push(vec_rate(2, 1)?);
+            results[4].1.push(vec_rate(2, 2)?);
         }
-    }
-    let ceiling = median(results[0].1.clone());
-    println!("dog-stand control steps/s (3 physics steps each), {} steps x {} repeats, median:", a.steps, a.repeats);
-    println!("{:<44} {:>12} {:>10}", "variant", "steps/s", "/ ceiling");
-    for (name, v) in &results {
-        let m = median(v.clone());
-        println!("{name:<44} {m:>12.1} {:>10.3}", m / ceiling);
+        let ceiling = median(results[0].1.clone());
+        println!(
+            "myoleg-walk --actuation {name}: control steps/s (4 physics steps each), {} steps x {} repeats, median, uniform random actions:",
+            a.steps, a.repeats
+        );
+        println!("{:<46} {:>12} {:>10}", "variant", "steps/s", "/ ceiling");
+        for (label, v) in &results {
+            let m = median(v.clone());
+            println!("{label:<46} {m:>12.1} {:>10.3}", m / ceiling);
+        }
     }
     Ok(ExitCode::SUCCESS)
 }

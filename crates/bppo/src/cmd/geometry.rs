@@ -34,10 +34,10 @@ pub struct GeometryArgs {
     #[arg(long)]
     pub map: String,
     /// Margins as fractions of the action range, comma-separated, each in (0, 0.5).
-    #[arg(long, default_value = "0.05", conflicts_with = "absolute_margin")]
+    #[arg(long, default_value = "0.05", conflicts_with = "absolute_margin", allow_hyphen_values = true)]
     pub margin: String,
     /// An absolute distance D from either bound of the map's box (instead of --margin).
-    #[arg(long = "absolute-margin", value_name = "D")]
+    #[arg(long = "absolute-margin", value_name = "D", allow_hyphen_values = true)]
     pub absolute_margin: Option<String>,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
@@ -295,7 +295,7 @@ pub fn run_entropy(args: EntropyArgs) -> Result<ExitCode> {
     };
     let map: SquashMap = map_name.parse()?;
     let k = args.samples;
-    if !(k == 1 || (k >= 2 && k % 2 == 0)) {
+    if !(k == 1 || (k >= 2 && k.is_multiple_of(2))) {
         bail!("--samples {k} is not valid, expected 1 or an even number >= 2 (antithetic pairs)");
     }
     let (mu, ls, n, d) = load_policy(mu_path, ls_path)?;
@@ -308,15 +308,27 @@ pub fn run_entropy(args: EntropyArgs) -> Result<ExitCode> {
     let (mut gm, mut gs) = (vec![0.0; d], vec![0.0; d]);
     let (mut h_u, mut h_quad, mut h_est) = (0.0, 0.0, 0.0);
     let (mut gm_q, mut gs_q, mut gm_e, mut gs_e) = (vec![0.0; d], vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+    // Quadrature per cell in parallel (the expensive part), collected in cell order and summed
+    // sequentially below, so the result does not depend on the thread count.
+    let quad: Vec<(f64, f64, f64)> = {
+        use rayon::prelude::*;
+        (0..n * d)
+            .into_par_iter()
+            .map(|k| {
+                let c = executed_entropy_component(map, mu[k], ls_of(k / d)[k % d], QuadratureMethod::Adaptive);
+                (c.entropy, c.grad_mu, c.grad_log_std)
+            })
+            .collect()
+    };
     for s in 0..n {
         let m = &mu[s * d..(s + 1) * d];
         let l = ls_of(s);
         h_u += latent_entropy(l);
         for i in 0..d {
-            let c = executed_entropy_component(map, m[i], l[i], QuadratureMethod::Adaptive);
-            h_quad += c.entropy;
-            gm_q[i] += c.grad_mu;
-            gs_q[i] += c.grad_log_std;
+            let (h, g_mu, g_ls) = quad[s * d + i];
+            h_quad += h;
+            gm_q[i] += g_mu;
+            gs_q[i] += g_ls;
         }
         for e in eps.iter_mut() {
             *e = rng.sample(StandardNormal);
@@ -383,17 +395,20 @@ fn render_check(r: &EntropyCheckReport) -> String {
     use std::fmt::Write;
     let mut s = String::new();
     let _ = writeln!(s, "bppo entropy check: map {}, {} repeats per cell, seed {}", r.map.name(), r.repeats, r.seed);
-    let _ = writeln!(s, "K = 1 is one plain draw; K >= 2 is K/2 antithetic pairs. z = (mean - quad) / SE; ratio = std_K sqrt(K/2) / std_2.");
+    let _ = writeln!(s);
+    let _ = writeln!(s, "K = 1 is one plain draw; K >= 2 is K/2 antithetic pairs. z = (mean - quad) / SE; ratio = std_K sqrt(K/2) / std_2 (tol: 5 SE of the ratio).");
+    let _ = writeln!(s);
     let _ = writeln!(
         s,
-        "| mu | sigma | K | H(a) quad | H(a) mean | H(a) std | z | ratio | dH/dmu quad | mean | z | dH/dlog s quad | mean | z |"
+        "| mu | sigma | K | H(a) quad | H(a) mean | H(a) std | z | ratio | tol | dH/dmu quad | mean | z | dH/dlog s quad | mean | z |"
     );
-    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(s, "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     for row in &r.rows {
         let ratio = row.std_ratio_to_k2.map(|x| format!("{x:.3}")).unwrap_or_else(|| "-".into());
+        let tol = row.std_ratio_tolerance.map(|x| format!("{x:.3}")).unwrap_or_else(|| "-".into());
         let _ = writeln!(
             s,
-            "| {} | {} | {} | {:.6} | {:.6} | {:.3e} | {:+.2} | {} | {:.6} | {:.6} | {:+.2} | {:.6} | {:.6} | {:+.2} |",
+            "| {} | {} | {} | {:.6} | {:.6} | {:.3e} | {:+.2} | {} | {} | {:.6} | {:.6} | {:+.2} | {:.6} | {:.6} | {:+.2} |",
             row.mu,
             row.sigma,
             row.k,
@@ -402,6 +417,7 @@ fn render_check(r: &EntropyCheckReport) -> String {
             row.entropy.std,
             row.entropy.z,
             ratio,
+            tol,
             row.grad_mu.quadrature,
             row.grad_mu.mean,
             row.grad_mu.z,

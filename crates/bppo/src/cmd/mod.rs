@@ -4,3 +4,6 @@
 pub mod geometry;
 pub mod study;
 pub mod env;
+pub mod train;
+pub mod bench;
+pub mod eval;

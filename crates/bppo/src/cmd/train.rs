@@ -1,0 +1,162 @@
+//! `bppo train`: PPO on any registered task, with the paper's entropy conditions and heads.
+//!
+//! Configuration layers: `--preset` (default `quick`; `cleanrl-dog`, `sb3-myoleg` reproduce the
+//! appendix table), then `--config FILE.toml`, then `--set KEY=VALUE` (dotted keys, TOML values),
+//! then the explicit flags below, then task options (`--KEY VALUE` after the flags, e.g.
+//! `--action-dim 8`). The resolved configuration is written to `OUT/config.toml`;
+//! `--resume OUT` continues a run from `OUT/resume.safetensors` with exactly that configuration.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::{Context, bail};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use mujoco_tasks::TaskRegistry;
+use ppo::config::{Condition, TrainConfig, resolve};
+use ppo::head::HeadKind;
+use ppo::trainer::{IterationMetrics, create_run_dir, read_run_config, train};
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Preset: quick (bounded-reach), cleanrl-dog, sb3-myoleg.
+    #[arg(long, default_value = "quick")]
+    preset: String,
+    /// A TOML file of configuration fields overriding the preset.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override any configuration field: KEY=VALUE (dotted keys, TOML values), repeatable.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Task name (see `bppo env list`).
+    #[arg(long)]
+    task: Option<String>,
+    /// Entropy condition: latent, none, executed, tanh2-penalty, l2-penalty.
+    #[arg(long)]
+    condition: Option<String>,
+    /// Policy head: tanh, clip, beta.
+    #[arg(long)]
+    head: Option<String>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Environment steps to train for (rounded down to whole rollouts).
+    #[arg(long)]
+    steps: Option<u64>,
+    #[arg(long)]
+    num_envs: Option<usize>,
+    /// Network precision: f32 or f64.
+    #[arg(long)]
+    precision: Option<String>,
+    /// Output run directory (created; must not exist or be empty).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Continue the run in this directory (no other configuration flags allowed).
+    #[arg(long, conflicts_with_all = ["preset", "config", "set", "task", "condition", "head", "seed", "steps", "num_envs", "precision", "out"])]
+    resume: Option<PathBuf>,
+    /// No progress bar; one summary line per iteration on stderr instead.
+    #[arg(long)]
+    quiet: bool,
+    /// Task options: `--KEY VALUE` pairs passed to the task.
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true, value_name = "--KEY VALUE")]
+    options: Vec<String>,
+}
+
+fn resolved_config(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
+    let file = match &a.config {
+        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read config file {}", p.display()))?),
+        None => None,
+    };
+    let mut sets = a.set.clone();
+    if let Some(c) = &a.condition {
+        let c: Condition = c.parse()?;
+        sets.push(format!("condition=\"{}\"", c.name()));
+    }
+    if let Some(h) = &a.head {
+        let _: HeadKind = h.parse()?;
+        sets.push(format!("head=\"{h}\""));
+    }
+    if let Some(s) = a.seed {
+        sets.push(format!("seed={s}"));
+    }
+    if let Some(s) = a.steps {
+        sets.push(format!("total_steps={s}"));
+    }
+    if let Some(n) = a.num_envs {
+        sets.push(format!("num_envs={n}"));
+    }
+    if let Some(p) = &a.precision {
+        if p != "f32" && p != "f64" {
+            bail!("unknown precision {p:?}; expected \"f32\" or \"f64\"");
+        }
+        sets.push(format!("precision=\"{p}\""));
+    }
+    let mut cfg = resolve(&a.preset, file.as_deref(), &sets)?;
+    if let Some(t) = &a.task {
+        let spec = crate::cmd::env::task_spec(t, &a.options)?;
+        if spec.name != cfg.task.name {
+            cfg.task.options.clear();
+        }
+        cfg.task.name = spec.name;
+        cfg.task.options.extend(spec.options);
+    } else if !a.options.is_empty() {
+        let spec = crate::cmd::env::task_spec(&cfg.task.name, &a.options)?;
+        cfg.task.options.extend(spec.options);
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
+    let (cfg, dir, resume) = match &a.resume {
+        Some(dir) => {
+            if !a.options.is_empty() {
+                bail!("--resume takes no task options (the run's config.toml fixes them)");
+            }
+            (read_run_config(dir)?, dir.clone(), true)
+        }
+        None => {
+            let cfg = resolved_config(&a)?;
+            let out = a.out.clone().ok_or_else(|| anyhow::anyhow!("--out DIR is required (or --resume DIR)"))?;
+            // Build one environment first so a bad task or option fails before anything is written.
+            use envs::EnvFactory;
+            TaskRegistry.make(&cfg.task)?;
+            create_run_dir(&out, &cfg)?;
+            (cfg, out, false)
+        }
+    };
+    let iterations = cfg.num_iterations();
+    let batch = cfg.batch_size() as u64;
+    let bar = if a.quiet {
+        ProgressBar::hidden()
+    } else {
+        let b = ProgressBar::new(iterations * batch);
+        b.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}").unwrap());
+        b
+    };
+    let quiet = a.quiet;
+    let mut observer = |m: &IterationMetrics| {
+        bar.set_position(m.global_step);
+        let msg = format!("return {:.2}  log_std {:.3}  kl {:.4}", m.episode_return, m.mean_log_std, m.approx_kl);
+        if quiet {
+            eprintln!("iter {:>5}  step {:>10}  {msg}  sps {:.0}", m.iteration, m.global_step, m.sps);
+        } else {
+            bar.set_message(msg);
+        }
+    };
+    let summary = train(&cfg, &TaskRegistry, &dir, resume, &mut observer)?;
+    bar.finish_and_clear();
+    let last = summary.last.as_ref();
+    println!(
+        "trained {} iterations ({} steps) of {} / {} / {} / seed {}: final return {:.3}, mean log sigma {:.4}",
+        summary.iterations,
+        summary.global_step,
+        cfg.task.name,
+        cfg.condition.name(),
+        serde_json::to_string(&cfg.head)?.trim_matches('"'),
+        cfg.seed,
+        last.map(|m| m.episode_return).unwrap_or(f64::NAN),
+        last.map(|m| m.mean_log_std).unwrap_or(f64::NAN)
+    );
+    println!("run directory {}; final checkpoint {}", summary.run_dir.display(), summary.final_checkpoint.display());
+    Ok(ExitCode::SUCCESS)
+}

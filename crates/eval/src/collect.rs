@@ -1,0 +1,126 @@
+//! Episodes of a frozen policy under the paired seed convention.
+//!
+//! Episodes are independent (each builds its own task instance and draws from its own noise
+//! stream), so they run in parallel on the rayon pool and are gathered in episode order: the
+//! result does not depend on the thread count.
+
+use anyhow::{Result, bail};
+use envs::{EnvFactory, TaskSpec};
+use ppo::head::ClipCounts;
+use ppo::policy::PolicyEval;
+use rayon::prelude::*;
+
+use crate::protocol::{Stream, noise_rng, reset_seed};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    /// Latent samples `u = mu + sigma * eps` (or Beta draws) from the episode's noise stream.
+    Stochastic,
+    /// The deterministic action `f(mu)` (Beta: the mean).
+    Deterministic,
+}
+
+/// One episode's record.
+#[derive(Clone, Debug, Default)]
+pub struct Episode {
+    /// Raw observations at which actions were taken, `T x obs_dim`.
+    pub raw_obs: Vec<f64>,
+    /// Actor outputs at those observations, `T x actor_outputs`.
+    pub actor_out: Vec<f64>,
+    /// Executed actions in the normalized coordinate y = 2 (a - lo) / (hi - lo) - 1, `T x d`.
+    pub y: Vec<f64>,
+    pub ret: f64,
+    pub len: usize,
+    pub clip: ClipCounts,
+    pub unstable: bool,
+}
+
+/// Several episodes with the same policy, seed and stream, in episode order.
+#[derive(Clone, Debug, Default)]
+pub struct Collected {
+    pub episodes: Vec<Episode>,
+    pub obs_dim: usize,
+    pub action_dim: usize,
+    pub actor_width: usize,
+}
+
+impl Collected {
+    pub fn n_states(&self) -> usize {
+        self.episodes.iter().map(|e| e.len).sum()
+    }
+    pub fn actor_out(&self) -> Vec<f64> {
+        self.episodes.iter().flat_map(|e| e.actor_out.iter().copied()).collect()
+    }
+    pub fn raw_obs(&self) -> Vec<f64> {
+        self.episodes.iter().flat_map(|e| e.raw_obs.iter().copied()).collect()
+    }
+    pub fn returns(&self) -> Vec<f64> {
+        self.episodes.iter().map(|e| e.ret).collect()
+    }
+    pub fn clip(&self) -> ClipCounts {
+        let mut c = ClipCounts::default();
+        for e in &self.episodes {
+            c.latent_components += e.clip.latent_components;
+            c.latent_steps += e.clip.latent_steps;
+            c.beta_edge_clamps += e.clip.beta_edge_clamps;
+        }
+        c
+    }
+}
+
+/// Runs `episodes` episodes (indices `0..episodes` of `stream`) of `policy` on `task`.
+pub fn collect(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpec, eval_seed: u64, stream: Stream, episodes: usize, mode: Mode) -> Result<Collected> {
+    if episodes == 0 {
+        bail!("episodes = 0: expected at least one episode");
+    }
+    let eps: Vec<Episode> = (0..episodes as u64).into_par_iter().map(|i| run_episode(policy, factory, task, eval_seed, stream, i, mode)).collect::<Result<_>>()?;
+    Ok(Collected { episodes: eps, obs_dim: policy.obs_dim(), action_dim: policy.action_dim(), actor_width: policy.head().actor_outputs() })
+}
+
+pub fn run_episode(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpec, eval_seed: u64, stream: Stream, index: u64, mode: Mode) -> Result<Episode> {
+    let mut env = factory.make(task)?;
+    let spec = env.spec().clone();
+    if spec.obs_dim != policy.obs_dim() || spec.action_dim != policy.action_dim() {
+        bail!(
+            "task {} has obs/action dims {}/{} but the policy expects {}/{}",
+            spec.name,
+            spec.obs_dim,
+            spec.action_dim,
+            policy.obs_dim(),
+            policy.action_dim()
+        );
+    }
+    let d = spec.action_dim;
+    let mut obs = vec![0.0; spec.obs_dim];
+    env.reset(reset_seed(eval_seed, stream, index), &mut obs);
+    let mut rng = noise_rng(eval_seed, stream, index);
+    let mut sample = vec![0.0; d];
+    let mut action = vec![0.0; d];
+    let mut ep = Episode::default();
+    for _ in 0..spec.max_episode_steps.max(1) {
+        let out = policy.actor_outputs_raw(&obs, 1);
+        ep.raw_obs.extend_from_slice(&obs);
+        ep.actor_out.extend_from_slice(&out);
+        match mode {
+            Mode::Stochastic => {
+                policy.sample(&out, &mut rng, &mut sample, &mut ep.clip)?;
+                policy.execute(&sample, &mut action, &mut ep.clip);
+            }
+            Mode::Deterministic => policy.deterministic_action(&out, &mut action)?,
+        }
+        for i in 0..d {
+            let (lo, hi) = (spec.action_low[i], spec.action_high[i]);
+            ep.y.push(2.0 * (action[i] - lo) / (hi - lo) - 1.0);
+        }
+        let o = env.step(&action, &mut obs);
+        ep.ret += o.reward;
+        ep.len += 1;
+        if o.unstable {
+            ep.unstable = true;
+        }
+        if o.done() {
+            break;
+        }
+    }
+    Ok(ep)
+}

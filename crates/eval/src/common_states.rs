@@ -1,0 +1,90 @@
+//! `bppo audit common-states` (`app:common`): does state visitation explain the geometry ordering?
+//!
+//! Every policy donates `episodes` stochastic episodes of *raw* (pre-normalisation) observations
+//! (stream `Donor` of the seed convention). Every policy is then scored — P10 and P11 at the 5%
+//! margin of its head's convention — on every donor set and on an equal-mixture pool, applying its
+//! *own* frozen observation normaliser. The pool holds the first `min_d n_d` states of every donor,
+//! so each donor contributes equally.
+
+use anyhow::{Result, bail};
+use envs::EnvFactory;
+use serde_json::{Value, json};
+
+use crate::canonical::{Margin, cells};
+use crate::collect::{Mode, collect};
+use crate::protocol::Stream;
+use crate::run::{FrozenRun, header};
+
+pub fn audit(runs: &[FrozenRun], labels: &[String], factory: &dyn EnvFactory, episodes: usize, eval_seed: u64, margin: f64) -> Result<Value> {
+    if runs.len() < 2 {
+        bail!("the common-state audit needs at least two runs, got {}", runs.len());
+    }
+    if labels.len() != runs.len() {
+        bail!("{} labels for {} runs", labels.len(), runs.len());
+    }
+    let obs_dim = runs[0].policy().obs_dim();
+    for r in runs {
+        if r.policy().obs_dim() != obs_dim || r.task().name != runs[0].task().name {
+            bail!("run {} is on task {} (obs dim {}), not {} (obs dim {obs_dim}); common states need one task", r.run_dir.display(), r.task().name, r.policy().obs_dim(), runs[0].task().name);
+        }
+        if !r.policy().head().is_gaussian() {
+            bail!("run {} has a Beta head; the common-state audit scores the Gaussian four cells", r.run_dir.display());
+        }
+    }
+    let mut donors: Vec<Vec<f64>> = Vec::new();
+    for r in runs {
+        donors.push(collect(r.policy(), factory, r.task(), eval_seed, Stream::Donor, episodes, Mode::Stochastic)?.raw_obs());
+    }
+    let n_min = donors.iter().map(|d| d.len() / obs_dim).min().unwrap();
+    let mut pool = Vec::with_capacity(n_min * obs_dim * donors.len());
+    for d in &donors {
+        pool.extend_from_slice(&d[..n_min * obs_dim]);
+    }
+    let mut sets: Vec<(&Vec<f64>, String)> = donors.iter().zip(labels).map(|(d, l)| (d, l.clone())).collect();
+    sets.push((&pool, "pool".into()));
+    let mut p10 = Vec::new();
+    let mut p11 = Vec::new();
+    let mut n_states = Vec::new();
+    for (set, _) in &sets {
+        let n = set.len() / obs_dim;
+        n_states.push(n);
+        let mut r10 = Vec::new();
+        let mut r11 = Vec::new();
+        for r in runs {
+            let mu = r.policy().actor_outputs_raw(set, n);
+            let (c, _) = cells(r.policy(), &mu, n, Margin::for_head(r.policy(), margin)?)?;
+            r10.push(c.p10);
+            r11.push(c.p11);
+        }
+        p10.push(r10);
+        p11.push(r11);
+    }
+    let settings = json!({ "episodes_per_donor": episodes, "eval_seed": eval_seed, "margin": margin });
+    let mut out = header("bppo.common_states/1", &settings);
+    out.insert("checkpoints".into(), json!(runs.iter().map(|r| r.checkpoint_json()).collect::<Vec<_>>()));
+    out.insert("runs".into(), json!(runs.iter().map(|r| r.run_json()).collect::<Vec<_>>()));
+    out.insert("episodes_per_donor".into(), json!(episodes));
+    out.insert("policies".into(), json!(labels));
+    out.insert("donors".into(), json!(sets.iter().map(|s| s.1.clone()).collect::<Vec<_>>()));
+    out.insert("p10".into(), json!(p10));
+    out.insert("p11".into(), json!(p11));
+    out.insert("n_states".into(), json!(n_states));
+    Ok(Value::Object(out))
+}
+
+pub fn summary(v: &Value) -> String {
+    let policies: Vec<String> = v["policies"].as_array().into_iter().flatten().filter_map(|x| x.as_str().map(String::from)).collect();
+    let mut s = format!("common-state P10 (%), donor rows x policy columns\n  {:<18}", "donor");
+    for p in &policies {
+        s += &format!("{p:>14}");
+    }
+    s.push('\n');
+    for (i, d) in v["donors"].as_array().into_iter().flatten().enumerate() {
+        s += &format!("  {:<18}", d.as_str().unwrap_or("?"));
+        for j in 0..policies.len() {
+            s += &format!("{:>14.2}", 100.0 * v["p10"][i][j].as_f64().unwrap_or(f64::NAN));
+        }
+        s.push('\n');
+    }
+    s
+}

@@ -1,0 +1,317 @@
+//! `bppo audit gradients` (Section "Gradient diagnostics", `app:grad`): the actor-loss gradient of a
+//! frozen checkpoint split into its surrogate, entropy and penalty parts, with respect to the
+//! policy mean mu and to log sigma, over B independently collected on-policy buffers.
+//!
+//! Each buffer is one rollout of the run's own shape (`num_envs` streams of `num_steps` steps) from
+//! the frozen policy, under stream `GradientBuffer` of the seed convention with buffer index b, so
+//! buffers differ by construction; their SHA-256 fingerprints (observations, samples, rewards,
+//! done flags) are also checked for uniqueness before any statistic is computed (the paper's first
+//! attempt replayed one buffer B times). Advantages come from GAE with the run's gamma, lambda and
+//! truncation convention on rewards scaled by the run's frozen reward normaliser (when it had one).
+//! The loss is the run's PPO actor loss on the whole buffer as one batch (advantages normalised over
+//! the buffer); the policy is frozen, so every ratio is exactly 1.
+//!
+//! Per buffer and part: `<g_mu, mu>` over all state-action components, its cosine with mu
+//! (undefined — `null` — when the part's gradient vector is exactly zero, as for the entropy part
+//! under latent or no entropy, `eq:latentgrad`), the componentwise inward fraction (components where
+//! a descent step moves mu toward 0, i.e. `g * mu > 0`, among components with `g != 0`), and the mean
+//! per-dimension log-sigma gradient. Across buffers: means and 95% t-intervals.
+
+use std::collections::BTreeMap;
+
+use anyhow::{Result, bail};
+use envs::{EnvFactory, StepOutcome};
+use ppo::config::Truncation;
+use ppo::gae::gae;
+use ppo::head::ClipCounts;
+use ppo::loss::{GradientParts, LossGrads, Minibatch, minibatch_loss};
+use ppo::normalize::NORMALIZE_EPSILON;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
+
+use crate::protocol::{Stream, mix, noise_rng, reset_seed};
+use crate::run::{FrozenRun, header};
+use crate::stats::t_interval;
+
+/// One frozen on-policy buffer, `T x N` rows (row `t*N + k` is stream k at step t).
+pub struct Buffer {
+    pub n: usize,
+    pub obs: Vec<f64>,
+    pub actor_out: Vec<f64>,
+    pub values: Vec<f64>,
+    pub samples: Vec<f64>,
+    pub logp: Vec<f64>,
+    pub rewards: Vec<f64>,
+    pub done: Vec<bool>,
+    pub advantages: Vec<f64>,
+    pub returns: Vec<f64>,
+    pub fingerprint: String,
+}
+
+fn index(buffer: u64, stream: u64, episode: u64) -> u64 {
+    (buffer << 40) | (stream << 24) | episode
+}
+
+/// Collects buffer `b` (see the module docs).
+pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64, b: u64) -> Result<Buffer> {
+    let policy = run.policy();
+    let cfg = run.config();
+    let (n_envs, steps) = (cfg.num_envs, cfg.num_steps);
+    let d = policy.action_dim();
+    let w = policy.head().actor_outputs();
+    let od = policy.obs_dim();
+    let reward_scale = run.loaded.meta.reward_normalizer.as_ref().map(|r| (1.0 / (r.rms.var[0] + NORMALIZE_EPSILON).sqrt(), r.clip));
+    let mut envs = Vec::new();
+    let mut obs = vec![0.0; n_envs * od];
+    let mut episode = vec![0u64; n_envs];
+    let mut rngs = Vec::new();
+    for k in 0..n_envs {
+        let mut env = factory.make(run.task())?;
+        env.reset(reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, 0)), &mut obs[k * od..(k + 1) * od]);
+        envs.push(env);
+        rngs.push(noise_rng(eval_seed, Stream::GradientBuffer, index(b, k as u64, u64::from(u32::MAX))));
+    }
+    let rows = n_envs * steps;
+    let mut buf = Buffer { n: rows, obs: Vec::with_capacity(rows * od), actor_out: Vec::with_capacity(rows * w), values: Vec::new(), samples: Vec::new(), logp: Vec::new(), rewards: Vec::new(), done: Vec::new(), advantages: vec![0.0; rows], returns: vec![0.0; rows], fingerprint: String::new() };
+    let mut norm = vec![0.0; od];
+    let mut sample = vec![0.0; d];
+    let mut action = vec![0.0; d];
+    let mut counts = ClipCounts::default();
+    let mut next = vec![0.0; od];
+    for _t in 0..steps {
+        for k in 0..n_envs {
+            let o = &obs[k * od..(k + 1) * od];
+            policy.normalize_obs(o, &mut norm);
+            let out = policy.actor_outputs_normalized(&norm, 1);
+            let v = policy.values_normalized(&norm, 1)[0];
+            let logp = policy.sample(&out, &mut rngs[k], &mut sample, &mut counts)?;
+            policy.execute(&sample, &mut action, &mut counts);
+            let StepOutcome { reward, terminated, truncated, .. } = envs[k].step(&action, &mut next);
+            let mut r = match reward_scale {
+                Some((s, clip)) => (reward * s).clamp(-clip, clip),
+                None => reward,
+            };
+            if truncated && !terminated && cfg.truncation == Truncation::Sb3 {
+                // SB3 bootstraps a timeout with the value of the terminal observation.
+                let mut tn = vec![0.0; od];
+                policy.normalize_obs(&next, &mut tn);
+                r += cfg.gamma * policy.values_normalized(&tn, 1)[0];
+            }
+            buf.obs.extend_from_slice(&norm);
+            buf.actor_out.extend_from_slice(&out);
+            buf.values.push(v);
+            buf.samples.extend_from_slice(&sample);
+            buf.logp.push(logp);
+            buf.rewards.push(r);
+            buf.done.push(terminated || truncated);
+            if terminated || truncated {
+                episode[k] += 1;
+                envs[k].reset(reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, episode[k])), &mut obs[k * od..(k + 1) * od]);
+            } else {
+                obs[k * od..(k + 1) * od].copy_from_slice(&next);
+            }
+        }
+    }
+    let mut last_values = vec![0.0; n_envs];
+    for k in 0..n_envs {
+        policy.normalize_obs(&obs[k * od..(k + 1) * od], &mut norm);
+        last_values[k] = policy.values_normalized(&norm, 1)[0];
+    }
+    gae(&buf.rewards, &buf.values, &buf.done, &last_values, n_envs, cfg.gamma, cfg.gae_lambda, &mut buf.advantages, &mut buf.returns);
+    let mut h = Sha256::new();
+    for x in buf.obs.iter().chain(&buf.samples).chain(&buf.rewards) {
+        h.update(x.to_le_bytes());
+    }
+    h.update(buf.done.iter().map(|&d| d as u8).collect::<Vec<_>>());
+    buf.fingerprint = hex::encode(h.finalize());
+    Ok(buf)
+}
+
+/// Refuses duplicated buffers, naming the first pair.
+pub fn check_unique(fingerprints: &[String]) -> Result<()> {
+    let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
+    for (i, f) in fingerprints.iter().enumerate() {
+        if let Some(j) = seen.insert(f.as_str(), i) {
+            bail!("buffers {j} and {i} are identical (SHA-256 {f}); refusing to compute statistics over replayed data");
+        }
+    }
+    Ok(())
+}
+
+/// Per-buffer statistics of one gradient part.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PartStats {
+    pub dot_mu: f64,
+    /// `None` when the part's gradient with respect to mu is exactly zero.
+    pub cosine: Option<f64>,
+    pub inward_fraction: Option<f64>,
+    pub mean_log_std: f64,
+}
+
+pub fn part_stats(g_mu: &[f64], mu: &[f64], g_log_std: &[f64]) -> PartStats {
+    let (mut dot, mut gg, mut mm, mut inward, mut nonzero) = (0.0, 0.0, 0.0, 0usize, 0usize);
+    for (&g, &m) in g_mu.iter().zip(mu) {
+        dot += g * m;
+        gg += g * g;
+        mm += m * m;
+        if g != 0.0 {
+            nonzero += 1;
+            if g * m > 0.0 {
+                inward += 1;
+            }
+        }
+    }
+    let cosine = (gg > 0.0 && mm > 0.0).then(|| dot / (gg.sqrt() * mm.sqrt()));
+    let inward_fraction = (nonzero > 0).then(|| inward as f64 / nonzero as f64);
+    let mean_log_std = if g_log_std.is_empty() { 0.0 } else { g_log_std.iter().sum::<f64>() / g_log_std.len() as f64 };
+    PartStats { dot_mu: dot, cosine, inward_fraction, mean_log_std }
+}
+
+/// The gradient parts of the run's actor loss on one buffer.
+pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Result<GradientParts> {
+    let policy = run.policy();
+    let cfg = run.config();
+    let settings = cfg.loss_settings();
+    let d = policy.action_dim();
+    let half = settings.executed_samples / 2;
+    let mut eps = Vec::new();
+    if settings.entropy == ppo::loss::EntropyKind::Executed {
+        let mut rng = ChaCha8Rng::seed_from_u64(mix(eval_seed, Stream::GradientBuffer, index(b, 0xffff, 0)));
+        eps = (0..buf.n * half * d).map(|_| StandardNormal.sample(&mut rng)).collect();
+    }
+    let mb = Minibatch {
+        n: buf.n,
+        actor_out: &buf.actor_out,
+        log_std: policy.log_std(),
+        values: &buf.values,
+        samples: &buf.samples,
+        old_logp: &buf.logp,
+        advantages: &buf.advantages,
+        returns: &buf.returns,
+        old_values: &buf.values,
+        entropy_eps: &eps,
+    };
+    let mut grads = LossGrads::default();
+    let mut parts = GradientParts::default();
+    minibatch_loss(policy.head(), &settings, &mb, &mut grads, Some(&mut parts))?;
+    Ok(parts)
+}
+
+pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_seed: u64) -> Result<Value> {
+    if buffers < 2 {
+        bail!("--buffers {buffers}: expected at least 2 independent buffers for intervals");
+    }
+    if !run.policy().head().is_gaussian() {
+        bail!("run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma", run.run_dir.display());
+    }
+    let collected: Vec<Buffer> = {
+        use rayon::prelude::*;
+        (0..buffers as u64).into_par_iter().map(|b| collect_buffer(run, factory, eval_seed, b)).collect::<Result<_>>()?
+    };
+    let fingerprints: Vec<String> = collected.iter().map(|b| b.fingerprint.clone()).collect();
+    check_unique(&fingerprints)?;
+    let has_penalty = run.config().loss_settings().penalty.is_some();
+    let mut per: BTreeMap<&str, Vec<PartStats>> = BTreeMap::new();
+    let mut net_log_std = Vec::new();
+    for (b, buf) in collected.iter().enumerate() {
+        let p = buffer_parts(run, buf, eval_seed, b as u64)?;
+        let mu = &buf.actor_out;
+        let s = part_stats(&p.surrogate_out, mu, &p.surrogate_log_std);
+        let e = part_stats(&p.entropy_out, mu, &p.entropy_log_std);
+        let q = part_stats(&p.penalty_out, mu, &p.penalty_log_std);
+        net_log_std.push(s.mean_log_std + e.mean_log_std + q.mean_log_std);
+        per.entry("surrogate").or_default().push(s);
+        per.entry("entropy").or_default().push(e);
+        per.entry("penalty").or_default().push(q);
+    }
+    let ci = |xs: &[f64]| -> Value { serde_json::to_value(t_interval(xs)).unwrap() };
+    let summarize = |v: &[PartStats]| -> Value {
+        let dots: Vec<f64> = v.iter().map(|s| s.dot_mu).collect();
+        let cos: Option<Vec<f64>> = v.iter().map(|s| s.cosine).collect();
+        let inward: Option<Vec<f64>> = v.iter().map(|s| s.inward_fraction).collect();
+        json!({
+            "dot_mu": ci(&dots),
+            "cosine": cos.map(|c| ci(&c)).unwrap_or(Value::Null),
+            "inward_fraction": inward.map(|c| json!(c.iter().sum::<f64>() / c.len() as f64)).unwrap_or(Value::Null),
+            "per_buffer_dot_mu": dots,
+        })
+    };
+    let ls = |v: &[PartStats]| ci(&v.iter().map(|s| s.mean_log_std).collect::<Vec<_>>());
+    let settings = json!({ "buffers": buffers, "eval_seed": eval_seed, "num_envs": run.config().num_envs, "num_steps": run.config().num_steps });
+    let mut out = header("bppo.gradients/1", &settings);
+    out.insert("checkpoint".into(), run.checkpoint_json());
+    out.insert("run".into(), run.run_json());
+    out.insert("buffers".into(), json!(buffers));
+    out.insert("fingerprints".into(), json!(fingerprints));
+    out.insert(
+        "mu".into(),
+        json!({
+            "surrogate": summarize(&per["surrogate"]),
+            "entropy": summarize(&per["entropy"]),
+            "penalty": if has_penalty { summarize(&per["penalty"]) } else { Value::Null },
+        }),
+    );
+    out.insert(
+        "log_std".into(),
+        json!({
+            "surrogate": ls(&per["surrogate"]),
+            "entropy": ls(&per["entropy"]),
+            "penalty": if has_penalty { ls(&per["penalty"]) } else { Value::Null },
+            "net": ci(&net_log_std),
+        }),
+    );
+    Ok(Value::Object(out))
+}
+
+pub fn summary(v: &Value) -> String {
+    let fmt = |p: &str| match v.pointer(p) {
+        None => "n/a".to_string(),
+        Some(Value::Null) => "undefined".to_string(),
+        Some(x) => match (x.get("mean").and_then(Value::as_f64), x.pointer("/ci95/0").and_then(Value::as_f64), x.pointer("/ci95/1").and_then(Value::as_f64)) {
+            (Some(m), Some(lo), Some(hi)) => format!("{m:+.3e} [{lo:+.3e}, {hi:+.3e}]"),
+            _ => x.to_string(),
+        },
+    };
+    let mut s = format!("gradient decomposition over {} buffers (95% t-intervals)\n", v["buffers"]);
+    for part in ["surrogate", "entropy", "penalty"] {
+        if v.pointer(&format!("/mu/{part}")).is_some_and(|x| !x.is_null()) {
+            s += &format!(
+                "  {part:<9} <g_mu, mu> {}  cos {}  inward {}   d/dlog sigma {}\n",
+                fmt(&format!("/mu/{part}/dot_mu")),
+                fmt(&format!("/mu/{part}/cosine")),
+                v.pointer(&format!("/mu/{part}/inward_fraction")).map(|x| if x.is_null() { "undefined".into() } else { format!("{:.4}", x.as_f64().unwrap_or(f64::NAN)) }).unwrap_or_default(),
+                fmt(&format!("/log_std/{part}"))
+            );
+        }
+    }
+    s += &format!("  net d/dlog sigma {}\n", fmt("/log_std/net"));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zero_gradient_has_undefined_cosine_never_zero() {
+        let s = part_stats(&[0.0; 4], &[1.0, -2.0, 0.5, 0.0], &[0.0; 2]);
+        assert_eq!(s.cosine, None);
+        assert_eq!(s.inward_fraction, None);
+        assert_eq!(s.dot_mu, 0.0);
+        let s = part_stats(&[1.0, -2.0, 0.0, 0.0], &[1.0, -2.0, 0.5, 0.0], &[1.0, 3.0]);
+        assert!((s.cosine.unwrap() - 5.0 / (5f64.sqrt() * 5.25f64.sqrt())).abs() < 1e-12);
+        assert_eq!(s.inward_fraction, Some(1.0));
+        assert_eq!(s.mean_log_std, 2.0);
+    }
+
+    #[test]
+    fn duplicated_buffers_are_rejected() {
+        let f = vec!["a".to_string(), "b".into(), "a".into()];
+        let err = check_unique(&f).unwrap_err().to_string();
+        assert!(err.contains("buffers 0 and 2"), "{err}");
+        assert!(check_unique(&["a".into(), "b".into()]).is_ok());
+    }
+}

@@ -1,0 +1,94 @@
+//! A frozen checkpoint of a run directory, with the provenance every result records.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use envs::TaskSpec;
+use ppo::checkpoint::{LoadedPolicy, list_checkpoints, load_policy};
+use ppo::config::TrainConfig;
+use ppo::policy::PolicyEval;
+use serde_json::{Value, json};
+use sha2::{Digest, Sha256};
+
+use crate::protocol::{PROTOCOL, SEED_CONVENTION};
+
+pub struct FrozenRun {
+    pub run_dir: PathBuf,
+    pub step: u64,
+    pub path: PathBuf,
+    /// SHA-256 of the checkpoint file as read (and checked against `checkpoints.sha256`).
+    pub sha256: String,
+    pub loaded: LoadedPolicy,
+}
+
+impl FrozenRun {
+    /// Opens checkpoint `step` of `run_dir` (default: the latest). The file's SHA-256 must match the
+    /// run's `checkpoints.sha256`; a mismatch is an error naming the file.
+    pub fn open(run_dir: &Path, step: Option<u64>) -> Result<Self> {
+        if !run_dir.is_dir() {
+            bail!("run directory {} does not exist", run_dir.display());
+        }
+        let cks = list_checkpoints(run_dir).with_context(|| format!("{} is not a bppo run directory", run_dir.display()))?;
+        if cks.is_empty() {
+            bail!("run directory {} has no checkpoints yet", run_dir.display());
+        }
+        let (step, path) = match step {
+            None => cks.last().cloned().unwrap(),
+            Some(s) => cks.iter().find(|(k, _)| *k == s).cloned().ok_or_else(|| {
+                let have: Vec<String> = cks.iter().map(|(k, _)| k.to_string()).collect();
+                anyhow::anyhow!("run {} has no checkpoint at step {s}; it has steps {}", run_dir.display(), have.join(", "))
+            })?,
+        };
+        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let sha256 = hex::encode(Sha256::digest(&bytes));
+        let recorded = recorded_sha256(run_dir, &path)?;
+        match recorded {
+            Some(r) if r == sha256 => {}
+            Some(r) => bail!("checkpoint {} has SHA-256 {sha256} but {} records {r}: the file is corrupt or was modified", path.display(), run_dir.join("checkpoints.sha256").display()),
+            None => bail!("checkpoint {} is not listed in {}", path.display(), run_dir.join("checkpoints.sha256").display()),
+        }
+        let loaded = load_policy(&path).with_context(|| format!("loading checkpoint {}", path.display()))?;
+        Ok(Self { run_dir: run_dir.to_path_buf(), step, path, sha256, loaded })
+    }
+
+    pub fn policy(&self) -> &dyn PolicyEval {
+        self.loaded.policy.as_ref()
+    }
+
+    pub fn config(&self) -> &TrainConfig {
+        &self.loaded.meta.config
+    }
+
+    pub fn task(&self) -> &TaskSpec {
+        &self.loaded.meta.config.task
+    }
+
+    pub fn checkpoint_json(&self) -> Value {
+        json!({ "run_dir": self.run_dir.display().to_string(), "step": self.step, "path": self.path.display().to_string(), "sha256": self.sha256 })
+    }
+
+    pub fn run_json(&self) -> Value {
+        let c = self.config();
+        json!({ "condition": c.condition.name(), "head": self.policy().head().kind, "seed": c.seed, "task": c.task, "preset": c.preset })
+    }
+}
+
+fn recorded_sha256(run_dir: &Path, path: &Path) -> Result<Option<String>> {
+    let manifest = run_dir.join("checkpoints.sha256");
+    let text = std::fs::read_to_string(&manifest).with_context(|| format!("reading {}", manifest.display()))?;
+    let rel = path.strip_prefix(run_dir).unwrap_or(path).to_string_lossy().replace('\\', "/");
+    Ok(text.lines().find_map(|l| l.split_once("  ").filter(|(_, p)| *p == rel).map(|(h, _)| h.to_string())))
+}
+
+/// The header of every result file (docs/eval-schema.md), `settings` being what determines the
+/// numbers besides the checkpoint (hashed into `settings_hash`).
+pub fn header(schema: &str, settings: &Value) -> serde_json::Map<String, Value> {
+    let settings_hash = hex::encode(Sha256::digest(serde_json::to_vec(settings).unwrap_or_default()));
+    let mut m = serde_json::Map::new();
+    m.insert("schema".into(), json!(schema));
+    m.insert("protocol".into(), json!(PROTOCOL));
+    m.insert("seed_convention".into(), json!(SEED_CONVENTION));
+    m.insert("evaluator_revision".into(), json!({ "code": ppo::checkpoint::CODE_REVISION, "settings_hash": settings_hash }));
+    m.insert("settings".into(), settings.clone());
+    m
+}

@@ -1,0 +1,228 @@
+//! Throughput of dog-stand, measured in one run against baselines (`bppo env bench`,
+//! `cargo bench -p mujoco-tasks`): the raw-physics ceiling (a bare `mj_step` loop on the same
+//! model), the native task through [`envs::Env`], `envs::VecEnv` with 1 and 2 instances, and
+//! dm_control's Python environment through Gymnasium + Shimmy (the paper's external replication).
+//!
+//! Rates are control steps (3 physics steps each) per wall-clock second and per CPU second of the
+//! measuring process; the CPU-time rate is what other processes' load on a shared machine does
+//! not distort. Variants are interleaved and every one simulates the same reset states and actions
+//! (except the second instance of the 2-env vector, and dm_control, whose reset stream is numpy's).
+
+use std::fmt;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use envs::vec_env::{VecStep, episode_seed};
+use envs::{Env, TaskSpec, VecEnv};
+use rand::{RngExt, SeedableRng};
+
+use crate::{DogStand, TaskRegistry};
+
+pub struct BenchSettings {
+    /// Control steps per measurement.
+    pub steps: usize,
+    /// Measurements per variant; medians are reported.
+    pub repeats: usize,
+    /// Interpreter with dm_control; `None` skips the Python baseline.
+    pub python: Option<PathBuf>,
+}
+
+/// `BPPO_PYTHON`, else the checkout's `.venv/bin/python`.
+pub fn default_python() -> PathBuf {
+    std::env::var_os("BPPO_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"))
+}
+
+/// Wall-clock and CPU time of one measurement.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    pub steps: usize,
+    pub wall_s: f64,
+    pub cpu_s: f64,
+}
+
+impl Timing {
+    fn measure(steps: usize, run: impl FnOnce() -> anyhow::Result<()>) -> anyhow::Result<Self> {
+        let (wall, cpu) = (Instant::now(), process_cpu_seconds());
+        run()?;
+        Ok(Self { steps, wall_s: wall.elapsed().as_secs_f64(), cpu_s: process_cpu_seconds() - cpu })
+    }
+}
+
+/// CPU seconds used so far by every thread of this process (`/proc/self/task/*/schedstat`, ns).
+fn process_cpu_seconds() -> f64 {
+    let mut ns = 0u64;
+    if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
+        for t in tasks.flatten() {
+            if let Ok(text) = std::fs::read_to_string(t.path().join("schedstat")) {
+                ns += text.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+            }
+        }
+    }
+    ns as f64 * 1e-9
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// The measured variants, in report order.
+pub struct BenchReport {
+    pub settings_steps: usize,
+    pub repeats: usize,
+    pub variants: Vec<(&'static str, Vec<Timing>)>,
+}
+
+impl BenchReport {
+    pub fn wall_rate(&self, i: usize) -> f64 {
+        median(self.variants[i].1.iter().map(|t| t.steps as f64 / t.wall_s).collect())
+    }
+
+    pub fn cpu_rate(&self, i: usize) -> f64 {
+        median(self.variants[i].1.iter().map(|t| t.steps as f64 / t.cpu_s).collect())
+    }
+}
+
+impl fmt::Display for BenchReport {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "dog-stand control steps (3 physics steps each), {} steps x {} repeats, medians; per wall second and per CPU second:",
+            self.settings_steps, self.repeats
+        )?;
+        writeln!(f, "{:<42} {:>10} {:>8} {:>10} {:>8}", "variant", "wall st/s", "/ceil", "CPU st/s", "/ceil")?;
+        let (w0, c0) = (self.wall_rate(0), self.cpu_rate(0));
+        for (i, (name, _)) in self.variants.iter().enumerate() {
+            let (w, c) = (self.wall_rate(i), self.cpu_rate(i));
+            writeln!(f, "{name:<42} {w:>10.1} {:>8.3} {c:>10.1} {:>8.3}", w / w0, c / c0)?;
+        }
+        Ok(())
+    }
+}
+
+/// Episode `k`'s reset seed for the single-instance variants: the one `VecEnv` (base seed 0) gives
+/// its instance 0, so raw, native and 1-env runs simulate the same states.
+fn vec_seed(episode: u64) -> u64 {
+    episode_seed(0, 0, episode)
+}
+
+/// Uniform actions in [-1, 1] from a fixed seed, shared by every variant.
+fn bench_actions(steps: usize) -> Vec<f64> {
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
+    (0..steps * DogStand::ACTION_DIM).map(|_| rng.random::<f64>() * 2.0 - 1.0).collect()
+}
+
+fn bench_raw(steps: usize, actions: &[f64]) -> anyhow::Result<Timing> {
+    use mujoco_rs::prelude::*;
+    let mut dog = DogStand::new()?;
+    let mut data = MjData::new(Box::new(crate::dog_stand::dog_stand_model()?.clone()));
+    let mut obs = vec![0.0; DogStand::OBS_DIM];
+    Timing::measure(steps, || {
+        let mut episode = 0u64;
+        for t in 0..steps {
+            if t % DogStand::MAX_EPISODE_STEPS == 0 {
+                dog.reset(vec_seed(episode), &mut obs);
+                episode += 1;
+                data.reset();
+                data.qpos_mut().copy_from_slice(dog.qpos());
+                data.qvel_mut().copy_from_slice(dog.qvel());
+                data.act_mut().copy_from_slice(dog.act());
+                data.forward();
+            }
+            data.ctrl_mut().copy_from_slice(&actions[t * DogStand::ACTION_DIM..(t + 1) * DogStand::ACTION_DIM]);
+            for _ in 0..DogStand::SUBSTEPS {
+                data.step();
+            }
+        }
+        Ok(())
+    })
+}
+
+fn bench_native(steps: usize, actions: &[f64]) -> anyhow::Result<Timing> {
+    let mut env = DogStand::new()?;
+    let mut obs = vec![0.0; DogStand::OBS_DIM];
+    Timing::measure(steps, || {
+        let mut episode = 0u64;
+        env.reset(vec_seed(episode), &mut obs);
+        for t in 0..steps {
+            let out = env.step(&actions[t * DogStand::ACTION_DIM..(t + 1) * DogStand::ACTION_DIM], &mut obs);
+            if out.done() {
+                episode += 1;
+                env.reset(vec_seed(episode), &mut obs);
+            }
+        }
+        Ok(())
+    })
+}
+
+/// Environment steps (all instances together) through `envs::VecEnv`.
+fn bench_vec(steps: usize, actions: &[f64], num_envs: usize, threads: usize) -> anyhow::Result<Timing> {
+    let a = DogStand::ACTION_DIM;
+    let mut venv = VecEnv::new(&TaskRegistry, &TaskSpec::new(DogStand::NAME), num_envs, 0, threads)?;
+    let mut out = VecStep::default();
+    let per_env = steps / num_envs;
+    let mut batch = vec![0.0; num_envs * a];
+    Timing::measure(per_env * num_envs, || {
+        for t in 0..per_env {
+            for i in 0..num_envs {
+                let src = ((t * num_envs + i) % steps) * a;
+                batch[i * a..(i + 1) * a].copy_from_slice(&actions[src..src + a]);
+            }
+            venv.step(&batch, &mut out);
+        }
+        Ok(())
+    })
+}
+
+fn bench_dm_control(python: &Path, steps: usize) -> anyhow::Result<Timing> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/dm_control_dump.py");
+    let out = std::process::Command::new(python)
+        .arg(&script)
+        .args(["bench", "--steps", &steps.to_string()])
+        .env("MUJOCO_GL", "disable")
+        // One thread, like the Rust variants (and like the paper's pinned CleanRL peers).
+        .env("OPENBLAS_NUM_THREADS", "1")
+        .env("OMP_NUM_THREADS", "1")
+        .output()
+        .with_context(|| format!("cannot run {} (skip the dm_control baseline with --no-python)", python.display()))?;
+    if !out.status.success() {
+        bail!("dm_control benchmark failed: {}", String::from_utf8_lossy(&out.stderr).lines().last().unwrap_or(""));
+    }
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).context("dm_control benchmark output")?;
+    let field = |k: &str| v[k].as_f64().with_context(|| format!("dm_control benchmark printed no {k}"));
+    Ok(Timing { steps, wall_s: field("seconds")?, cpu_s: field("cpu_seconds")? })
+}
+
+/// Runs every variant `repeats` times, interleaved.
+pub fn run(settings: &BenchSettings) -> anyhow::Result<BenchReport> {
+    if settings.steps < 2 || settings.repeats == 0 {
+        bail!("steps must be at least 2 and repeats at least 1 (got {} and {})", settings.steps, settings.repeats);
+    }
+    let steps = settings.steps;
+    let actions = bench_actions(steps);
+    bench_native(200.min(steps), &actions)?; // warm-up: model compile, caches
+    let mut variants: Vec<(&'static str, Vec<Timing>)> = vec![
+        ("raw mj_step x3 (ceiling)", vec![]),
+        ("native DogStand (Env::step)", vec![]),
+        ("VecEnv, 1 env", vec![]),
+        ("VecEnv, 2 envs, 1 thread", vec![]),
+        ("VecEnv, 2 envs, 2 threads", vec![]),
+    ];
+    if settings.python.is_some() {
+        variants.push(("dm_control, Gymnasium+Shimmy (Python)", vec![]));
+    }
+    for _ in 0..settings.repeats {
+        variants[0].1.push(bench_raw(steps, &actions)?);
+        variants[1].1.push(bench_native(steps, &actions)?);
+        variants[2].1.push(bench_vec(steps, &actions, 1, 1)?);
+        variants[3].1.push(bench_vec(steps, &actions, 2, 1)?);
+        variants[4].1.push(bench_vec(steps, &actions, 2, 2)?);
+        if let Some(python) = &settings.python {
+            variants[5].1.push(bench_dm_control(python, steps)?);
+        }
+    }
+    Ok(BenchReport { settings_steps: steps, repeats: settings.repeats, variants })
+}

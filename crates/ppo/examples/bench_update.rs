@@ -1,0 +1,25 @@
+//! Same measurement as `bppo bench update`, without the CLI crate:
+//! `cargo run --release -p ppo --example bench_update -- [dog|myoleg|all] [repeats]`.
+use ppo::bench::bench_update;
+use ppo::config::{Condition, Precision};
+
+fn main() -> anyhow::Result<()> {
+    let args: Vec<String> = std::env::args().collect();
+    let size = args.get(1).map(String::as_str).unwrap_or("all");
+    let repeats: usize = args.get(2).map(|s| s.parse()).transpose()?.unwrap_or(3);
+    let sizes: Vec<&str> = if size == "all" { vec!["dog", "myoleg"] } else { vec![size] };
+    for s in sizes {
+        let precisions = match args.get(3).map(String::as_str) {
+            Some("f32") => vec![Precision::F32],
+            Some("f64") => vec![Precision::F64],
+            _ => vec![Precision::F32, Precision::F64],
+        };
+        for p in precisions {
+            for th in if s == "myoleg" { vec![1, 2] } else { vec![1] } {
+                let t = bench_update(s, p, th, Condition::Executed, repeats)?;
+                println!("{}", serde_json::to_string(&t)?);
+            }
+        }
+    }
+    Ok(())
+}

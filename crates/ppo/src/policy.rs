@@ -1,0 +1,182 @@
+//! The actor-critic policy: separate actor and critic MLPs, a state-independent log-std vector
+//! (Gaussian heads), the action head, and the observation normaliser it was trained with.
+//!
+//! [`Policy`] is generic over the network precision; [`PolicyEval`] is the precision-erased f64 view
+//! that the evaluator and the gradient audits use (see [`crate::checkpoint::load_policy`]).
+
+use envs::EnvSpec;
+use rand::Rng;
+
+use crate::config::{InitScheme, TrainConfig};
+use crate::head::{ActionHead, ClipCounts, HeadKind};
+use crate::mlp::{Mlp, MlpTape};
+use crate::normalize::ObsNormalizer;
+use crate::real::Real;
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Policy<T: Real> {
+    pub actor: Mlp<T>,
+    pub critic: Mlp<T>,
+    /// Learned state-independent log sigma (Gaussian heads; empty for Beta).
+    pub log_std: Vec<f64>,
+    pub head: ActionHead,
+    /// Observation statistics (updated while training, frozen in a loaded checkpoint).
+    pub obs_normalizer: Option<ObsNormalizer>,
+}
+
+/// Reusable buffers for forward passes.
+#[derive(Clone, Debug, Default)]
+pub struct PolicyWorkspace<T: Real> {
+    pub obs: Vec<T>,
+    pub actor_tape: MlpTape<T>,
+    pub critic_tape: MlpTape<T>,
+}
+
+impl<T: Real> Policy<T> {
+    /// A freshly initialised policy for a task (initialisation of `cfg.network.init`).
+    pub fn new<R: Rng + ?Sized>(cfg: &TrainConfig, spec: &EnvSpec, rng: &mut R) -> anyhow::Result<Self> {
+        let squash = cfg.squash_for(&spec.action_low, &spec.action_high);
+        let head = ActionHead::new(cfg.head, squash, spec.action_low.clone(), spec.action_high.clone(), cfg.latent_box)?;
+        let mut sizes = vec![spec.obs_dim];
+        sizes.extend(&cfg.network.actor_hidden);
+        sizes.push(head.actor_outputs());
+        let mut actor = Mlp::new(&sizes, cfg.network.activation);
+        let mut sizes = vec![spec.obs_dim];
+        sizes.extend(&cfg.network.critic_hidden);
+        sizes.push(1);
+        let mut critic = Mlp::new(&sizes, cfg.network.activation);
+        match cfg.network.init {
+            // Same gains in both libraries (see InitScheme); the actor is drawn first, then the critic.
+            InitScheme::Cleanrl | InitScheme::Sb3 => {
+                actor.init_orthogonal(rng, std::f64::consts::SQRT_2, 0.01);
+                critic.init_orthogonal(rng, std::f64::consts::SQRT_2, 1.0);
+            }
+        }
+        let log_std = if head.has_log_std() { vec![cfg.network.log_std_init; spec.action_dim] } else { Vec::new() };
+        let obs_normalizer = cfg.normalize_obs.then(|| ObsNormalizer::new(spec.obs_dim, cfg.obs_clip));
+        Ok(Self { actor, critic, log_std, head, obs_normalizer })
+    }
+
+    pub fn obs_dim(&self) -> usize {
+        self.actor.input_dim()
+    }
+
+    pub fn action_dim(&self) -> usize {
+        self.head.action_dim()
+    }
+
+    pub fn num_params(&self) -> usize {
+        self.actor.num_params() + self.critic.num_params() + self.log_std.len()
+    }
+
+    /// Forward pass on `n` *normalised* observations: actor outputs (`n x head.actor_outputs()`) and,
+    /// if asked, values (`n`), both in f64.
+    pub fn forward_normalized(&self, obs: &[f64], n: usize, ws: &mut PolicyWorkspace<T>, actor_out: &mut Vec<f64>, values: Option<&mut Vec<f64>>) {
+        ws.obs.clear();
+        ws.obs.extend(obs.iter().map(|&x| T::from_f64(x)));
+        self.actor.forward(&ws.obs, n, &mut ws.actor_tape);
+        actor_out.clear();
+        actor_out.extend(ws.actor_tape.output().iter().map(|x| x.to_f64()));
+        if let Some(v) = values {
+            self.critic.forward(&ws.obs, n, &mut ws.critic_tape);
+            v.clear();
+            v.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
+        }
+    }
+}
+
+/// The f64 interface of a trained policy, independent of its network precision.
+///
+/// Observations passed to the `*_raw` methods are raw task observations; the policy applies its own
+/// frozen observation normaliser (identity when the run had none).
+pub trait PolicyEval: Send + Sync {
+    fn head(&self) -> &ActionHead;
+    /// State-independent log sigma (empty for Beta heads).
+    fn log_std(&self) -> &[f64];
+    fn obs_dim(&self) -> usize;
+    fn action_dim(&self) -> usize;
+    /// Applies the frozen observation normaliser (copy when there is none).
+    fn normalize_obs(&self, raw: &[f64], out: &mut [f64]);
+    /// Actor outputs for `n` normalised observations: mu (Gaussian heads) or the `2 d` pre-softplus
+    /// concentrations (Beta), `n x head().actor_outputs()`.
+    fn actor_outputs_normalized(&self, obs: &[f64], n: usize) -> Vec<f64>;
+    /// Critic values for `n` normalised observations.
+    fn values_normalized(&self, obs: &[f64], n: usize) -> Vec<f64>;
+
+    /// Actor outputs for `n` raw observations.
+    fn actor_outputs_raw(&self, raw: &[f64], n: usize) -> Vec<f64> {
+        let mut z = vec![0.0; raw.len()];
+        for (r, o) in raw.chunks(self.obs_dim()).zip(z.chunks_mut(self.obs_dim())) {
+            self.normalize_obs(r, o);
+        }
+        self.actor_outputs_normalized(&z, n)
+    }
+
+    /// Samples one state's stored sample (latent `u`, or Beta `x`) from the caller's RNG and returns
+    /// its log-density (Gaussian heads draw `d` standard normals in dimension order).
+    fn sample(&self, actor_out: &[f64], rng: &mut dyn rand::Rng, sample: &mut [f64], counts: &mut ClipCounts) -> anyhow::Result<f64> {
+        self.head().sample(actor_out, self.log_std(), rng, sample, counts)
+    }
+
+    /// Maps a stored sample to the executed action inside the task box.
+    fn execute(&self, sample: &[f64], action: &mut [f64], counts: &mut ClipCounts) {
+        self.head().execute(sample, action, counts)
+    }
+
+    /// The deterministic action (`f(mu)`, or the Beta mean).
+    fn deterministic_action(&self, actor_out: &[f64], action: &mut [f64]) -> anyhow::Result<()> {
+        self.head().deterministic_action(actor_out, action)
+    }
+}
+
+impl<T: Real> PolicyEval for Policy<T> {
+    fn head(&self) -> &ActionHead {
+        &self.head
+    }
+    fn log_std(&self) -> &[f64] {
+        &self.log_std
+    }
+    fn obs_dim(&self) -> usize {
+        Policy::obs_dim(self)
+    }
+    fn action_dim(&self) -> usize {
+        Policy::action_dim(self)
+    }
+    fn normalize_obs(&self, raw: &[f64], out: &mut [f64]) {
+        match &self.obs_normalizer {
+            Some(n) => n.apply(raw, out),
+            None => out.copy_from_slice(raw),
+        }
+    }
+    fn actor_outputs_normalized(&self, obs: &[f64], n: usize) -> Vec<f64> {
+        let mut ws = PolicyWorkspace::default();
+        let mut out = Vec::new();
+        self.forward_normalized(obs, n, &mut ws, &mut out, None);
+        out
+    }
+    fn values_normalized(&self, obs: &[f64], n: usize) -> Vec<f64> {
+        let mut ws = PolicyWorkspace::default();
+        let (mut out, mut v) = (Vec::new(), Vec::new());
+        self.forward_normalized(obs, n, &mut ws, &mut out, Some(&mut v));
+        v
+    }
+}
+
+/// Mean log-dispersion of a batch of actor outputs: the mean of log sigma for Gaussian heads, the
+/// state- and dimension-averaged log of the Beta standard deviation for Beta.
+pub fn mean_log_dispersion(head: &ActionHead, log_std: &[f64], actor_out: &[f64], n: usize) -> f64 {
+    match head.kind {
+        HeadKind::Beta => {
+            let d = head.action_dim();
+            let w = head.actor_outputs();
+            let mut s = 0.0;
+            for k in 0..n {
+                for i in 0..d {
+                    s += head.beta_params(&actor_out[k * w..(k + 1) * w], i).map(|b| b.log_std()).unwrap_or(f64::NAN);
+                }
+            }
+            s / (n * d) as f64
+        }
+        _ => log_std.iter().sum::<f64>() / log_std.len() as f64,
+    }
+}
