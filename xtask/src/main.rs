@@ -125,6 +125,10 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
     if !narrowed {
         cmd.arg("--workspace");
     }
+    // Report every failing test binary, not only the first (CI logs are read once).
+    if !args.iter().any(|a| a == "--no-fail-fast") {
+        cmd.arg("--no-fail-fast");
+    }
     let status = cmd
         .args(args)
         // The parity tests run dm_control through this interpreter; they fail (never skip) without it.
@@ -265,5 +269,35 @@ fn run_quiet(cmd: &mut Command) -> std::result::Result<(), String> {
         Ok(o) if o.status.success() => Ok(()),
         Ok(o) => Err(String::from_utf8_lossy(&o.stderr).lines().last().unwrap_or("failed").to_string()),
         Err(e) => Err(e.to_string()),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn relative_to_walks_up_from_the_link_directory() {
+        let rel = relative_to(
+            Path::new("/r/.venv/lib/python3.11/site-packages/mujoco/libmujoco.so.3.17.0"),
+            Path::new("/r/.mujoco/lib"),
+        )
+        .unwrap();
+        assert_eq!(rel, PathBuf::from("../../.venv/lib/python3.11/site-packages/mujoco/libmujoco.so.3.17.0"));
+    }
+
+    #[test]
+    fn ensure_symlink_is_idempotent_and_repoints_a_stale_link() {
+        let dir = std::env::temp_dir().join(format!("xtask-symlink-test-{}", std::process::id()));
+        fs::create_dir_all(&dir).unwrap();
+        fs::write(dir.join("a"), "a").unwrap();
+        fs::write(dir.join("b"), "b").unwrap();
+        let link = dir.join("link");
+        ensure_symlink(&link, Path::new("a")).unwrap();
+        ensure_symlink(&link, Path::new("a")).unwrap();
+        assert_eq!(fs::read_to_string(&link).unwrap(), "a");
+        ensure_symlink(&link, Path::new("b")).unwrap();
+        assert_eq!(fs::read_to_string(&link).unwrap(), "b");
+        fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -5,7 +5,7 @@
 //! result does not depend on the thread count.
 
 use anyhow::{Result, bail};
-use envs::{EnvFactory, TaskSpec};
+use envs::{Env, EnvFactory, TaskSpec};
 use ppo::head::ClipCounts;
 use ppo::policy::PolicyEval;
 use rayon::prelude::*;
@@ -27,6 +27,9 @@ pub struct Episode {
     pub raw_obs: Vec<f64>,
     /// Actor outputs at those observations, `T x actor_outputs`.
     pub actor_out: Vec<f64>,
+    /// Stored samples (latent `u`, or Beta `x`), `T x d`; empty in deterministic episodes. Kept so
+    /// that the pairing of noise draws across policies is checkable (`(u - mu) / sigma`).
+    pub samples: Vec<f64>,
     /// Executed actions in the normalized coordinate y = 2 (a - lo) / (hi - lo) - 1, `T x d`.
     pub y: Vec<f64>,
     pub ret: f64,
@@ -69,16 +72,39 @@ impl Collected {
 }
 
 /// Runs `episodes` episodes (indices `0..episodes` of `stream`) of `policy` on `task`.
+///
+/// Each rayon worker builds one task instance and reuses it for the episodes it runs (building a
+/// MuJoCo task compiles its model, which costs about as much as a few hundred control steps). This
+/// cannot change any number: `Env::reset(seed)` puts the task in a state that is a pure function of
+/// the seed (the contract the trainer's resume relies on too), and the tests check that results do
+/// not depend on the thread count, i.e. on which episodes shared an instance.
 pub fn collect(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpec, eval_seed: u64, stream: Stream, episodes: usize, mode: Mode) -> Result<Collected> {
     if episodes == 0 {
         bail!("episodes = 0: expected at least one episode");
     }
-    let eps: Vec<Episode> = (0..episodes as u64).into_par_iter().map(|i| run_episode(policy, factory, task, eval_seed, stream, i, mode)).collect::<Result<_>>()?;
+    let eps: Vec<Episode> = (0..episodes as u64)
+        .into_par_iter()
+        .map_init(
+            || None::<Box<dyn Env>>,
+            |env, i| {
+                if env.is_none() {
+                    *env = Some(factory.make(task)?);
+                }
+                run_episode_on(env.as_deref_mut().expect("built above"), policy, eval_seed, stream, i, mode)
+            },
+        )
+        .collect::<Result<_>>()?;
     Ok(Collected { episodes: eps, obs_dim: policy.obs_dim(), action_dim: policy.action_dim(), actor_width: policy.head().actor_outputs() })
 }
 
+/// Episode `index` on a fresh task instance.
 pub fn run_episode(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpec, eval_seed: u64, stream: Stream, index: u64, mode: Mode) -> Result<Episode> {
     let mut env = factory.make(task)?;
+    run_episode_on(env.as_mut(), policy, eval_seed, stream, index, mode)
+}
+
+/// Episode `index` on `env` (whatever it did before: the reset determines the episode).
+pub fn run_episode_on(env: &mut dyn Env, policy: &dyn PolicyEval, eval_seed: u64, stream: Stream, index: u64, mode: Mode) -> Result<Episode> {
     let spec = env.spec().clone();
     if spec.obs_dim != policy.obs_dim() || spec.action_dim != policy.action_dim() {
         bail!(
@@ -105,6 +131,7 @@ pub fn run_episode(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &Tas
             Mode::Stochastic => {
                 policy.sample(&out, &mut rng, &mut sample, &mut ep.clip)?;
                 policy.execute(&sample, &mut action, &mut ep.clip);
+                ep.samples.extend_from_slice(&sample);
             }
             Mode::Deterministic => policy.deterministic_action(&out, &mut action)?,
         }

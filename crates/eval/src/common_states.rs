@@ -74,17 +74,20 @@ pub fn audit(runs: &[FrozenRun], labels: &[String], factory: &dyn EnvFactory, ep
 
 pub fn summary(v: &Value) -> String {
     let policies: Vec<String> = v["policies"].as_array().into_iter().flatten().filter_map(|x| x.as_str().map(String::from)).collect();
-    let mut s = format!("common-state P10 (%), donor rows x policy columns\n  {:<18}", "donor");
-    for p in &policies {
-        s += &format!("{p:>14}");
-    }
-    s.push('\n');
-    for (i, d) in v["donors"].as_array().into_iter().flatten().enumerate() {
-        s += &format!("  {:<18}", d.as_str().unwrap_or("?"));
-        for j in 0..policies.len() {
-            s += &format!("{:>14.2}", 100.0 * v["p10"][i][j].as_f64().unwrap_or(f64::NAN));
+    let mut s = String::new();
+    for key in ["p10", "p11"] {
+        s += &format!("common-state {} (%), donor rows x policy columns\n  {:<18}", key.to_uppercase(), "donor");
+        for p in &policies {
+            s += &format!("{p:>14}");
         }
-        s.push('\n');
+        s += &format!("{:>10}\n", "states");
+        for (i, d) in v["donors"].as_array().into_iter().flatten().enumerate() {
+            s += &format!("  {:<18}", d.as_str().unwrap_or("?"));
+            for j in 0..policies.len() {
+                s += &format!("{:>14.2}", 100.0 * v[key][i][j].as_f64().unwrap_or(f64::NAN));
+            }
+            s += &format!("{:>10}\n", v["n_states"][i]);
+        }
     }
     s
 }

@@ -24,7 +24,7 @@ use envs::{EnvFactory, StepOutcome};
 use ppo::config::Truncation;
 use ppo::gae::gae;
 use ppo::head::ClipCounts;
-use ppo::loss::{GradientParts, LossGrads, Minibatch, minibatch_loss};
+use ppo::loss::{GradientParts, LossGrads, LossSettings, Minibatch, minibatch_loss};
 use ppo::normalize::NORMALIZE_EPSILON;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -170,36 +170,53 @@ pub fn part_stats(g_mu: &[f64], mu: &[f64], g_log_std: &[f64]) -> PartStats {
     PartStats { dot_mu: dot, cosine, inward_fraction, mean_log_std }
 }
 
-/// The gradient parts of the run's actor loss on one buffer.
-pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Result<GradientParts> {
-    let policy = run.policy();
-    let cfg = run.config();
-    let settings = cfg.loss_settings();
-    let d = policy.action_dim();
-    let half = settings.executed_samples / 2;
-    let mut eps = Vec::new();
-    if settings.entropy == ppo::loss::EntropyKind::Executed {
-        let mut rng = ChaCha8Rng::seed_from_u64(mix(eval_seed, Stream::GradientBuffer, index(b, 0xffff, 0)));
-        eps = (0..buf.n * half * d).map(|_| StandardNormal.sample(&mut rng)).collect();
+/// The run's loss settings as the audit evaluates them: always the exact f64 estimator (the f32
+/// training path's fast transcendentals are a speed device, not part of the objective).
+pub fn audit_loss_settings(run: &FrozenRun) -> LossSettings {
+    let mut settings = run.config().loss_settings();
+    settings.fast_math = false;
+    settings
+}
+
+/// The standard normals of the executed-entropy estimator for buffer `b` (`n x K/2 x d`; empty for
+/// the other conditions), from their own stream of the seed convention.
+pub fn entropy_eps(run: &FrozenRun, n: usize, eval_seed: u64, b: u64) -> Vec<f64> {
+    let settings = audit_loss_settings(run);
+    if settings.entropy != ppo::loss::EntropyKind::Executed {
+        return Vec::new();
     }
-    let mb = Minibatch {
+    let d = run.policy().action_dim();
+    let half = settings.executed_samples / 2;
+    let mut rng = ChaCha8Rng::seed_from_u64(mix(eval_seed, Stream::GradientBuffer, index(b, 0xffff, 0)));
+    (0..n * half * d).map(|_| StandardNormal.sample(&mut rng)).collect()
+}
+
+/// The frozen buffer as one PPO minibatch (`eps`: from [`entropy_eps`]).
+pub fn minibatch<'a>(run: &'a FrozenRun, buf: &'a Buffer, eps: &'a [f64]) -> Minibatch<'a> {
+    Minibatch {
         n: buf.n,
         actor_out: &buf.actor_out,
-        log_std: policy.log_std(),
+        log_std: run.policy().log_std(),
         values: &buf.values,
         samples: &buf.samples,
         old_logp: &buf.logp,
         advantages: &buf.advantages,
         returns: &buf.returns,
         old_values: &buf.values,
-        entropy_eps: &eps,
-    };
+        entropy_eps: eps,
+    }
+}
+
+/// The gradient parts of the run's actor loss on buffer `b`.
+pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Result<GradientParts> {
+    let eps = entropy_eps(run, buf.n, eval_seed, b);
     let mut grads = LossGrads::default();
     let mut parts = GradientParts::default();
-    minibatch_loss(policy.head(), &settings, &mb, &mut grads, Some(&mut parts))?;
+    minibatch_loss(run.policy().head(), &audit_loss_settings(run), &minibatch(run, buf, &eps), &mut grads, Some(&mut parts))?;
     Ok(parts)
 }
 
+/// Collects buffers `0..buffers` and runs [`audit_buffers`] on them.
 pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_seed: u64) -> Result<Value> {
     if buffers < 2 {
         bail!("--buffers {buffers}: expected at least 2 independent buffers for intervals");
@@ -207,17 +224,30 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_see
     if !run.policy().head().is_gaussian() {
         bail!("run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma", run.run_dir.display());
     }
-    let collected: Vec<Buffer> = {
+    let collected: Vec<(u64, Buffer)> = {
         use rayon::prelude::*;
-        (0..buffers as u64).into_par_iter().map(|b| collect_buffer(run, factory, eval_seed, b)).collect::<Result<_>>()?
+        (0..buffers as u64).into_par_iter().map(|b| Ok((b, collect_buffer(run, factory, eval_seed, b)?))).collect::<Result<_>>()?
     };
-    let fingerprints: Vec<String> = collected.iter().map(|b| b.fingerprint.clone()).collect();
+    audit_buffers(run, &collected, eval_seed)
+}
+
+/// The `bppo.gradients/1` object of already collected buffers `(index, buffer)`. Their
+/// fingerprints are checked for uniqueness before anything else: a replayed buffer is an error.
+pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u64) -> Result<Value> {
+    let fingerprints: Vec<String> = collected.iter().map(|(_, b)| b.fingerprint.clone()).collect();
     check_unique(&fingerprints)?;
+    let buffers = collected.len();
+    if buffers < 2 {
+        bail!("{buffers} buffers: expected at least 2 independent buffers for intervals");
+    }
+    if !run.policy().head().is_gaussian() {
+        bail!("run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma", run.run_dir.display());
+    }
     let has_penalty = run.config().loss_settings().penalty.is_some();
     let mut per: BTreeMap<&str, Vec<PartStats>> = BTreeMap::new();
     let mut net_log_std = Vec::new();
-    for (b, buf) in collected.iter().enumerate() {
-        let p = buffer_parts(run, buf, eval_seed, b as u64)?;
+    for (b, buf) in collected {
+        let p = buffer_parts(run, buf, eval_seed, *b)?;
         let mu = &buf.actor_out;
         let s = part_stats(&p.surrogate_out, mu, &p.surrogate_log_std);
         let e = part_stats(&p.entropy_out, mu, &p.entropy_log_std);

@@ -19,12 +19,14 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings, eval: 
     if let Some(e) = eval {
         let same_ckpt = e.pointer("/checkpoint/sha256").and_then(Value::as_str) == Some(run.sha256.as_str());
         let same_settings = e.pointer("/settings/episodes").and_then(Value::as_u64) == Some(s.episodes as u64)
-            && e.pointer("/settings/eval_seed").and_then(Value::as_u64) == Some(s.eval_seed);
+            && e.pointer("/settings/eval_seed").and_then(Value::as_u64) == Some(s.eval_seed)
+            // The 5% row is compared with eval's cells, so eval must have used the 5% margin.
+            && e.pointer("/settings/margin").and_then(Value::as_f64) == Some(0.05);
         if !same_ckpt {
             bail!("the eval result given for the regression check is of another checkpoint (its sha256 differs from {})", run.sha256);
         }
         if !same_settings {
-            bail!("the eval result given for the regression check used other settings ({}); rerun with matching --episodes/--eval-seed", e.get("settings").cloned().unwrap_or_default());
+            bail!("the eval result given for the regression check used other settings ({}); rerun eval with matching --episodes/--eval-seed and --margin 0.05", e.get("settings").cloned().unwrap_or_default());
         }
     }
     let policy = run.policy();

@@ -103,3 +103,20 @@ fn registry_makes_every_listed_task() {
         assert_eq!(env.spec().name, task.name);
     }
 }
+
+#[test]
+fn vector_of_dog_stands_is_identical_for_any_thread_count() {
+    use envs::{TaskSpec, VecEnv, vec_env::VecStep};
+    let task = TaskSpec::new("dog-stand");
+    let mut serial = VecEnv::new(&TaskRegistry, &task, 2, 9, 1).unwrap();
+    let mut threaded = VecEnv::new(&TaskRegistry, &task, 2, 9, 2).unwrap();
+    assert_eq!(serial.obs(), threaded.obs());
+    let (mut a, mut b) = (VecStep::default(), VecStep::default());
+    for t in 0..40 {
+        let actions: Vec<f64> = (0..76).map(|i| ((t * 76 + i) as f64 * 0.61).cos()).collect();
+        serial.step(&actions, &mut a);
+        threaded.step(&actions, &mut b);
+        assert_eq!(a.reward, b.reward);
+        assert_eq!(serial.obs(), threaded.obs());
+    }
+}

@@ -282,7 +282,7 @@ impl TrainConfig {
     pub fn quick() -> Self {
         Self {
             preset: "quick".into(),
-            total_steps: 200_704,
+            total_steps: 409_600,
             num_envs: 8,
             num_steps: 256,
             minibatch_size: 256,

@@ -647,11 +647,11 @@ pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<()> {
             bail!("output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out", dir.display(), dir.display());
         }
     }
-    std::fs::create_dir_all(dir.join("checkpoints")).with_context(|| format!("cannot create output directory {}", dir.display()))?;
-    let probe = dir.join(".write-test");
-    std::fs::write(&probe, b"").with_context(|| format!("output directory {} is not writable", dir.display()))?;
-    std::fs::remove_file(&probe)?;
-    write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    // config.toml first: once it exists the directory is a resumable run.
+    write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes()).with_context(|| format!("output directory {} is not writable", dir.display()))?;
+    std::fs::create_dir_all(dir.join("checkpoints"))?;
+    Ok(())
 }
 
 /// Reads the resolved configuration of an existing run directory.
@@ -681,6 +681,7 @@ fn truncate_lines(path: &Path, keep_lines: usize) -> anyhow::Result<()> {
 fn train_typed<T: Real>(cfg: &TrainConfig, factory: &dyn EnvFactory, dir: &Path, resume: bool, observer: &mut dyn FnMut(&IterationMetrics)) -> anyhow::Result<RunSummary> {
     let metrics_path = dir.join(METRICS_FILE);
     let resume_path = dir.join(RESUME_FILE);
+    std::fs::create_dir_all(dir.join("checkpoints"))?;
     let (mut trainer, mut metrics_rows, tb_bytes) = if resume && resume_path.exists() {
         let file = CheckpointFile::read(&resume_path)?;
         if file.meta.config != *cfg {

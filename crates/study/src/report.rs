@@ -244,7 +244,7 @@ pub fn build_report(dir: &StudyDir) -> Result<Report> {
     } else {
         tables.push(Table {
             key: "dog-five-condition",
-            caption: "Dog-Stand canonical comparison (tab:dog5)",
+            caption: if dog { "Dog-Stand canonical comparison (tab:dog5)" } else { "Five-condition comparison (layout of tab:dog5)" },
             rows: &[("latent", "H(u)"), ("none", "No entropy"), ("tanh2-penalty", "Tanh² mean penalty"), ("l2-penalty", "Pre-tanh L2"), ("executed", "H(a)")],
             columns: vec![
                 col("mean log σ", "$\\overline{\\log\\sigma}$", &["geometry.mean_log_std"], 1.0, 3),
@@ -269,7 +269,12 @@ pub fn build_report(dir: &StudyDir) -> Result<Report> {
 
     // Margin sensitivity (tab:margins).
     {
-        let (tmd, tex, html, sources) = margins_table(dir, &inputs, if dog { "Dog" } else { "MyoLeg" });
+        let task_label = match task {
+            "dog-stand" => "Dog",
+            "myoleg-walk" => "MyoLeg",
+            other => other,
+        };
+        let (tmd, tex, html, sources) = margins_table(dir, &inputs, task_label);
         md.push_str(&tmd);
         html_body.push_str(&html);
         let tex_path = "report/tables/margins.tex".to_string();

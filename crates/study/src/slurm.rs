@@ -15,9 +15,11 @@ use crate::plan::JobKind;
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct Submission {
-    /// Slurm job ids: training array, analysis array, report.
+    /// Slurm job ids: training array, analysis arrays (one per dependency level: evaluations and
+    /// audits, then the margins audits that check against those evaluations), report.
     pub train: Option<String>,
-    pub analysis: Option<String>,
+    #[serde(default)]
+    pub analysis: Vec<String>,
     pub report: Option<String>,
 }
 
@@ -36,7 +38,8 @@ impl Default for SlurmOptions {
 
 fn sbatch(script: &Path, dependency: Option<String>) -> Result<String> {
     let mut cmd = Command::new("sbatch");
-    cmd.arg("--parsable");
+    // A failed dependency cancels its dependents instead of leaving them pending forever.
+    cmd.args(["--parsable", "--kill-on-invalid-dep=yes"]);
     if let Some(d) = dependency {
         cmd.arg(format!("--dependency={d}"));
     }
@@ -78,7 +81,15 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         dir.plan.jobs.iter().filter(|j| kinds.contains(&j.kind) && states[&j.id] != JobState::Done).map(|j| j.id.clone()).collect()
     };
     let train = pending(&[JobKind::Train]);
-    let analysis = pending(&[JobKind::Eval, JobKind::Margins, JobKind::CommonStates, JobKind::Gradients]);
+    // Analyses grouped by dependency depth (train = 0): one array per level, each after the last.
+    fn depth(dir: &StudyDir, id: &str) -> usize {
+        let job = dir.plan.job(id).expect("plan job");
+        job.deps.iter().map(|d| 1 + depth(dir, d)).max().unwrap_or(0)
+    }
+    let mut levels: std::collections::BTreeMap<usize, Vec<String>> = std::collections::BTreeMap::new();
+    for id in pending(&[JobKind::Eval, JobKind::Margins, JobKind::CommonStates, JobKind::Gradients]) {
+        levels.entry(depth(dir, &id)).or_default().push(id);
+    }
     let sdir = dir.root.join("slurm");
     std::fs::create_dir_all(&sdir)?;
     std::fs::create_dir_all(dir.root.join("logs"))?;
@@ -90,24 +101,30 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         atomic_write(&p, (ids.join("\n") + "\n").as_bytes())?;
         Ok(p)
     };
+    let mut last: Option<String> = None;
     if !train.is_empty() {
         let list = write_list("train", &train)?;
         let body = format!("exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"", exe.display(), root.display(), list.display());
         let path = sdir.join("train.sbatch");
         atomic_write(&path, script(dir, "train", &body, Some(train.len()), opts).as_bytes())?;
-        sub.train = Some(sbatch(&path, None)?);
+        let id = sbatch(&path, None)?;
+        sub.train = Some(id.clone());
+        last = Some(id);
     }
-    if !analysis.is_empty() {
-        let list = write_list("analysis", &analysis)?;
+    for (level, ids) in &levels {
+        let name = format!("analysis{level}");
+        let list = write_list(&name, ids)?;
         let body = format!("exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"", exe.display(), root.display(), list.display());
-        let path = sdir.join("analysis.sbatch");
-        atomic_write(&path, script(dir, "analysis", &body, Some(analysis.len()), opts).as_bytes())?;
-        sub.analysis = Some(sbatch(&path, sub.train.as_ref().map(|t| format!("afterok:{t}")))?);
+        let path = sdir.join(format!("{name}.sbatch"));
+        atomic_write(&path, script(dir, &name, &body, Some(ids.len()), opts).as_bytes())?;
+        let id = sbatch(&path, last.as_ref().map(|t| format!("afterok:{t}")))?;
+        sub.analysis.push(id.clone());
+        last = Some(id);
     }
     let body = format!("exec {} study report {}", exe.display(), root.display());
     let path = sdir.join("report.sbatch");
     atomic_write(&path, script(dir, "report", &body, None, opts).as_bytes())?;
-    let dep = sub.analysis.as_ref().or(sub.train.as_ref()).map(|t| format!("afterany:{t}"));
+    let dep = last.map(|t| format!("afterany:{t}"));
     sub.report = Some(sbatch(&path, dep)?);
     atomic_write(&sdir.join("submission.json"), serde_json::to_string_pretty(&sub)?.as_bytes())?;
     Ok(sub)
@@ -120,7 +137,7 @@ pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
         return Ok(None);
     }
     let sub: Submission = serde_json::from_str(&std::fs::read_to_string(&p)?)?;
-    let ids: Vec<String> = [sub.train, sub.analysis, sub.report].into_iter().flatten().collect();
+    let ids: Vec<String> = sub.train.into_iter().chain(sub.analysis).chain(sub.report).collect();
     let mut out = format!("slurm jobs: {}\n", ids.join(", "));
     let joined = ids.join(",");
     match Command::new("squeue").args(["-h", "-j", &joined, "-o", "%i %j %T %R"]).output() {

@@ -84,7 +84,7 @@ pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
                     println!(
                         "submitted: train {} analysis {} report {}; follow with `bppo study status {}`",
                         sub.train.as_deref().unwrap_or("-"),
-                        sub.analysis.as_deref().unwrap_or("-"),
+                        if sub.analysis.is_empty() { "-".to_string() } else { sub.analysis.join(",") },
                         sub.report.as_deref().unwrap_or("-"),
                         dir.display()
                     );

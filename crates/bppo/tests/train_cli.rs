@@ -1,0 +1,118 @@
+//! `bppo train` end to end: SIGKILL at random moments + `--resume` gives a final checkpoint
+//! bit-identical to an uninterrupted run; bad input is refused with exit status 2 and nothing is
+//! overwritten.
+
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use rand::{RngExt, SeedableRng};
+
+const BIN: &str = env!("CARGO_BIN_EXE_bppo");
+
+/// A run of ~40 short iterations on bounded-reach (a few seconds).
+fn train_args(out: &Path) -> Vec<String> {
+    [
+        "train", "--quiet", "--condition", "executed", "--seed", "3", "--steps", "61440", "--set", "num_envs=2", "--set", "num_steps=256", "--set", "minibatch_size=128",
+        "--set", "update_epochs=4", "--set", "checkpoint_every=4096", "--out",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .chain([out.display().to_string(), "--action-dim".into(), "6".into()])
+    .collect()
+}
+
+fn final_checkpoint(run: &Path) -> Vec<u8> {
+    std::fs::read(run.join("checkpoints/step-000000061440.safetensors")).expect("final checkpoint")
+}
+
+fn metrics_without_sps(run: &Path) -> Vec<String> {
+    std::fs::read_to_string(run.join("metrics.csv")).unwrap().lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+}
+
+#[test]
+fn sigkill_and_resume_is_bit_identical() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = dir.path().join("reference");
+    let start = Instant::now();
+    let st = Command::new(BIN).args(train_args(&reference)).stdout(Stdio::null()).stderr(Stdio::null()).status().unwrap();
+    assert!(st.success());
+    // Kill points are drawn relative to how long an uninterrupted run takes on this machine.
+    let full_ms = start.elapsed().as_millis() as u64;
+    let uninterrupted = final_checkpoint(&reference);
+
+    let killed = dir.path().join("killed");
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xbead);
+    let mut kills = 0;
+    // First launch fresh, then resume; kill each launch after a random delay until one completes.
+    let mut first = true;
+    loop {
+        let args: Vec<String> = if first { train_args(&killed) } else { vec!["train".into(), "--quiet".into(), "--resume".into(), killed.display().to_string()] };
+        first = false;
+        let mut child = Command::new(BIN).args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
+        let delay = Duration::from_millis(rng.random_range(full_ms / 20..full_ms / 2 + 2));
+        let t0 = Instant::now();
+        let mut finished = None;
+        while t0.elapsed() < delay {
+            if let Some(s) = child.try_wait().unwrap() {
+                finished = Some(s);
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        match finished {
+            Some(s) => {
+                assert!(s.success(), "a launch failed: {s:?}");
+                break;
+            }
+            None if kills < 6 => {
+                child.kill().unwrap(); // SIGKILL on Unix
+                child.wait().unwrap();
+                kills += 1;
+            }
+            None => {
+                assert!(child.wait().unwrap().success());
+                break;
+            }
+        }
+    }
+    eprintln!("SIGKILLed {kills} times");
+    assert!(kills >= 1, "the run finished before it could be killed; lengthen it");
+    assert!(final_checkpoint(&killed) == uninterrupted, "final checkpoint differs after {kills} SIGKILLs");
+    assert_eq!(metrics_without_sps(&killed), metrics_without_sps(&reference));
+    let manifest = std::fs::read_to_string(killed.join("checkpoints.sha256")).unwrap();
+    assert_eq!(manifest, std::fs::read_to_string(reference.join("checkpoints.sha256")).unwrap());
+}
+
+fn run_err(args: &[&str]) -> String {
+    let o = Command::new(BIN).args(args).output().unwrap();
+    assert_eq!(o.status.code(), Some(2), "{args:?}: {o:?}");
+    let e = String::from_utf8_lossy(&o.stderr).to_string();
+    assert_eq!(e.trim().lines().count(), 1, "one-line error expected: {e}");
+    e
+}
+
+#[test]
+fn bad_input_is_refused_and_nothing_is_overwritten() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = out.to_str().unwrap();
+    assert!(run_err(&["train", "--condition", "entropic", "--out", o]).contains("unknown condition \"entropic\""));
+    assert!(run_err(&["train", "--preset", "cleanrl-cat", "--out", o]).contains("unknown preset \"cleanrl-cat\""));
+    assert!(run_err(&["train", "--head", "gamma", "--out", o]).contains("unknown head \"gamma\""));
+    assert!(run_err(&["train", "--set", "minibatch_size=99999", "--out", o]).contains("minibatch_size = 99999"));
+    assert!(run_err(&["train", "--head", "clip", "--condition", "executed", "--out", o]).contains("not invertible"));
+    assert!(run_err(&["train", "--task", "no-such-task", "--out", o]).contains("no-such-task"));
+    assert!(!out.exists(), "nothing may be created for bad input");
+    // Non-empty output directory without --resume.
+    std::fs::create_dir_all(&out).unwrap();
+    std::fs::write(out.join("precious.txt"), b"keep me").unwrap();
+    assert!(run_err(&["train", "--steps", "2048", "--out", o]).contains("not empty"));
+    assert_eq!(std::fs::read(out.join("precious.txt")).unwrap(), b"keep me");
+    assert_eq!(std::fs::read_dir(&out).unwrap().count(), 1);
+    // Unwritable output: its parent is a regular file.
+    let blocked = out.join("precious.txt").join("sub");
+    assert!(run_err(&["train", "--steps", "2048", "--out", blocked.to_str().unwrap()]).contains("cannot create output directory"));
+    // --resume of something that is not a run.
+    assert!(run_err(&["train", "--resume", dir.path().to_str().unwrap()]).contains("not a bppo run directory"));
+}
