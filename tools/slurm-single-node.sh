@@ -21,6 +21,8 @@ if ! command -v sbatch >/dev/null || ! command -v slurmctld >/dev/null || ! comm
     fail "apt-get install slurm-wlm munge failed; see $dir/apt.log"
 fi
 host=$(hostname -s)
+# Ports derived from the state directory, so private clusters of different checkouts coexist.
+port=$(( 20000 + ($(printf '%s' "$dir" | cksum | cut -d' ' -f1) % 20000) * 2 ))
 cpus=$(nproc)
 mem=$(( $(awk '/MemTotal/ {print $2}' /proc/meminfo) / 1024 - 512 ))
 mkdir -p "$dir/state" "$dir/spool" "$dir/log" "$dir/munge"
@@ -49,8 +51,8 @@ SlurmctldPidFile=$dir/slurmctld.pid
 SlurmdPidFile=$dir/slurmd.pid
 SlurmctldLogFile=$dir/log/slurmctld.log
 SlurmdLogFile=$dir/log/slurmd.log
-SlurmctldPort=16817
-SlurmdPort=16818
+SlurmctldPort=$port
+SlurmdPort=$((port + 1))
 ProctrackType=proctrack/linuxproc
 TaskPlugin=task/none
 SelectType=select/cons_tres
@@ -67,6 +69,7 @@ PartitionName=debug Nodes=ALL Default=YES MaxTime=INFINITE State=UP
 CONF
 export SLURM_CONF="$dir/slurm.conf"
 if ! scontrol ping >/dev/null 2>&1 || ! scontrol ping | grep -q UP; then
+  for p in slurmd slurmctld; do [ -f "$dir/$p.pid" ] && kill "$(cat "$dir/$p.pid")" 2>/dev/null || true; done
   slurmctld -f "$SLURM_CONF" >"$dir/log/slurmctld.out" 2>&1 || fail "slurmctld did not start; see $dir/log/slurmctld.log"
   slurmd -f "$SLURM_CONF" >"$dir/log/slurmd.out" 2>&1 || fail "slurmd did not start; see $dir/log/slurmd.log"
 fi
@@ -74,4 +77,4 @@ for _ in $(seq 1 60); do
   if sinfo -h -o %T 2>/dev/null | grep -Eq '^(idle|mixed|allocated)'; then echo "$SLURM_CONF"; exit 0; fi
   sleep 1
 done
-fail "the node did not become idle in 60 s; see $dir/log/"
+fail "the node did not become idle in 60 s: $(tail -n 2 "$dir/log/slurmctld.log" "$dir/log/slurmd.log" 2>/dev/null | tr '\n' ' ')"

@@ -123,6 +123,15 @@ pub fn run_episode_on(env: &mut dyn Env, policy: &dyn PolicyEval, eval_seed: u64
     let mut sample = vec![0.0; d];
     let mut action = vec![0.0; d];
     let mut ep = Episode::default();
+    // Full-length episodes are the common case; reserving avoids regrowing (and re-faulting) the
+    // arrays, which otherwise shows up as ~10% kernel time on Dog-Stand.
+    let t = spec.max_episode_steps.max(1);
+    ep.raw_obs.reserve_exact(t * spec.obs_dim);
+    ep.actor_out.reserve_exact(t * policy.head().actor_outputs());
+    ep.y.reserve_exact(t * d);
+    if mode == Mode::Stochastic {
+        ep.samples.reserve_exact(t * d);
+    }
     for _ in 0..spec.max_episode_steps.max(1) {
         let out = policy.actor_outputs_raw(&obs, 1);
         ep.raw_obs.extend_from_slice(&obs);

@@ -86,7 +86,7 @@ pub fn summary(v: &Value) -> String {
             for j in 0..policies.len() {
                 s += &format!("{:>14.2}", 100.0 * v[key][i][j].as_f64().unwrap_or(f64::NAN));
             }
-            s += &format!("{:>10}\n", v["n_states"][i]);
+            s += &format!("{:>10}\n", v["n_states"][i].as_u64().unwrap_or(0));
         }
     }
     s

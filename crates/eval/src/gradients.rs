@@ -51,8 +51,20 @@ pub struct Buffer {
     pub fingerprint: String,
 }
 
-fn index(buffer: u64, stream: u64, episode: u64) -> u64 {
-    (buffer << 40) | (stream << 24) | episode
+/// Index of the seed convention for episode `episode` of environment `env` of buffer `buffer`:
+/// 24 bits of episode, 16 of environment, the rest buffer.
+fn index(buffer: u64, env: u64, episode: u64) -> u64 {
+    debug_assert!(episode < 1 << 24 && env < 1 << 16);
+    (buffer << 40) | (env << 24) | episode
+}
+
+/// The episode slot that holds environment `env`'s action-noise stream (no buffer has 2^24 - 1
+/// episodes per environment).
+const NOISE_SLOT: u64 = (1 << 24) - 1;
+
+/// The noise stream index of environment `env` of buffer `buffer`.
+pub fn noise_index(buffer: u64, env: u64) -> u64 {
+    index(buffer, env, NOISE_SLOT)
 }
 
 /// Collects buffer `b` (see the module docs).
@@ -72,7 +84,7 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
         let mut env = factory.make(run.task())?;
         env.reset(reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, 0)), &mut obs[k * od..(k + 1) * od]);
         envs.push(env);
-        rngs.push(noise_rng(eval_seed, Stream::GradientBuffer, index(b, k as u64, u64::from(u32::MAX))));
+        rngs.push(noise_rng(eval_seed, Stream::GradientBuffer, noise_index(b, k as u64)));
     }
     let rows = n_envs * steps;
     let mut buf = Buffer { n: rows, obs: Vec::with_capacity(rows * od), actor_out: Vec::with_capacity(rows * w), values: Vec::new(), samples: Vec::new(), logp: Vec::new(), rewards: Vec::new(), done: Vec::new(), advantages: vec![0.0; rows], returns: vec![0.0; rows], fingerprint: String::new() };
@@ -335,6 +347,23 @@ mod tests {
         assert!((s.cosine.unwrap() - 5.0 / (5f64.sqrt() * 5.25f64.sqrt())).abs() < 1e-12);
         assert_eq!(s.inward_fraction, Some(1.0));
         assert_eq!(s.mean_log_std, 2.0);
+    }
+
+    /// Every environment of every buffer has its own noise stream, distinct from every reset seed.
+    /// (An earlier version put the noise slot at `u32::MAX`, which masked the environment bits, so
+    /// all environments of a buffer drew the same noise.)
+    #[test]
+    fn noise_streams_are_distinct_per_environment_and_buffer() {
+        let mut seen = std::collections::BTreeSet::new();
+        for b in 0..4 {
+            for k in 0..300 {
+                assert!(seen.insert(noise_index(b, k)), "noise index of buffer {b} env {k} repeats");
+                for e in 0..3 {
+                    assert!(seen.insert(index(b, k, e)));
+                }
+            }
+            assert!(seen.insert(index(b, 0xffff, 0)));
+        }
     }
 
     #[test]

@@ -246,6 +246,16 @@ fn a_replayed_buffer_is_rejected() {
     let b1 = collect_buffer(&r, &BuiltinFactory, 0, 1).unwrap();
     assert_eq!(b0.fingerprint, b0_again.fingerprint, "collection is deterministic");
     assert_ne!(b0.fingerprint, b1.fingerprint, "buffer indices give independent buffers");
+    // The environments of one buffer draw independent noise: eps = (u - mu) / sigma differs between
+    // stream 0 and stream 1 at every step (rows t * N + k).
+    let sigma: Vec<f64> = r.policy().log_std().iter().map(|l| l.exp()).collect();
+    let n_envs = r.config().num_envs;
+    assert_eq!(n_envs, 2);
+    for t in 0..r.config().num_steps {
+        let eps = |k: usize| -> Vec<f64> { (0..ACTION_DIM).map(|i| (b1.samples[(t * n_envs + k) * ACTION_DIM + i] - b1.actor_out[(t * n_envs + k) * ACTION_DIM + i]) / sigma[i]).collect() };
+        let (e0, e1) = (eps(0), eps(1));
+        assert!(e0.iter().zip(&e1).all(|(a, b)| (a - b).abs() > 1e-9), "step {t}: environments share noise {e0:?} vs {e1:?}");
+    }
     let fp1 = b1.fingerprint.clone();
     // The same data passed as two buffers: refused before any statistic.
     let err = audit_buffers(&r, &[(0, b0), (1, b1), (2, b0_again)], 0).unwrap_err().to_string();

@@ -356,7 +356,7 @@ impl TrainConfig {
         if self.minibatch_size == 0 || self.minibatch_size > batch {
             bail!("minibatch_size = {} with a rollout batch of num_envs * num_steps = {batch}: expected 1..={batch}", self.minibatch_size);
         }
-        if batch % self.minibatch_size != 0 {
+        if !batch.is_multiple_of(self.minibatch_size) {
             bail!("minibatch_size = {} does not divide the rollout batch num_envs * num_steps = {batch}", self.minibatch_size);
         }
         if self.norm_adv && self.minibatch_size < 2 {
@@ -384,12 +384,11 @@ impl TrainConfig {
                 bail!("{name} = {v}: expected a finite value >= 0");
             }
         }
-        if let Some(l) = self.penalty_coef {
-            if !(l >= 0.0 && l.is_finite()) {
+        if let Some(l) = self.penalty_coef
+            && !(l >= 0.0 && l.is_finite()) {
                 bail!("penalty_coef = {l}: expected a finite value >= 0");
             }
-        }
-        if self.executed_samples < 2 || self.executed_samples % 2 != 0 {
+        if self.executed_samples < 2 || !self.executed_samples.is_multiple_of(2) {
             bail!("executed_samples = {}: the antithetic estimator needs an even K >= 2", self.executed_samples);
         }
         if !(1..=2).contains(&self.update_threads) {
@@ -448,7 +447,16 @@ pub fn resolve(preset: &str, file: Option<&str>, overrides: &[String]) -> anyhow
         };
         set_path(&mut value, key.trim(), parsed).with_context(|| format!("override {o:?}"))?;
     }
-    let cfg: TrainConfig = value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
+    let mut cfg: TrainConfig = value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
+    // SB3's latent interface box belongs to the Gaussian heads: a Beta head samples inside the
+    // action box and has no latent sample to clip. A box that comes from the preset is therefore
+    // dropped for Beta (the resolved config.toml records it as absent); asking for a box and a Beta
+    // head explicitly stays an error (`validate`).
+    let explicit_box = overrides.iter().any(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == "latent_box"))
+        || file.is_some_and(|t| toml::from_str::<toml::Table>(t).is_ok_and(|t| t.contains_key("latent_box")));
+    if cfg.head == HeadKind::Beta && !explicit_box {
+        cfg.latent_box = None;
+    }
     cfg.validate()?;
     Ok(cfg)
 }
@@ -494,6 +502,17 @@ fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> anyhow::Result
 
 #[cfg(test)]
 mod tests {
+
+    #[test]
+    fn beta_drops_the_presets_latent_box_but_not_an_explicit_one() {
+        let cfg = super::resolve("sb3-myoleg", None, &["head=beta".to_string()]).unwrap();
+        assert_eq!(cfg.latent_box, None);
+        let gauss = super::resolve("sb3-myoleg", None, &["head=clip".to_string()]).unwrap();
+        assert_eq!(gauss.latent_box, Some(10.0));
+        let err = super::resolve("sb3-myoleg", None, &["head=beta".to_string(), "latent_box=10.0".to_string()]).unwrap_err();
+        assert!(format!("{err:#}").contains("latent_box"), "{err:#}");
+    }
+
     use super::*;
 
     #[test]

@@ -85,11 +85,10 @@ impl ActionHead {
                 anyhow::bail!("action box dimension {i} is [{}, {}]; a {kind:?} head needs finite bounds with low < high", low[i], high[i]);
             }
         }
-        if let Some(b) = latent_box {
-            if !(b > 0.0) {
+        if let Some(b) = latent_box
+            && !(b > 0.0) {
                 anyhow::bail!("latent_box = {b}: expected a positive half-width");
             }
-        }
         Ok(Self { kind, squash, low, high, latent_box })
     }
 
@@ -144,12 +143,11 @@ impl ActionHead {
                 HeadKind::Beta => self.low[i] + (self.high[i] - self.low[i]) * sample[i],
                 HeadKind::Clip | HeadKind::Tanh => {
                     let mut u = sample[i];
-                    if let Some(b) = self.latent_box {
-                        if u.abs() > b {
+                    if let Some(b) = self.latent_box
+                        && u.abs() > b {
                             clipped += 1;
                             u = u.clamp(-b, b);
                         }
-                    }
                     if self.kind == HeadKind::Clip { u.clamp(self.low[i], self.high[i]) } else { self.squash_to_box(i, u) }
                 }
             };
@@ -185,7 +183,7 @@ impl ActionHead {
                     let dist = self.beta_params(out, i)?;
                     let sampler = rand_distr::Beta::new(dist.alpha, dist.beta).map_err(|e| anyhow::anyhow!("Beta({}, {}): {e}", dist.alpha, dist.beta))?;
                     let mut x: f64 = sampler.sample(rng);
-                    if !(x >= BETA_EDGE && x <= 1.0 - BETA_EDGE) {
+                    if !(BETA_EDGE..=1.0 - BETA_EDGE).contains(&x) {
                         if !x.is_finite() {
                             anyhow::bail!("Beta({}, {}) produced the non-finite sample {x}", dist.alpha, dist.beta);
                         }

@@ -562,8 +562,9 @@ unsafe fn adam_apply_avx2<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64],
 /// (moments are stored as f64 but hold `T` values). For f64 this is exactly [`Adam::delta`].
 #[inline(always)]
 fn adam_apply_portable<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64], v: &mut [f64], coef: f64, step: (f64, f64), (b1, b2, eps): (f64, f64, f64)) {
+    // 1 - beta is formed in f64, as torch takes it from a Python float.
+    let (one_b1, one_b2) = (T::from_f64(1.0 - b1), T::from_f64(1.0 - b2));
     let (b1, b2, eps, coef) = (T::from_f64(b1), T::from_f64(b2), T::from_f64(eps), T::from_f64(coef));
-    let (one_b1, one_b2) = (T::from_f64(1.0 - hyper_b(b1)), T::from_f64(1.0 - hyper_b(b2)));
     let (step_size, bc2_sqrt) = (T::from_f64(step.0), T::from_f64(step.1));
     for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
         let g = g.mul(coef);
@@ -573,11 +574,6 @@ fn adam_apply_portable<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64], v:
         *v = vv.to_f64();
         *p = p.sub(step_size.mul(mm).div(vv.sqrt().div(bc2_sqrt).add(eps)));
     }
-}
-
-#[inline(always)]
-fn hyper_b<T: Real>(b: T) -> f64 {
-    b.to_f64()
 }
 
 /// Sum of squares with four interleaved accumulators (a fixed order, so deterministic).
