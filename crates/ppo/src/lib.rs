@@ -16,15 +16,11 @@
 //!   sigma * eps`), `execute(sample, action, ..)` (latent -> executed action in the task box, with the
 //!   latent interface clip counted), `deterministic_action(out, action)`. `head()` gives the
 //!   [`head::ActionHead`] (kind, squash map, box) for geometry.
-//! * **Frozen buffers with caller-provided seeds** — [`buffer::collect_buffer`]`(policy, cfg,
-//!   reward_normalizer, factory, task, steps, episode_seeds, action_rng)` collects an on-policy
-//!   [`buffer::OnPolicyBuffer`] (raw + normalised obs, mu, samples, actions, rewards, GAE) resetting
-//!   episode `k` with `episode_seeds[k]`; `fingerprint()` hashes it.
-//! * **Gradient split** — [`buffer::gradient_parts`]`(policy, cfg, buffer, eps_rng)` returns
-//!   [`loss::GradientParts`]: `d loss / d mu` per state (`surrogate_out`, `entropy_out`,
-//!   `penalty_out`, each `n x actor_outputs`) and `d loss / d log sigma` (`*_log_std`), each term with
-//!   its coefficient and the minibatch mean, for the run's condition. [`loss::minibatch_loss`] is the
-//!   same computation on any minibatch.
+//! * **Gradient split** — [`loss::minibatch_loss`] with `Some(&mut `[`loss::GradientParts`]`)` returns
+//!   `d loss / d mu` per state (`surrogate_out`, `entropy_out`, `penalty_out`, each `n x
+//!   actor_outputs`) and `d loss / d log sigma` (`*_log_std`), each term with its coefficient and the
+//!   minibatch mean. The frozen-buffer gradient audit (`eval::gradients`) collects its buffers under
+//!   the evaluator's seed convention and calls it on the whole buffer.
 //! * **Train** — [`trainer::train`]`(cfg, factory, run_dir, resume, observer)`; configs from
 //!   [`config::resolve`] / [`config::TrainConfig::preset`].
 //!
@@ -34,7 +30,6 @@
 
 pub mod adam;
 pub mod bench;
-pub mod buffer;
 pub mod checkpoint;
 pub mod config;
 pub mod fastmath;
