@@ -38,6 +38,7 @@ pub mod head;
 pub mod loss;
 pub mod mlp;
 pub mod normalize;
+pub mod pair;
 pub mod policy;
 pub mod real;
 pub mod tensorboard;

@@ -30,6 +30,7 @@ use crate::head::{ClipCounts, HeadKind};
 use crate::loss::{LossGrads, LossStats, Minibatch, minibatch_loss};
 use crate::mlp::MlpTape;
 use crate::normalize::RewardNormalizer;
+use crate::pair::PairWorker;
 use crate::policy::{Policy, PolicyWorkspace, mean_log_dispersion};
 use crate::real::Real;
 use crate::tensorboard::EventWriter;
@@ -146,7 +147,8 @@ pub struct Trainer<T: Real> {
     pub iteration: u64,
     pub global_step: u64,
     rollout: Rollout<T>,
-    pool: Option<rayon::ThreadPool>,
+    /// The second update thread (`update_threads = 2`).
+    helper: Option<PairWorker>,
     grad_actor: Vec<T>,
     grad_critic: Vec<T>,
     ws: PolicyWorkspace<T>,
@@ -174,7 +176,7 @@ impl<T: Real> Trainer<T> {
     }
 
     fn assemble(cfg: TrainConfig, spec: EnvSpec, policy: Policy<T>, adam: Adam, vec_env: VecEnv, reward_norm: Option<RewardNormalizer>) -> anyhow::Result<Self> {
-        let pool = if cfg.update_threads > 1 { Some(rayon::ThreadPoolBuilder::new().num_threads(cfg.update_threads).build()?) } else { None };
+        let helper = if cfg.update_threads > 1 { Some(PairWorker::new().context("cannot start the update thread")?) } else { None };
         let n_actor = policy.actor.num_params();
         let n_critic = policy.critic.num_params();
         Ok(Self {
@@ -190,7 +192,7 @@ impl<T: Real> Trainer<T> {
             iteration: 0,
             global_step: 0,
             rollout: Rollout::default(),
-            pool,
+            helper,
             grad_actor: vec![T::ZERO; n_actor],
             grad_critic: vec![T::ZERO; n_critic],
             ws: PolicyWorkspace::default(),
@@ -413,7 +415,7 @@ impl<T: Real> Trainer<T> {
                 let (actor, critic) = (&self.policy.actor, &self.policy.critic);
                 let nn = chunk.len();
                 join(
-                    self.pool.as_ref(),
+                    self.helper.as_ref(),
                     || actor.forward(&mb_obs, nn, &mut actor_tape),
                     || critic.forward(&mb_obs, nn, &mut critic_tape),
                 );
@@ -442,24 +444,51 @@ impl<T: Real> Trainer<T> {
                 d_out_t.extend(grads.d_actor_out.iter().map(|&x| T::from_f64(x)));
                 d_val_t.clear();
                 d_val_t.extend(grads.d_values.iter().map(|&x| T::from_f64(x)));
+                // Each thread also takes the squared norm of its own gradient while it is in cache.
                 let (ga, gc) = (&mut self.grad_actor, &mut self.grad_critic);
+                let (mut sq_actor, mut sq_critic) = (0.0, 0.0);
                 join(
-                    self.pool.as_ref(),
-                    || actor.backward(&mb_obs, &mut actor_tape, &d_out_t, ga),
-                    || critic.backward(&mb_obs, &mut critic_tape, &d_val_t, gc),
+                    self.helper.as_ref(),
+                    || {
+                        actor.backward(&mb_obs, &mut actor_tape, &d_out_t, ga);
+                        sq_actor = sum_sq(ga);
+                    },
+                    || {
+                        critic.backward(&mb_obs, &mut critic_tape, &d_val_t, gc);
+                        sq_critic = sum_sq(gc);
+                    },
                 );
                 // Global gradient-norm clipping over every parameter (torch clip_grad_norm_).
                 let log_std_grad: &[f64] = if self.policy.head.has_log_std() { &grads.d_log_std } else { &[] };
-                let norm = (sum_sq(&self.grad_actor) + sum_sq(&self.grad_critic) + log_std_grad.iter().map(|x| x * x).sum::<f64>()).sqrt();
+                let norm = (sq_actor + sq_critic + log_std_grad.iter().map(|x| x * x).sum::<f64>()).sqrt();
                 grad_norm_sum += norm;
                 let coef = (cfg.max_grad_norm / (norm + 1e-6)).min(1.0);
                 let step = self.adam.begin_step(lr);
-                let (na, nc) = (self.grad_actor.len(), self.grad_critic.len());
-                let (m, v) = (&mut self.adam.m, &mut self.adam.v);
                 let hyper = (self.adam.beta1, self.adam.beta2, self.adam.eps);
-                adam_apply(&mut self.policy.actor.params, &self.grad_actor, &mut m[..na], &mut v[..na], coef, step, hyper);
-                adam_apply(&mut self.policy.critic.params, &self.grad_critic, &mut m[na..na + nc], &mut v[na..na + nc], coef, step, hyper);
-                adam_apply(&mut self.policy.log_std, log_std_grad, &mut m[na + nc..], &mut v[na + nc..], coef, step, hyper);
+                // Adam is elementwise, so it is split at the middle of the parameter vector (actor,
+                // critic, log_std) without changing any result: the caller takes the first half of
+                // the actor, the helper the rest.
+                let na = self.grad_actor.len();
+                let nc = self.grad_critic.len();
+                let split = ((na + nc + log_std_grad.len()) / 2).min(na);
+                let (m_actor, m_rest) = self.adam.m.split_at_mut(na);
+                let (v_actor, v_rest) = self.adam.v.split_at_mut(na);
+                let (m_critic, m_log_std) = m_rest.split_at_mut(nc);
+                let (v_critic, v_log_std) = v_rest.split_at_mut(nc);
+                let (p_first, p_second) = self.policy.actor.params.split_at_mut(split);
+                let (g_first, g_second) = self.grad_actor.split_at(split);
+                let (m_first, m_second) = m_actor.split_at_mut(split);
+                let (v_first, v_second) = v_actor.split_at_mut(split);
+                let (p_critic, g_critic, p_log_std) = (&mut self.policy.critic.params, &self.grad_critic, &mut self.policy.log_std);
+                join(
+                    self.helper.as_ref(),
+                    || adam_apply(p_first, g_first, m_first, v_first, coef, step, hyper),
+                    || {
+                        adam_apply(p_second, g_second, m_second, v_second, coef, step, hyper);
+                        adam_apply(p_critic, g_critic, m_critic, v_critic, coef, step, hyper);
+                        adam_apply(p_log_std, log_std_grad, m_log_std, v_log_std, coef, step, hyper);
+                    },
+                );
                 n_mb += 1;
             }
         }
@@ -606,11 +635,10 @@ fn add_stats(a: &mut LossStats, b: &LossStats) {
     a.clip_frac += b.clip_frac;
 }
 
-fn join<A: FnOnce() + Send, B: FnOnce() + Send>(pool: Option<&rayon::ThreadPool>, a: A, b: B) {
-    match pool {
-        Some(p) => {
-            p.join(a, b);
-        }
+/// Runs `a` and `b`, on two threads when there is a helper (results do not depend on which).
+fn join<A: FnOnce(), B: FnOnce() + Send>(helper: Option<&PairWorker>, a: A, b: B) {
+    match helper {
+        Some(h) => h.join(a, b),
         None => {
             a();
             b();

@@ -1,0 +1,168 @@
+//! A second thread for `update_threads = 2`: [`PairWorker::join`] runs one closure on the calling
+//! thread and the other on a persistent helper thread, and returns when both are done.
+//!
+//! Why not `rayon::ThreadPool::join`: a join from outside the pool hands both closures to pool
+//! threads that fall asleep during the serial parts of a minibatch (the loss), and whichever wakes
+//! first often runs both halves; on the 2-core machine of issue 3 a fifth to a third of the joins of
+//! a MyoLeg-size update ran serially. Here the caller always runs `a` and the helper, which spins for
+//! a short while between jobs before parking, always runs `b`. Which thread runs a closure has no
+//! effect on its arithmetic, so results are the same as with one thread.
+
+use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+const IDLE: u8 = 0;
+const POSTED: u8 = 1;
+const DONE: u8 = 2;
+const PANICKED: u8 = 3;
+const EXIT: u8 = 4;
+
+/// How long the helper busy-waits for the next job before parking: longer than the serial gaps
+/// between the joins of one minibatch, short enough not to burn a core between updates.
+const SPIN: Duration = Duration::from_millis(2);
+
+/// The type-erased job: a pointer to the caller's closure, valid until the caller sees `DONE`.
+struct Job(*mut (dyn FnMut() + Send + 'static));
+// SAFETY: the pointee is `Send`, and `join` keeps it alive and untouched until the helper is done.
+unsafe impl Send for Job {}
+
+struct Shared {
+    state: AtomicU8,
+    job: std::sync::Mutex<Option<Job>>,
+}
+
+pub struct PairWorker {
+    shared: Arc<Shared>,
+    handle: Option<JoinHandle<()>>,
+}
+
+impl PairWorker {
+    pub fn new() -> std::io::Result<Self> {
+        let shared = Arc::new(Shared { state: AtomicU8::new(IDLE), job: std::sync::Mutex::new(None) });
+        let s = Arc::clone(&shared);
+        let handle = std::thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
+        Ok(Self { shared, handle: Some(handle) })
+    }
+
+    /// Runs `a` here and `b` on the helper thread; returns when both have finished. A panic in
+    /// either is re-raised here after both have stopped.
+    pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
+        let mut b = Some(b);
+        let mut call_b = move || {
+            if let Some(b) = b.take() {
+                b()
+            }
+        };
+        let ptr: *mut (dyn FnMut() + Send + '_) = &mut call_b;
+        // SAFETY: the lifetime is erased only for the hand-over; we wait below until the helper has
+        // finished with the closure (state DONE/PANICKED) before `call_b` goes out of scope, also
+        // when `a` panics.
+        let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(ptr) };
+        *self.shared.job.lock().unwrap() = Some(Job(ptr));
+        self.shared.state.store(POSTED, Ordering::Release);
+        if let Some(h) = &self.handle {
+            h.thread().unpark();
+        }
+        let ra = catch_unwind(AssertUnwindSafe(a));
+        let rb = self.wait();
+        if let Err(p) = ra {
+            resume_unwind(p);
+        }
+        if !rb {
+            panic!("the update helper thread panicked");
+        }
+    }
+
+    /// Waits for the posted job; false when it panicked.
+    fn wait(&self) -> bool {
+        let start = Instant::now();
+        loop {
+            match self.shared.state.load(Ordering::Acquire) {
+                DONE => {
+                    self.shared.state.store(IDLE, Ordering::Relaxed);
+                    return true;
+                }
+                PANICKED => {
+                    self.shared.state.store(IDLE, Ordering::Relaxed);
+                    return false;
+                }
+                _ => {
+                    if start.elapsed() < SPIN {
+                        std::hint::spin_loop();
+                    } else {
+                        std::thread::yield_now();
+                    }
+                }
+            }
+        }
+    }
+}
+
+fn helper_loop(s: &Shared) {
+    loop {
+        let mut idle_since = Instant::now();
+        loop {
+            match s.state.load(Ordering::Acquire) {
+                POSTED => break,
+                EXIT => return,
+                _ => {
+                    if idle_since.elapsed() < SPIN {
+                        std::hint::spin_loop();
+                    } else {
+                        // `unpark` before `park` makes `park` return at once, so no post is missed.
+                        std::thread::park();
+                        idle_since = Instant::now();
+                    }
+                }
+            }
+        }
+        let job = s.job.lock().unwrap().take();
+        let ok = match job {
+            // SAFETY: the poster keeps the closure alive until it sees DONE or PANICKED.
+            Some(Job(f)) => catch_unwind(AssertUnwindSafe(|| unsafe { (*f)() })).is_ok(),
+            None => true,
+        };
+        s.state.store(if ok { DONE } else { PANICKED }, Ordering::Release);
+    }
+}
+
+impl Drop for PairWorker {
+    fn drop(&mut self) {
+        self.shared.state.store(EXIT, Ordering::Release);
+        if let Some(h) = self.handle.take() {
+            h.thread().unpark();
+            let _ = h.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn runs_both_halves_on_two_threads_and_reraises_panics() {
+        let w = PairWorker::new().unwrap();
+        let here = std::thread::current().id();
+        for i in 0..200u64 {
+            let (mut x, mut y, mut tb) = (0u64, 0u64, None);
+            w.join(|| x = i * 2, || {
+                y = i * 3;
+                tb = Some(std::thread::current().id());
+            });
+            assert_eq!((x, y), (i * 2, i * 3));
+            assert_ne!(tb, Some(here), "b must run on the helper thread");
+            if i == 100 {
+                std::thread::sleep(Duration::from_millis(5)); // helper parks, must still wake
+            }
+        }
+        let r = catch_unwind(AssertUnwindSafe(|| w.join(|| (), || panic!("boom"))));
+        assert!(r.is_err());
+        let mut z = 0;
+        w.join(|| (), || z = 7);
+        assert_eq!(z, 7, "the helper survives a panicking job");
+    }
+}
