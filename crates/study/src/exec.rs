@@ -229,10 +229,9 @@ impl StudyDir {
         let (tx, rx) = mpsc::channel::<(String, Result<()>)>();
         std::thread::scope(|scope| -> Result<()> {
             loop {
-                let blocked_by_failure = |job: &Job, failed: &BTreeMap<String, String>| job.deps.iter().any(|d| failed.contains_key(d) || failed.contains_key(&format!("skipped:{d}")));
-                // Propagate failures to dependents so the loop terminates.
+                // Propagate failures to dependents (transitively, in plan order) so the loop terminates.
                 for job in &self.plan.jobs {
-                    if !done.contains(&job.id) && !failed.contains_key(&job.id) && blocked_by_failure(job, &failed) {
+                    if !done.contains(&job.id) && !failed.contains_key(&job.id) && job.deps.iter().any(|d| failed.contains_key(d)) {
                         failed.insert(job.id.clone(), "skipped: a dependency failed".into());
                     }
                 }
@@ -279,7 +278,8 @@ impl StudyDir {
 }
 
 /// Children die with the runner: a SIGKILLed `bppo study run` must not leave training processes
-/// writing into run directories that the next runner resumes.
+/// writing into run directories that the next runner resumes. (PDEATHSIG fires when the spawning
+/// *thread* exits; each child is spawned and waited for by the same worker thread.)
 fn die_with_parent(cmd: &mut Command) {
     #[cfg(target_os = "linux")]
     {
