@@ -42,6 +42,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
+use crate::physics::warning_total;
 use crate::tolerance::{DEFAULT_VALUE_AT_MARGIN, Sigmoid, tolerance};
 
 /// DeepMind Control dog-stand.
@@ -56,10 +57,7 @@ pub struct DogStand {
     steps_taken: usize,
     needs_reset: bool,
     unstable_episodes: u64,
-    warnings_before: [i32; WARNING_KINDS],
 }
-
-const WARNING_KINDS: usize = MjtWarning::mjNWARNING as usize;
 
 /// Indices into the model, resolved by name once per model.
 #[derive(Clone, Debug)]
@@ -146,7 +144,6 @@ impl DogStand {
             steps_taken: 0,
             needs_reset: true,
             unstable_episodes: 0,
-            warnings_before: [0; WARNING_KINDS],
         };
         env.reset_to_default_pose();
         Ok(env)
@@ -299,14 +296,6 @@ impl DogStand {
         }
         debug_assert_eq!(i, Self::OBS_DIM);
     }
-
-    fn warning_counts(&self) -> [i32; WARNING_KINDS] {
-        let mut counts = [0; WARNING_KINDS];
-        for (c, w) in counts.iter_mut().zip(self.data.warning()) {
-            *c = w.number;
-        }
-        counts
-    }
 }
 
 impl Env for DogStand {
@@ -338,7 +327,7 @@ impl Env for DogStand {
         assert_eq!(action.len(), Self::ACTION_DIM, "dog-stand takes 38 actions");
         assert!(!self.needs_reset, "dog-stand stepped after the episode ended; call reset first");
         self.data.ctrl_mut().copy_from_slice(action);
-        self.warnings_before = self.warning_counts();
+        let warnings_before = warning_total(self.data.warning());
         self.data.step2();
         for _ in 1..Self::SUBSTEPS {
             self.data.step();
@@ -346,7 +335,7 @@ impl Env for DogStand {
         self.data.step1();
         self.steps_taken += 1;
         self.write_observation(obs);
-        let warned = self.warning_counts().iter().zip(&self.warnings_before).any(|(after, before)| after > before);
+        let warned = warning_total(self.data.warning()) != warnings_before;
         let unstable = warned || obs.iter().any(|v| !v.is_finite());
         let truncated = self.steps_taken >= Self::MAX_EPISODE_STEPS;
         if unstable {

@@ -9,6 +9,7 @@ pub mod assets;
 pub mod bench;
 pub mod dog_stand;
 pub mod myoleg;
+mod physics;
 pub mod registry;
 pub mod tolerance;
 

@@ -31,6 +31,8 @@ use rand_chacha::ChaCha8Rng;
 pub use model::{MyoSuiteAssets, load_myosuite_model};
 pub use reference::{DEFAULT_CYCLE_PERIOD, ReferenceFrame, ReferenceGait};
 
+use crate::physics::warning_total;
+
 /// The 14 tracked joints of `eq:myo_reward`, which are also the joints the motors act on, in
 /// action order (left leg, then right leg). Names as in myo_sim 0.2.3's `myolegs_chain.xml`; the
 /// CSV's `osl_knee_angle_r` / `osl_ankle_angle_r` are `knee_angle_r` / `ankle_angle_r` here.
@@ -479,13 +481,6 @@ impl MyoLegWalk {
         self.phase0 * self.reference.period + self.steps as f64 * self.spec.control_dt
     }
 
-    /// Sum of MuJoCo's warning counters; any increase during a step counts as instability (as
-    /// in `dog_stand`, after dm_control's `PhysicsError`): bad qpos/qvel/qacc/ctrl make MuJoCo
-    /// reset or zero part of the state.
-    fn warning_count(&self) -> i64 {
-        self.data.warning().iter().map(|w| w.number as i64).sum()
-    }
-
     /// Recomputes the position-dependent quantities the observation and reward read
     /// (after `mj_step` they describe the state before the last integration).
     fn refresh_derived(&mut self) {
@@ -675,7 +670,7 @@ impl Env for MyoLegWalk {
             }
         }
         let override_act = muscle && self.options.muscle_dynamics == MuscleDynamics::Override;
-        let warnings_before = self.warning_count();
+        let warnings_before = warning_total(self.data.warning());
         for _ in 0..FRAME_SKIP {
             if override_act {
                 let cmd: [f64; NUM_MUSCLES] = std::array::from_fn(|i| self.data.ctrl()[i]);
@@ -684,7 +679,7 @@ impl Env for MyoLegWalk {
             self.data.step();
         }
         self.steps += 1;
-        let unstable = self.warning_count() != warnings_before || !self.state_finite();
+        let unstable = warning_total(self.data.warning()) != warnings_before || !self.state_finite();
         self.refresh_derived();
         let reference = self.reference.at(self.time());
         self.write_obs(&reference, obs);

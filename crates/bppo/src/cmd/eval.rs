@@ -17,20 +17,27 @@ use serde_json::Value;
 pub struct EvalArgs {
     /// Run directory written by `bppo train`.
     run_dir: PathBuf,
-    /// Checkpoint step (default: the latest checkpoint).
-    #[arg(long)]
-    checkpoint: Option<u64>,
+    #[command(flatten)]
+    at: Frozen,
     /// Stochastic and deterministic episodes each.
     #[arg(long, default_value_t = 30)]
     episodes: usize,
-    /// Evaluation seed (the paired seed convention's s).
-    #[arg(long, default_value_t = 0)]
-    eval_seed: u64,
     /// Margin: fraction of the range for tanh heads, absolute distance for clip heads.
     #[arg(long, default_value_t = 0.05)]
     margin: f64,
     #[command(flatten)]
     out: JsonOut,
+}
+
+/// Which frozen checkpoint, under which evaluation seed.
+#[derive(Args)]
+struct Frozen {
+    /// Checkpoint step (default: the latest checkpoint).
+    #[arg(long)]
+    checkpoint: Option<u64>,
+    /// Evaluation seed (the paired seed convention's s).
+    #[arg(long, default_value_t = 0)]
+    eval_seed: u64,
 }
 
 #[derive(Args)]
@@ -54,12 +61,10 @@ enum AuditCommand {
     /// P11/P10/P01 at margins 1%, 2.5%, 5%, 10% on the canonical state set; 5% row checked against eval.
     Margins {
         run_dir: PathBuf,
-        #[arg(long)]
-        checkpoint: Option<u64>,
+        #[command(flatten)]
+        at: Frozen,
         #[arg(long, default_value_t = 30)]
         episodes: usize,
-        #[arg(long, default_value_t = 0)]
-        eval_seed: u64,
         /// A `bppo eval --json` result of the same checkpoint and settings for the regression check.
         #[arg(long)]
         eval_json: Option<PathBuf>,
@@ -71,16 +76,14 @@ enum AuditCommand {
         /// Two or more run directories (one task).
         #[arg(required = true, num_args = 2..)]
         run_dirs: Vec<PathBuf>,
-        #[arg(long)]
-        checkpoint: Option<u64>,
+        #[command(flatten)]
+        at: Frozen,
         /// Column labels, comma-separated (default: run directory names).
         #[arg(long, value_delimiter = ',')]
         labels: Vec<String>,
         /// Episodes each policy donates.
         #[arg(long, default_value_t = 10)]
         episodes: usize,
-        #[arg(long, default_value_t = 0)]
-        eval_seed: u64,
         #[arg(long, default_value_t = 0.05)]
         margin: f64,
         #[command(flatten)]
@@ -89,13 +92,11 @@ enum AuditCommand {
     /// Frozen-buffer actor-loss gradient decomposition (surrogate / entropy / penalty).
     Gradients {
         run_dir: PathBuf,
-        #[arg(long)]
-        checkpoint: Option<u64>,
+        #[command(flatten)]
+        at: Frozen,
         /// Independent on-policy buffers (the paper: 10 for MyoLeg, 30 for Dog).
         #[arg(long)]
         buffers: Option<usize>,
-        #[arg(long, default_value_t = 0)]
-        eval_seed: u64,
         #[command(flatten)]
         out: JsonOut,
     },
@@ -137,8 +138,8 @@ fn read_json(p: &Path) -> Result<Value> {
 pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
     check_out(&a.out)?;
     check_episodes(a.episodes)?;
-    let run = FrozenRun::open(&a.run_dir, a.checkpoint)?;
-    let s = EvalSettings { episodes: a.episodes, eval_seed: a.eval_seed, margin: a.margin };
+    let run = FrozenRun::open(&a.run_dir, a.at.checkpoint)?;
+    let s = EvalSettings { episodes: a.episodes, eval_seed: a.at.eval_seed, margin: a.margin };
     let v = eval::canonical::evaluate(&run, &TaskRegistry, &s)?;
     print!("{}", eval::canonical::summary(&v));
     write_out(&a.out, &v)?;
@@ -147,12 +148,12 @@ pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
 
 pub fn run_audit(a: AuditArgs) -> Result<ExitCode> {
     match a.command {
-        AuditCommand::Margins { run_dir, checkpoint, episodes, eval_seed, eval_json, out } => {
+        AuditCommand::Margins { run_dir, at, episodes, eval_json, out } => {
             check_out(&out)?;
             check_episodes(episodes)?;
-            let run = FrozenRun::open(&run_dir, checkpoint)?;
+            let run = FrozenRun::open(&run_dir, at.checkpoint)?;
             let eval = eval_json.as_deref().map(read_json).transpose()?;
-            let s = EvalSettings { episodes, eval_seed, margin: 0.05 };
+            let s = EvalSettings { episodes, eval_seed: at.eval_seed, margin: 0.05 };
             let v = eval::margins::audit(&run, &TaskRegistry, &s, eval.as_ref())?;
             print!("{}", eval::margins::summary(&v));
             write_out(&out, &v)?;
@@ -162,26 +163,26 @@ pub fn run_audit(a: AuditArgs) -> Result<ExitCode> {
             }
             Ok(ExitCode::SUCCESS)
         }
-        AuditCommand::CommonStates { run_dirs, checkpoint, labels, episodes, eval_seed, margin, out } => {
+        AuditCommand::CommonStates { run_dirs, at, labels, episodes, margin, out } => {
             check_out(&out)?;
             check_episodes(episodes)?;
-            let runs: Vec<FrozenRun> = run_dirs.iter().map(|d| FrozenRun::open(d, checkpoint)).collect::<Result<_>>()?;
+            let runs: Vec<FrozenRun> = run_dirs.iter().map(|d| FrozenRun::open(d, at.checkpoint)).collect::<Result<_>>()?;
             let labels = if labels.is_empty() {
                 run_dirs.iter().map(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| d.display().to_string())).collect()
             } else {
                 labels
             };
-            let v = eval::common_states::audit(&runs, &labels, &TaskRegistry, episodes, eval_seed, margin)?;
+            let v = eval::common_states::audit(&runs, &labels, &TaskRegistry, episodes, at.eval_seed, margin)?;
             print!("{}", eval::common_states::summary(&v));
             write_out(&out, &v)?;
             Ok(ExitCode::SUCCESS)
         }
-        AuditCommand::Gradients { run_dir, checkpoint, buffers, eval_seed, out } => {
+        AuditCommand::Gradients { run_dir, at, buffers, out } => {
             check_out(&out)?;
-            let run = FrozenRun::open(&run_dir, checkpoint)?;
+            let run = FrozenRun::open(&run_dir, at.checkpoint)?;
             // The paper's defaults: 10 buffers for MyoLeg, 30 for Dog.
             let buffers = buffers.unwrap_or(if run.task().name.starts_with("myoleg") { 10 } else { 30 });
-            let v = eval::gradients::audit(&run, &TaskRegistry, buffers, eval_seed)?;
+            let v = eval::gradients::audit(&run, &TaskRegistry, buffers, at.eval_seed)?;
             print!("{}", eval::gradients::summary(&v));
             write_out(&out, &v)?;
             Ok(ExitCode::SUCCESS)
