@@ -70,16 +70,16 @@ fn setup(root: &Path) -> Result<PythonEnv> {
     if !python.exists() {
         let python3 = find_python3()?;
         eprintln!("xtask: creating {} with {}", venv.display(), python3);
-        run_quiet(Command::new(&python3).args(["-m", "venv"]).arg(&venv)).map_err(|e| {
-            format!("`{python3} -m venv .venv` failed ({e}); on Debian/Ubuntu install python3-venv")
-        })?;
+        run_quiet(Command::new(&python3).args(["-m", "venv"]).arg(&venv))
+            .map_err(|e| format!("`{python3} -m venv .venv` failed ({e}); on Debian/Ubuntu install python3-venv"))?;
     }
     let lock_path = root.join(LOCK);
     let lock = fs::read(&lock_path).map_err(|e| format!("cannot read {}: {e}", lock_path.display()))?;
     let stamp_path = root.join(STAMP);
     let up_to_date = fs::read(&stamp_path).map(|s| s == lock).unwrap_or(false);
     if !up_to_date {
-        if Command::new(&python).args(["-m", "pip", "--version"]).output().map(|o| !o.status.success()).unwrap_or(true) {
+        if Command::new(&python).args(["-m", "pip", "--version"]).output().map(|o| !o.status.success()).unwrap_or(true)
+        {
             return Err(format!(
                 "pip is missing from {} (run `{} -m ensurepip`, or delete .venv and install python3-venv)",
                 venv.display(),

@@ -13,7 +13,8 @@ fn repo_root() -> PathBuf {
 }
 
 fn python() -> PathBuf {
-    let python = std::env::var_os("BPPO_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".venv/bin/python"));
+    let python =
+        std::env::var_os("BPPO_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".venv/bin/python"));
     assert!(
         python.exists(),
         "this test needs the project's Python environment: {} does not exist; run `cargo xtask setup` or set BPPO_PYTHON",
@@ -74,7 +75,18 @@ fn replay_refuses_a_non_empty_output_directory_and_bad_actions() {
     let out = dir.path().join("out");
     std::fs::create_dir(&out).unwrap();
     std::fs::write(out.join("keep.txt"), "precious").unwrap();
-    let r = bppo(&["env", "replay", "--task", "dog-stand", "--seed", "0", "--actions", actions.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let r = bppo(&[
+        "env",
+        "replay",
+        "--task",
+        "dog-stand",
+        "--seed",
+        "0",
+        "--actions",
+        actions.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert_eq!(r.status.code(), Some(2));
     let stderr = String::from_utf8_lossy(&r.stderr);
     assert!(stderr.contains("not empty") && stderr.lines().count() == 1, "{stderr}");
@@ -84,7 +96,18 @@ fn replay_refuses_a_non_empty_output_directory_and_bad_actions() {
     let wrong = dir.path().join("wrong.npy");
     ndarray_npy::write_npy(&wrong, &Array2::<f64>::zeros((5, 37))).unwrap();
     let fresh = dir.path().join("fresh");
-    let r = bppo(&["env", "replay", "--task", "dog-stand", "--seed", "0", "--actions", wrong.to_str().unwrap(), "--out", fresh.to_str().unwrap()]);
+    let r = bppo(&[
+        "env",
+        "replay",
+        "--task",
+        "dog-stand",
+        "--seed",
+        "0",
+        "--actions",
+        wrong.to_str().unwrap(),
+        "--out",
+        fresh.to_str().unwrap(),
+    ]);
     assert_eq!(r.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&r.stderr).contains("[5, 37]"));
     assert!(!fresh.exists(), "nothing is created for bad input");
@@ -94,13 +117,25 @@ fn replay_refuses_a_non_empty_output_directory_and_bad_actions() {
     assert!(String::from_utf8_lossy(&r.stderr).contains("actuation"));
 
     // A seed replay writes all five arrays with consistent shapes.
-    let r = bppo(&["env", "replay", "--task", "dog-stand", "--seed", "3", "--actions", actions.to_str().unwrap(), "--out", fresh.to_str().unwrap()]);
+    let r = bppo(&[
+        "env",
+        "replay",
+        "--task",
+        "dog-stand",
+        "--seed",
+        "3",
+        "--actions",
+        actions.to_str().unwrap(),
+        "--out",
+        fresh.to_str().unwrap(),
+    ]);
     assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
     let obs: Array2<f64> = read_npy(fresh.join("obs.npy")).unwrap();
     let reward: Array1<f64> = read_npy(fresh.join("reward.npy")).unwrap();
     let qpos: Array2<f64> = read_npy(fresh.join("qpos.npy")).unwrap();
     assert_eq!((obs.shape(), reward.len(), qpos.shape()), (&[6, 223][..], 5, &[6, 80][..]));
-    let names: Vec<_> = std::fs::read_dir(&fresh).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
+    let names: Vec<_> =
+        std::fs::read_dir(&fresh).unwrap().map(|e| e.unwrap().file_name().into_string().unwrap()).collect();
     assert!(names.iter().all(|n| !n.ends_with(".tmp")), "{names:?}");
 }
 

@@ -19,7 +19,13 @@ fn bppo_threads(threads: usize, args: &[&str]) -> Output {
 }
 
 fn ok(o: &Output) -> String {
-    assert!(o.status.success(), "bppo failed ({:?}):\n{}\n{}", o.status, String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "bppo failed ({:?}):\n{}\n{}",
+        o.status,
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     String::from_utf8_lossy(&o.stdout).into_owned()
 }
 
@@ -118,7 +124,18 @@ fn common_states_and_gradients_write_their_schemas() {
     let a = train(tmp.path(), "executed", 0);
     let b = train(tmp.path(), "latent", 1);
     let cs = tmp.path().join("cs.json");
-    let out = ok(&bppo(&["audit", "common-states", s(&a), s(&b), "--labels", "executed,latent", "--episodes", "2", "--json", s(&cs)]));
+    let out = ok(&bppo(&[
+        "audit",
+        "common-states",
+        s(&a),
+        s(&b),
+        "--labels",
+        "executed,latent",
+        "--episodes",
+        "2",
+        "--json",
+        s(&cs),
+    ]));
     assert!(out.contains("pool"), "{out}");
     let v = read(&cs);
     assert_eq!(v["schema"], "bppo.common_states/1");
@@ -162,11 +179,17 @@ fn bad_input_exits_2_with_one_line_and_writes_nothing() {
     bad_input(&bppo(&["audit", "gradients", s(&run), "--buffers", "1"]), &["--buffers 1"]);
     bad_input(&bppo(&["audit", "margins", s(&run), "--eval-json", s(&missing)]), &["no-such-run"]);
     std::fs::write(tmp.path().join("junk.json"), "{ not json").unwrap();
-    bad_input(&bppo(&["audit", "margins", s(&run), "--eval-json", s(&tmp.path().join("junk.json"))]), &["junk.json", "not valid JSON"]);
+    bad_input(
+        &bppo(&["audit", "margins", s(&run), "--eval-json", s(&tmp.path().join("junk.json"))]),
+        &["junk.json", "not valid JSON"],
+    );
     // Common states needs two runs and one label per run.
     let o = bppo(&["audit", "common-states", s(&run)]);
     assert_eq!(o.status.code(), Some(2));
-    bad_input(&bppo(&["audit", "common-states", s(&run), s(&run), "--labels", "a,b,c", "--episodes", "1"]), &["3 labels for 2 runs"]);
+    bad_input(
+        &bppo(&["audit", "common-states", s(&run), s(&run), "--labels", "a,b,c", "--episodes", "1"]),
+        &["3 labels for 2 runs"],
+    );
 
     // An existing --json is never overwritten without --force.
     let out = tmp.path().join("keep.json");
@@ -184,12 +207,19 @@ fn bad_input_exits_2_with_one_line_and_writes_nothing() {
     assert_eq!(read(&out)["schema"], "bppo.eval/1");
 
     // A corrupted checkpoint: the SHA-256 mismatch is named, with the file.
-    let ck = std::fs::read_dir(run.join("checkpoints")).unwrap().map(|e| e.unwrap().path()).find(|p| p.extension().is_some_and(|x| x == "safetensors")).unwrap();
+    let ck = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "safetensors"))
+        .unwrap();
     let mut bytes = std::fs::read(&ck).unwrap();
     let last = bytes.len() - 1;
     bytes[last] ^= 0x55;
     std::fs::write(&ck, &bytes).unwrap();
-    let line = bad_input(&bppo(&["eval", s(&run), "--episodes", "1"]), &["SHA-256", "corrupt", ck.file_name().unwrap().to_str().unwrap()]);
+    let line = bad_input(
+        &bppo(&["eval", s(&run), "--episodes", "1"]),
+        &["SHA-256", "corrupt", ck.file_name().unwrap().to_str().unwrap()],
+    );
     assert!(line.contains("checkpoints.sha256"), "{line}");
     bad_input(&bppo(&["audit", "gradients", s(&run), "--buffers", "2"]), &["SHA-256"]);
 }

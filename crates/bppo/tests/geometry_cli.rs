@@ -38,7 +38,8 @@ impl Inputs {
         write_npy(root.join("mu_n0.npy"), &Array2::<f64>::zeros((0, 2))).unwrap();
         write_npy(root.join("mu_d0.npy"), &Array2::<f64>::zeros((3, 0))).unwrap();
         write_npy(root.join("ls_d0.npy"), &Array1::<f64>::zeros(0)).unwrap();
-        write_npy(root.join("mu_nan.npy"), &Array2::from_shape_vec((2, 2), vec![0.0, f64::NAN, 1.0, 0.0]).unwrap()).unwrap();
+        write_npy(root.join("mu_nan.npy"), &Array2::from_shape_vec((2, 2), vec![0.0, f64::NAN, 1.0, 0.0]).unwrap())
+            .unwrap();
         write_npy(root.join("ls_inf.npy"), &Array1::from(vec![0.0, f64::INFINITY])).unwrap();
         write_npy(root.join("mu_int.npy"), &Array2::<i32>::zeros((2, 2))).unwrap();
         std::fs::write(root.join("not.npy"), "this is not an npy file\n").unwrap();
@@ -69,7 +70,16 @@ fn libm_erfc(x: f64) -> f64 {
 fn geometry_json_shape_for_tanh_and_values_match_eq_p11() {
     let i = Inputs::new();
     let v = json_of(&bppo(&[
-        "geometry", "--mu", p(&i.path("mu.npy")), "--log-std", p(&i.path("ls.npy")), "--map", "tanh01", "--margin", "0.05,0.01", "--json",
+        "geometry",
+        "--mu",
+        p(&i.path("mu.npy")),
+        "--log-std",
+        p(&i.path("ls.npy")),
+        "--map",
+        "tanh01",
+        "--margin",
+        "0.05,0.01",
+        "--json",
     ]));
     assert_eq!(v["map"], "tanh01");
     assert_eq!(v["n_states"], 4);
@@ -92,10 +102,15 @@ fn geometry_json_shape_for_tanh_and_values_match_eq_p11() {
     let mu = [0.0, 2.0, -3.0, 0.5, 1.0, -0.2, 0.6, 4.0];
     let ls = [-0.5f64, 0.2];
     let u = 0.9f64.atanh();
-    let p11: f64 = mu.iter().enumerate().map(|(k, m)| {
-        let s = ls[k % 2].exp();
-        phi((-u - m) / s) + 1.0 - phi((u - m) / s)
-    }).sum::<f64>() / 8.0;
+    let p11: f64 = mu
+        .iter()
+        .enumerate()
+        .map(|(k, m)| {
+            let s = ls[k % 2].exp();
+            phi((-u - m) / s) + 1.0 - phi((u - m) / s)
+        })
+        .sum::<f64>()
+        / 8.0;
     assert!((margins[0]["p11"].as_f64().unwrap() - p11).abs() < 1e-12);
     assert_eq!(margins[0]["p10"].as_f64().unwrap(), 3.0 / 8.0); // 2.0, -3.0, 4.0
     assert!((v["mean_abs_mu"].as_f64().unwrap() - 11.3 / 8.0).abs() < 1e-12);
@@ -108,7 +123,14 @@ fn geometry_json_shape_for_tanh_and_values_match_eq_p11() {
 fn geometry_json_for_clip_has_atoms_and_f32_and_state_dependent_std_work() {
     let i = Inputs::new();
     let v = json_of(&bppo(&[
-        "geometry", "--mu", p(&i.path("mu32.npy")), "--log-std", p(&i.path("ls_nd.npy")), "--map", "clip01", "--json",
+        "geometry",
+        "--mu",
+        p(&i.path("mu32.npy")),
+        "--log-std",
+        p(&i.path("ls_nd.npy")),
+        "--map",
+        "clip01",
+        "--json",
     ]));
     assert_eq!(v["map"], "clip01");
     for key in ["p11", "p10", "p01"] {
@@ -128,7 +150,16 @@ fn absolute_margin_entries_carry_absolute_margin() {
     let i = Inputs::new();
     for map in ["clip11", "tanh11"] {
         let v = json_of(&bppo(&[
-            "geometry", "--mu", p(&i.path("mu.npy")), "--log-std", p(&i.path("ls.npy")), "--map", map, "--absolute-margin", "0.05", "--json",
+            "geometry",
+            "--mu",
+            p(&i.path("mu.npy")),
+            "--log-std",
+            p(&i.path("ls.npy")),
+            "--map",
+            map,
+            "--absolute-margin",
+            "0.05",
+            "--json",
         ]));
         let m = &v["margins"][0];
         assert_eq!(m["absolute_margin"], 0.05);
@@ -136,7 +167,16 @@ fn absolute_margin_entries_carry_absolute_margin() {
     }
     // On [-1, 1] an absolute 0.05 is a 2.5% range margin: |y| >= 0.95.
     let v = json_of(&bppo(&[
-        "geometry", "--mu", p(&i.path("mu.npy")), "--log-std", p(&i.path("ls.npy")), "--map", "tanh11", "--absolute-margin", "0.05", "--json",
+        "geometry",
+        "--mu",
+        p(&i.path("mu.npy")),
+        "--log-std",
+        p(&i.path("ls.npy")),
+        "--map",
+        "tanh11",
+        "--absolute-margin",
+        "0.05",
+        "--json",
     ]));
     assert!((v["margins"][0]["latent_threshold"].as_f64().unwrap() - 0.95f64.atanh()).abs() < 1e-12);
 }
@@ -154,7 +194,18 @@ fn geometry_text_table_prints() {
 fn entropy_json_keys_and_consistency() {
     let i = Inputs::new();
     let v = json_of(&bppo(&[
-        "entropy", "--mu", p(&i.path("mu.npy")), "--log-std", p(&i.path("ls.npy")), "--map", "tanh01", "--samples", "4", "--seed", "3", "--json",
+        "entropy",
+        "--mu",
+        p(&i.path("mu.npy")),
+        "--log-std",
+        p(&i.path("ls.npy")),
+        "--map",
+        "tanh01",
+        "--samples",
+        "4",
+        "--seed",
+        "3",
+        "--json",
     ]));
     for key in ["latent_entropy", "executed_entropy_quadrature", "executed_entropy_estimate"] {
         assert!(v[key].is_f64(), "{key}");
@@ -168,12 +219,30 @@ fn entropy_json_keys_and_consistency() {
     assert!(v["executed_entropy_quadrature"].as_f64().unwrap() < hu);
     // Deterministic per seed.
     let again = json_of(&bppo(&[
-        "entropy", "--mu", p(&i.path("mu.npy")), "--log-std", p(&i.path("ls.npy")), "--map", "tanh01", "--samples", "4", "--seed", "3", "--json",
+        "entropy",
+        "--mu",
+        p(&i.path("mu.npy")),
+        "--log-std",
+        p(&i.path("ls.npy")),
+        "--map",
+        "tanh01",
+        "--samples",
+        "4",
+        "--seed",
+        "3",
+        "--json",
     ]));
     assert_eq!(v, again);
     // Zero means: the antithetic mean gradient is exactly zero, as is the quadrature one.
     let z = json_of(&bppo(&[
-        "entropy", "--mu", p(&i.path("zeros_mu.npy")), "--log-std", p(&i.path("zero_ls.npy")), "--map", "tanh11", "--json",
+        "entropy",
+        "--mu",
+        p(&i.path("zeros_mu.npy")),
+        "--log-std",
+        p(&i.path("zero_ls.npy")),
+        "--map",
+        "tanh11",
+        "--json",
     ]));
     for g in z["grad_mu_estimate"].as_array().unwrap().iter().chain(z["grad_mu_quadrature"].as_array().unwrap()) {
         assert!(g.as_f64().unwrap().abs() < 1e-15);
@@ -207,7 +276,8 @@ fn bad_input_exits_2_with_a_one_line_error() {
     let mu = i.path("mu.npy");
     let ls = i.path("ls.npy");
     let g = |mu: &Path, ls: &Path, extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = ["geometry", "--mu", p(mu), "--log-std", p(ls)].iter().map(|s| s.to_string()).collect();
+        let mut v: Vec<String> =
+            ["geometry", "--mu", p(mu), "--log-std", p(ls)].iter().map(|s| s.to_string()).collect();
         v.extend(extra.iter().map(|s| s.to_string()));
         v
     };
@@ -233,7 +303,8 @@ fn bad_input_exits_2_with_a_one_line_error() {
     run(g(&mu, &ls, &["--map", "clip01", "--absolute-margin", "-1"]), "absolute margin");
     // entropy
     let e = |extra: &[&str]| -> Vec<String> {
-        let mut v: Vec<String> = ["entropy", "--mu", p(&mu), "--log-std", p(&ls)].iter().map(|s| s.to_string()).collect();
+        let mut v: Vec<String> =
+            ["entropy", "--mu", p(&mu), "--log-std", p(&ls)].iter().map(|s| s.to_string()).collect();
         v.extend(extra.iter().map(|s| s.to_string()));
         v
     };
@@ -242,7 +313,15 @@ fn bad_input_exits_2_with_a_one_line_error() {
     run(e(&["--map", "tanh01", "--samples", "0"]), "--samples 0");
     run(vec!["entropy".into(), "--map".into(), "tanh01".into()], "--mu");
     run(
-        vec!["entropy".into(), "--mu".into(), p(&i.path("mu_nan.npy")).into(), "--log-std".into(), p(&ls).into(), "--map".into(), "tanh01".into()],
+        vec![
+            "entropy".into(),
+            "--mu".into(),
+            p(&i.path("mu_nan.npy")).into(),
+            "--log-std".into(),
+            p(&ls).into(),
+            "--map".into(),
+            "tanh01".into(),
+        ],
         "NaN",
     );
 }

@@ -11,10 +11,7 @@ use ndarray::{Array1, Array2};
 use ndarray_npy::{read_npy, write_npy};
 
 fn bppo(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_bppo"))
-        .args(args)
-        .output()
-        .unwrap()
+    Command::new(env!("CARGO_BIN_EXE_bppo")).args(args).output().unwrap()
 }
 
 const VARIANTS: [(&str, &str); 6] = [
@@ -30,45 +27,21 @@ fn actions_for(actuation: &str, steps: usize) -> Array2<f64> {
     let dim = if actuation == "muscle" { 80 } else { 14 };
     Array2::from_shape_fn((steps, dim), |(t, i)| {
         let x = 0.5 + 0.45 * ((0.37 * t as f64 + 1.3 * i as f64).sin());
-        if actuation == "muscle" {
-            x
-        } else {
-            2.0 * x - 1.0
-        }
+        if actuation == "muscle" { x } else { 2.0 * x - 1.0 }
     })
 }
 
 #[test]
 fn info_reports_101_observations_for_every_variant() {
     for (actuation, dynamics) in VARIANTS {
-        let out = bppo(&[
-            "env",
-            "info",
-            "--task",
-            "myoleg-walk",
-            "--actuation",
-            actuation,
-            "--muscle-dynamics",
-            dynamics,
-        ]);
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        let out =
+            bppo(&["env", "info", "--task", "myoleg-walk", "--actuation", actuation, "--muscle-dynamics", dynamics]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
         let text = String::from_utf8_lossy(&out.stdout);
         assert!(text.contains("observation        101 values"), "{text}");
-        let dim = if actuation == "muscle" {
-            "80 values in [0, 1]^80"
-        } else {
-            "14 values in [-1, 1]^14"
-        };
+        let dim = if actuation == "muscle" { "80 values in [0, 1]^80" } else { "14 values in [-1, 1]^14" };
         assert!(text.contains(dim), "{text}");
-        let tau = if dynamics == "symmetric-tau" {
-            "tau_deact 0.01 s"
-        } else {
-            "tau_deact 0.04 s"
-        };
+        let tau = if dynamics == "symmetric-tau" { "tau_deact 0.01 s" } else { "tau_deact 0.04 s" };
         assert!(text.contains(tau), "{text}");
         assert!(text.contains("frame skip 4 (250 Hz control)"), "{text}");
     }
@@ -99,11 +72,7 @@ fn replay_writes_the_dog_stand_files_and_equals_the_task_in_process() {
             "--out",
             out_dir.to_str().unwrap(),
         ]);
-        assert!(
-            out.status.success(),
-            "{actuation}/{dynamics}: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        assert!(out.status.success(), "{actuation}/{dynamics}: {}", String::from_utf8_lossy(&out.stderr));
         let obs: Array2<f64> = read_npy(out_dir.join("obs.npy")).unwrap();
         let reward: Array1<f64> = read_npy(out_dir.join("reward.npy")).unwrap();
         let qpos: Array2<f64> = read_npy(out_dir.join("qpos.npy")).unwrap();
@@ -126,27 +95,16 @@ fn replay_writes_the_dog_stand_files_and_equals_the_task_in_process() {
         assert_eq!(obs.row(0).to_vec(), o);
         for t in 0..n {
             let r = env.step(&actions.row(t).to_vec(), &mut o);
-            assert_eq!(
-                obs.row(t + 1).to_vec(),
-                o,
-                "{actuation}/{dynamics} step {t}"
-            );
+            assert_eq!(obs.row(t + 1).to_vec(), o, "{actuation}/{dynamics} step {t}");
             assert_eq!(reward[t], r.reward);
             assert_eq!(qpos.row(t + 1).to_vec(), env.qpos());
             assert_eq!(act.row(t + 1).to_vec(), env.act());
         }
         if actuation == "motor" {
-            assert!(
-                act.iter().all(|&x| x == 0.0),
-                "motor actuation leaves the muscles unactivated"
-            );
+            assert!(act.iter().all(|&x| x == 0.0), "motor actuation leaves the muscles unactivated");
         } else if dynamics == "override" {
             for t in 0..n {
-                assert_eq!(
-                    act.row(t + 1),
-                    actions.row(t),
-                    "override: activation = command"
-                );
+                assert_eq!(act.row(t + 1), actions.row(t), "override: activation = command");
             }
         }
     }
@@ -164,56 +122,10 @@ fn bad_replay_input_exits_2_and_leaves_files_alone() {
     let fresh = dir.path().join("fresh");
     let f = fresh.to_str().unwrap();
     let cases: Vec<(Vec<&str>, &str)> = vec![
-        (
-            vec![
-                "--actuation",
-                "legs",
-                "--seed",
-                "0",
-                "--actions",
-                a,
-                "--out",
-                f,
-            ],
-            "\"legs\"",
-        ),
-        (
-            vec![
-                "--actuation",
-                "motor",
-                "--seed",
-                "0",
-                "--actions",
-                a,
-                "--out",
-                f,
-            ],
-            "[T >= 1, 14]",
-        ),
-        (
-            vec![
-                "--muscle-dynamics",
-                "fast",
-                "--seed",
-                "0",
-                "--actions",
-                a,
-                "--out",
-                f,
-            ],
-            "\"fast\"",
-        ),
-        (
-            vec![
-                "--seed",
-                "0",
-                "--actions",
-                a,
-                "--out",
-                busy.to_str().unwrap(),
-            ],
-            "not empty",
-        ),
+        (vec!["--actuation", "legs", "--seed", "0", "--actions", a, "--out", f], "\"legs\""),
+        (vec!["--actuation", "motor", "--seed", "0", "--actions", a, "--out", f], "[T >= 1, 14]"),
+        (vec!["--muscle-dynamics", "fast", "--seed", "0", "--actions", a, "--out", f], "\"fast\""),
+        (vec!["--seed", "0", "--actions", a, "--out", busy.to_str().unwrap()], "not empty"),
     ];
     for (extra, needle) in cases {
         let mut args = vec!["env", "replay", "--task", "myoleg-walk"];
@@ -224,10 +136,7 @@ fn bad_replay_input_exits_2_and_leaves_files_alone() {
         assert!(err.contains(needle), "{args:?}: {err}");
         assert_eq!(err.trim().lines().count(), 1, "one-line error: {err}");
     }
-    assert_eq!(
-        std::fs::read_to_string(busy.join("keep.txt")).unwrap(),
-        "precious"
-    );
+    assert_eq!(std::fs::read_to_string(busy.join("keep.txt")).unwrap(), "precious");
     assert!(!fresh.exists());
     // An action outside the muscle box is rejected.
     let bad = dir.path().join("bad.npy");

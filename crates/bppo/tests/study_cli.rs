@@ -167,9 +167,14 @@ fn sigkill_mid_study_then_rerun_matches_an_uninterrupted_study() {
     }
     // Finished training runs are never retrained: remember their done records.
     let done_before: Vec<String> = std::fs::read_dir(dir.join("jobs"))
-        .map(|rd| rd.map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with("train-")).collect())
+        .map(|rd| {
+            rd.map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .filter(|n| n.starts_with("train-"))
+                .collect()
+        })
         .unwrap_or_default();
-    let stamps: Vec<(String, String)> = done_before.iter().map(|n| (n.clone(), std::fs::read_to_string(dir.join("jobs").join(n)).unwrap())).collect();
+    let stamps: Vec<(String, String)> =
+        done_before.iter().map(|n| (n.clone(), std::fs::read_to_string(dir.join("jobs").join(n)).unwrap())).collect();
     let out = run(&["study", "run", spec.to_str().unwrap(), "--dir", dir.to_str().unwrap(), "--jobs", "2"]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     for (n, text) in stamps {

@@ -37,7 +37,11 @@ fn repo_root() -> PathBuf {
 
 fn start_slurm() -> PathBuf {
     let state = Path::new(env!("CARGO_TARGET_TMPDIR")).join("slurm");
-    let out = Command::new(repo_root().join("tools/slurm-single-node.sh")).arg("start").arg(&state).output().expect("running tools/slurm-single-node.sh");
+    let out = Command::new(repo_root().join("tools/slurm-single-node.sh"))
+        .arg("start")
+        .arg(&state)
+        .output()
+        .expect("running tools/slurm-single-node.sh");
     assert!(
         out.status.success(),
         "could not start a single-node Slurm: {}{}",
@@ -54,7 +58,9 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     let spec = tmp.path().join("tiny.toml");
     std::fs::write(&spec, SPEC).unwrap();
     let dir = tmp.path().join("study");
-    let run = |args: &[&str]| Command::new(BPPO).args(args).env("SLURM_CONF", &conf).env("RAYON_NUM_THREADS", "1").output().unwrap();
+    let run = |args: &[&str]| {
+        Command::new(BPPO).args(args).env("SLURM_CONF", &conf).env("RAYON_NUM_THREADS", "1").output().unwrap()
+    };
     let out = run(&["study", "run", spec.to_str().unwrap(), "--executor", "slurm", "--dir", dir.to_str().unwrap()]);
     assert!(out.status.success(), "submission failed: {}", String::from_utf8_lossy(&out.stderr));
     let said = String::from_utf8_lossy(&out.stdout).to_string();
@@ -63,7 +69,11 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     let manifest = dir.join("manifest.json");
     let t0 = Instant::now();
     while !manifest.exists() {
-        assert!(t0.elapsed() < Duration::from_secs(600), "no report after 10 minutes; logs in {}", dir.join("logs").display());
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "no report after 10 minutes; logs in {}",
+            dir.join("logs").display()
+        );
         std::thread::sleep(Duration::from_millis(500));
     }
     // The report job runs last (afterany on the analysis array): by now every job is done.
@@ -79,5 +89,9 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     // A second submission finds nothing left to train or analyse and only rebuilds the report.
     let out = run(&["study", "run", spec.to_str().unwrap(), "--executor", "slurm", "--dir", dir.to_str().unwrap()]);
     assert!(out.status.success());
-    assert!(String::from_utf8_lossy(&out.stdout).contains("submitted: train - analysis - report"), "{}", String::from_utf8_lossy(&out.stdout));
+    assert!(
+        String::from_utf8_lossy(&out.stdout).contains("submitted: train - analysis - report"),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
 }

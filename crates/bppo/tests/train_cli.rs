@@ -13,8 +13,25 @@ const BIN: &str = env!("CARGO_BIN_EXE_bppo");
 /// A run of ~40 short iterations on bounded-reach (a few seconds).
 fn train_args(out: &Path) -> Vec<String> {
     [
-        "train", "--quiet", "--condition", "executed", "--seed", "3", "--steps", "61440", "--set", "num_envs=2", "--set", "num_steps=256", "--set", "minibatch_size=128",
-        "--set", "update_epochs=4", "--set", "checkpoint_every=4096", "--out",
+        "train",
+        "--quiet",
+        "--condition",
+        "executed",
+        "--seed",
+        "3",
+        "--steps",
+        "61440",
+        "--set",
+        "num_envs=2",
+        "--set",
+        "num_steps=256",
+        "--set",
+        "minibatch_size=128",
+        "--set",
+        "update_epochs=4",
+        "--set",
+        "checkpoint_every=4096",
+        "--out",
     ]
     .iter()
     .map(|s| s.to_string())
@@ -27,7 +44,11 @@ fn final_checkpoint(run: &Path) -> Vec<u8> {
 }
 
 fn metrics_without_sps(run: &Path) -> Vec<String> {
-    std::fs::read_to_string(run.join("metrics.csv")).unwrap().lines().map(|l| l.rsplit_once(',').unwrap().0.to_string()).collect()
+    std::fs::read_to_string(run.join("metrics.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.rsplit_once(',').unwrap().0.to_string())
+        .collect()
 }
 
 #[test]
@@ -35,7 +56,8 @@ fn sigkill_and_resume_is_bit_identical() {
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("reference");
     let start = Instant::now();
-    let st = Command::new(BIN).args(train_args(&reference)).stdout(Stdio::null()).stderr(Stdio::null()).status().unwrap();
+    let st =
+        Command::new(BIN).args(train_args(&reference)).stdout(Stdio::null()).stderr(Stdio::null()).status().unwrap();
     assert!(st.success());
     // Kill points are drawn relative to how long an uninterrupted run takes on this machine.
     let full_ms = start.elapsed().as_millis() as u64;
@@ -47,7 +69,11 @@ fn sigkill_and_resume_is_bit_identical() {
     // First launch fresh, then resume; kill each launch after a random delay until one completes.
     let mut first = true;
     loop {
-        let args: Vec<String> = if first { train_args(&killed) } else { vec!["train".into(), "--quiet".into(), "--resume".into(), killed.display().to_string()] };
+        let args: Vec<String> = if first {
+            train_args(&killed)
+        } else {
+            vec!["train".into(), "--quiet".into(), "--resume".into(), killed.display().to_string()]
+        };
         first = false;
         let mut child = Command::new(BIN).args(&args).stdout(Stdio::null()).stderr(Stdio::null()).spawn().unwrap();
         let delay = Duration::from_millis(rng.random_range(full_ms / 20..full_ms / 2 + 2));
@@ -112,7 +138,10 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     assert_eq!(std::fs::read_dir(&out).unwrap().count(), 1);
     // Unwritable output: its parent is a regular file.
     let blocked = out.join("precious.txt").join("sub");
-    assert!(run_err(&["train", "--steps", "2048", "--out", blocked.to_str().unwrap()]).contains("cannot create output directory"));
+    assert!(
+        run_err(&["train", "--steps", "2048", "--out", blocked.to_str().unwrap()])
+            .contains("cannot create output directory")
+    );
     // --resume of something that is not a run.
     assert!(run_err(&["train", "--resume", dir.path().to_str().unwrap()]).contains("not a bppo run directory"));
 }

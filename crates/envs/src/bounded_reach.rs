@@ -81,17 +81,28 @@ impl BoundedReach {
         let unit_box = match options.get("box").map(String::as_str) {
             None | Some("11") => false,
             Some("01") => true,
-            Some(other) => bail!("option box = {other:?} of task {}: expected \"11\" ([-1, 1]) or \"01\" ([0, 1])", Self::NAME),
+            Some(other) => {
+                bail!("option box = {other:?} of task {}: expected \"11\" ([-1, 1]) or \"01\" ([0, 1])", Self::NAME)
+            }
         };
         Self::build(action_dim, bound_dims, unit_box, max_steps, rate)
     }
 
-    fn build(action_dim: usize, bound_dims: usize, unit_box: bool, max_steps: usize, rate: f64) -> anyhow::Result<Self> {
+    fn build(
+        action_dim: usize,
+        bound_dims: usize,
+        unit_box: bool,
+        max_steps: usize,
+        rate: f64,
+    ) -> anyhow::Result<Self> {
         if action_dim == 0 {
             bail!("option action-dim = 0 of task {}: expected at least 1", Self::NAME);
         }
         if bound_dims > action_dim {
-            bail!("option bound-dims = {bound_dims} of task {}: expected at most action-dim = {action_dim}", Self::NAME);
+            bail!(
+                "option bound-dims = {bound_dims} of task {}: expected at most action-dim = {action_dim}",
+                Self::NAME
+            );
         }
         if max_steps == 0 {
             bail!("option max-steps = 0 of task {}: expected at least 1", Self::NAME);
@@ -115,14 +126,7 @@ impl BoundedReach {
             control_dt: 0.02,
             max_episode_steps: max_steps,
         };
-        Ok(Self {
-            spec,
-            is_bound,
-            rate,
-            position: vec![0.0; action_dim],
-            target: vec![0.0; action_dim],
-            steps: 0,
-        })
+        Ok(Self { spec, is_bound, rate, position: vec![0.0; action_dim], target: vec![0.0; action_dim], steps: 0 })
     }
 
     /// Which dimensions have their target outside the box.

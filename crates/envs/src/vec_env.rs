@@ -146,7 +146,13 @@ pub struct VecEnv {
 impl VecEnv {
     /// Builds `num_envs` instances of `task` and resets each to episode 0. `threads <= 1` steps them
     /// serially on the calling thread; otherwise a private pool of `threads` threads is used.
-    pub fn new(factory: &dyn EnvFactory, task: &TaskSpec, num_envs: usize, base_seed: u64, threads: usize) -> anyhow::Result<Self> {
+    pub fn new(
+        factory: &dyn EnvFactory,
+        task: &TaskSpec,
+        num_envs: usize,
+        base_seed: u64,
+        threads: usize,
+    ) -> anyhow::Result<Self> {
         if num_envs == 0 {
             anyhow::bail!("number of environments = 0: expected at least 1");
         }
@@ -156,17 +162,21 @@ impl VecEnv {
 
     /// Wraps existing instances (all with the same spec) and resets each to episode 0.
     pub fn from_envs(envs: Vec<Box<dyn Env>>, base_seed: u64, threads: usize) -> anyhow::Result<Self> {
-        let spec = envs.first().ok_or_else(|| anyhow::anyhow!("a vector environment needs at least one instance"))?.spec().clone();
+        let spec = envs
+            .first()
+            .ok_or_else(|| anyhow::anyhow!("a vector environment needs at least one instance"))?
+            .spec()
+            .clone();
         for e in &envs {
             if e.spec() != &spec {
-                anyhow::bail!("instances of a vector environment differ in spec: {:?} vs {:?}", e.spec().name, spec.name);
+                anyhow::bail!(
+                    "instances of a vector environment differ in spec: {:?} vs {:?}",
+                    e.spec().name,
+                    spec.name
+                );
             }
         }
-        let pool = if threads > 1 {
-            Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?)
-        } else {
-            None
-        };
+        let pool = if threads > 1 { Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?) } else { None };
         let slots = envs
             .into_iter()
             .map(|env| Slot {
@@ -229,7 +239,10 @@ impl VecEnv {
                 use rayon::prelude::*;
                 let slots = &mut self.slots;
                 pool.install(|| {
-                    slots.par_iter_mut().enumerate().for_each(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]));
+                    slots
+                        .par_iter_mut()
+                        .enumerate()
+                        .for_each(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]));
                 });
             }
         }
@@ -269,12 +282,20 @@ impl VecEnv {
     pub fn restore(&mut self, state: &VecEnvState) -> anyhow::Result<()> {
         let n = self.slots.len();
         let a_dim = self.spec.action_dim;
-        if state.episode.len() != n || state.actions.len() != n || state.episode_return.len() != n || state.episode_length.len() != n {
+        if state.episode.len() != n
+            || state.actions.len() != n
+            || state.episode_return.len() != n
+            || state.episode_length.len() != n
+        {
             anyhow::bail!("environment snapshot holds {} instances; this vector has {n}", state.episode.len());
         }
         for i in 0..n {
             if state.actions[i].len() != state.episode_length[i] * a_dim {
-                anyhow::bail!("environment snapshot of instance {i}: {} action values for {} steps of {a_dim} dimensions", state.actions[i].len(), state.episode_length[i]);
+                anyhow::bail!(
+                    "environment snapshot of instance {i}: {} action values for {} steps of {a_dim} dimensions",
+                    state.actions[i].len(),
+                    state.episode_length[i]
+                );
             }
         }
         self.base_seed = state.base_seed;
@@ -287,14 +308,19 @@ impl VecEnv {
                 let out = s.env.step(a, &mut s.obs);
                 ret += out.reward;
                 if out.done() {
-                    anyhow::bail!("environment snapshot of instance {i}: the replayed episode ended early (is the task deterministic?)");
+                    anyhow::bail!(
+                        "environment snapshot of instance {i}: the replayed episode ended early (is the task deterministic?)"
+                    );
                 }
             }
             s.actions.clone_from(&state.actions[i]);
             s.episode_length = state.episode_length[i];
             s.episode_return = state.episode_return[i];
             if ret.to_bits() != state.episode_return[i].to_bits() {
-                anyhow::bail!("environment snapshot of instance {i}: replayed return {ret} differs from the recorded {} (is the task deterministic?)", state.episode_return[i]);
+                anyhow::bail!(
+                    "environment snapshot of instance {i}: replayed return {ret} differs from the recorded {} (is the task deterministic?)",
+                    state.episode_return[i]
+                );
             }
         }
         self.gather_obs();
@@ -326,7 +352,10 @@ mod tests {
         let serial = run(1, 30);
         for threads in [2, 3, 8] {
             let par = run(threads, 30);
-            assert_eq!(serial.0.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), par.0.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+            assert_eq!(
+                serial.0.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
+                par.0.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
+            );
             assert_eq!(serial.1, par.1);
             assert_eq!(serial.2, par.2);
         }

@@ -46,7 +46,11 @@ fn simulate(factory: &dyn EnvFactory, run: &FrozenRun, episodes: usize, random: 
         let mut rng = noise_rng(0, Stream::Canonical, e);
         for _ in 0..spec.max_episode_steps {
             for (k, a) in action.iter_mut().enumerate() {
-                *a = if random { rng.random_range(spec.action_low[k]..spec.action_high[k]) } else { 0.0f64.clamp(spec.action_low[k], spec.action_high[k]) };
+                *a = if random {
+                    rng.random_range(spec.action_low[k]..spec.action_high[k])
+                } else {
+                    0.0f64.clamp(spec.action_low[k], spec.action_high[k])
+                };
             }
             steps += 1;
             if env.step(&action, &mut obs).done() {
@@ -87,24 +91,45 @@ fn main() {
     let run_dir = args.first().expect("usage: eval_vs_simulate RUN_DIR [EPISODES]");
     let episodes: usize = args.get(1).map(|s| s.parse().expect("EPISODES")).unwrap_or(30);
     let run = FrozenRun::open(std::path::Path::new(run_dir), None).unwrap();
-    println!("task {}, checkpoint step {}, {episodes} + {episodes} episodes, RAYON_NUM_THREADS={}", run.task().name, run.step, std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into()));
+    println!(
+        "task {}, checkpoint step {}, {episodes} + {episodes} episodes, RAYON_NUM_THREADS={}",
+        run.task().name,
+        run.step,
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into())
+    );
     let s = EvalSettings { episodes, ..EvalSettings::default() };
     let mut eval_steps = 0;
     let e = measure(|| {
         let v = evaluate(&run, &TaskRegistry, &s).unwrap();
-        eval_steps = ["/stochastic/lengths", "/deterministic/lengths"].iter().flat_map(|p| v.pointer(p).unwrap().as_array().unwrap().iter().map(|x| x.as_u64().unwrap())).sum::<u64>();
+        eval_steps = ["/stochastic/lengths", "/deterministic/lengths"]
+            .iter()
+            .flat_map(|p| v.pointer(p).unwrap().as_array().unwrap().iter().map(|x| x.as_u64().unwrap()))
+            .sum::<u64>();
         eval_steps
     });
     let mut own = Vec::new();
     for mode in [eval::collect::Mode::Stochastic, eval::collect::Mode::Deterministic] {
-        let c = eval::collect::collect(run.policy(), &TaskRegistry, run.task(), 0, Stream::Canonical, episodes, mode).unwrap();
+        let c = eval::collect::collect(run.policy(), &TaskRegistry, run.task(), 0, Stream::Canonical, episodes, mode)
+            .unwrap();
         own.extend(c.episodes.into_iter().enumerate().map(|(i, ep)| (i as u64, ep.y)));
     }
     let p = measure(|| replay(&TaskRegistry, &run, &own));
     let z = measure(|| simulate(&TaskRegistry, &run, episodes, false));
     let r = measure(|| simulate(&TaskRegistry, &run, episodes, true));
-    println!("{:<40} {:>8} {:>9} {:>9} {:>12} {:>10}", "variant", "steps", "wall s", "CPU s", "CPU steps/s", "CPU/replay");
-    for (name, (steps, wall, cpu)) in [("canonical eval (bppo eval)", e), ("replay eval's actions (same trajectories)", p), ("simulate, zero actions", z), ("simulate, uniform random actions", r)] {
-        println!("{name:<40} {steps:>8} {wall:>9.2} {cpu:>9.2} {:>12.0} {:>10.3}", steps as f64 / cpu, (cpu / steps as f64) / (p.2 / p.0 as f64));
+    println!(
+        "{:<40} {:>8} {:>9} {:>9} {:>12} {:>10}",
+        "variant", "steps", "wall s", "CPU s", "CPU steps/s", "CPU/replay"
+    );
+    for (name, (steps, wall, cpu)) in [
+        ("canonical eval (bppo eval)", e),
+        ("replay eval's actions (same trajectories)", p),
+        ("simulate, zero actions", z),
+        ("simulate, uniform random actions", r),
+    ] {
+        println!(
+            "{name:<40} {steps:>8} {wall:>9.2} {cpu:>9.2} {:>12.0} {:>10.3}",
+            steps as f64 / cpu,
+            (cpu / steps as f64) / (p.2 / p.0 as f64)
+        );
     }
 }

@@ -14,8 +14,8 @@
 use anyhow::{Result, bail};
 use envs::EnvFactory;
 use geometry::cells::{FourCells, MeanStatistics, PolicyBatch};
-use geometry::margin::{AbsoluteMargin, RangeMargin};
 use geometry::maps::ActionBox;
+use geometry::margin::{AbsoluteMargin, RangeMargin};
 use geometry::temporal::TemporalCounts;
 use ppo::head::HeadKind;
 use ppo::policy::{PolicyEval, mean_log_dispersion};
@@ -154,7 +154,9 @@ fn temporal_json(c: &Collected, control_dt: f64) -> Result<Value> {
         t.add_episode(&e.y, RangeMargin::paper_default())?;
     }
     let m = t.finish(control_dt)?;
-    Ok(json!({ "flip_rate_hz": m.flip_rate_hz, "mean_dwell_s": m.mean_dwell_s, "mean_abs_diff": m.mean_abs_first_difference, "flips": m.flips, "transitions": m.transitions }))
+    Ok(
+        json!({ "flip_rate_hz": m.flip_rate_hz, "mean_dwell_s": m.mean_dwell_s, "mean_abs_diff": m.mean_abs_first_difference, "flips": m.flips, "transitions": m.transitions }),
+    )
 }
 
 fn returns_json(c: &Collected) -> serde_json::Map<String, Value> {
@@ -223,7 +225,11 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
     out.insert("geometry".into(), geometry.unwrap_or(Value::Null));
     out.insert(
         "beta_log_dispersion".into(),
-        if policy.head().kind == HeadKind::Beta { json!(mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n)) } else { Value::Null },
+        if policy.head().kind == HeadKind::Beta {
+            json!(mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n))
+        } else {
+            Value::Null
+        },
     );
     Ok(Value::Object(out))
 }
@@ -240,10 +246,28 @@ pub fn summary(v: &Value) -> String {
         v.pointer("/checkpoint/step").and_then(Value::as_u64).unwrap_or(0),
         v.get("episodes").and_then(Value::as_u64).unwrap_or(0)
     );
-    s += &format!("  R_stoch {} ± {}   R_det {} ± {}\n", num("/stochastic/return_mean", 2), num("/stochastic/return_sd", 2), num("/deterministic/return_mean", 2), num("/deterministic/return_sd", 2));
-    s += &format!("  P11 {}  P10 {}  P01 {}  P00 {}  I {}\n", pct("/geometry/p11"), pct("/geometry/p10"), pct("/geometry/p01"), pct("/geometry/p00"), pct("/geometry/interaction"));
+    s += &format!(
+        "  R_stoch {} ± {}   R_det {} ± {}\n",
+        num("/stochastic/return_mean", 2),
+        num("/stochastic/return_sd", 2),
+        num("/deterministic/return_mean", 2),
+        num("/deterministic/return_sd", 2)
+    );
+    s += &format!(
+        "  P11 {}  P10 {}  P01 {}  P00 {}  I {}\n",
+        pct("/geometry/p11"),
+        pct("/geometry/p10"),
+        pct("/geometry/p01"),
+        pct("/geometry/p00"),
+        pct("/geometry/interaction")
+    );
     if v.pointer("/geometry/atoms/p11").is_some() {
-        s += &format!("  atoms: P11 {}  P10 {}  P01 {}\n", pct("/geometry/atoms/p11"), pct("/geometry/atoms/p10"), pct("/geometry/atoms/p01"));
+        s += &format!(
+            "  atoms: P11 {}  P10 {}  P01 {}\n",
+            pct("/geometry/atoms/p11"),
+            pct("/geometry/atoms/p10"),
+            pct("/geometry/atoms/p01")
+        );
     }
     s += &format!(
         "  E|mu| {}  |mu| p90/p95/p99 {}/{}/{}  mu outside {}  mean log sigma {}\n",
@@ -254,9 +278,17 @@ pub fn summary(v: &Value) -> String {
         pct("/geometry/frac_mu_outside"),
         num("/geometry/mean_log_std", 4)
     );
-    s += &format!("  realized near-bound (stochastic) {}   deterministic near-bound {}\n", pct("/stochastic/near_boundary_realized"), pct("/deterministic/near_boundary"));
+    s += &format!(
+        "  realized near-bound (stochastic) {}   deterministic near-bound {}\n",
+        pct("/stochastic/near_boundary_realized"),
+        pct("/deterministic/near_boundary")
+    );
     if v.pointer("/stochastic/latent_clip/component_rate").is_some() {
-        s += &format!("  latent-box clips: {} of components, {} of steps\n", pct("/stochastic/latent_clip/component_rate"), pct("/stochastic/latent_clip/step_rate"));
+        s += &format!(
+            "  latent-box clips: {} of components, {} of steps\n",
+            pct("/stochastic/latent_clip/component_rate"),
+            pct("/stochastic/latent_clip/step_rate")
+        );
     }
     s += &format!(
         "  flips/s stoch {} det {}   dwell (s) stoch {}   mean |dy| stoch {} det {}\n",

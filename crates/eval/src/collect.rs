@@ -78,7 +78,15 @@ impl Collected {
 /// cannot change any number: `Env::reset(seed)` puts the task in a state that is a pure function of
 /// the seed (the contract the trainer's resume relies on too), and the tests check that results do
 /// not depend on the thread count, i.e. on which episodes shared an instance.
-pub fn collect(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpec, eval_seed: u64, stream: Stream, episodes: usize, mode: Mode) -> Result<Collected> {
+pub fn collect(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    eval_seed: u64,
+    stream: Stream,
+    episodes: usize,
+    mode: Mode,
+) -> Result<Collected> {
     if episodes == 0 {
         bail!("episodes = 0: expected at least one episode");
     }
@@ -94,17 +102,37 @@ pub fn collect(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpe
             },
         )
         .collect::<Result<_>>()?;
-    Ok(Collected { episodes: eps, obs_dim: policy.obs_dim(), action_dim: policy.action_dim(), actor_width: policy.head().actor_outputs() })
+    Ok(Collected {
+        episodes: eps,
+        obs_dim: policy.obs_dim(),
+        action_dim: policy.action_dim(),
+        actor_width: policy.head().actor_outputs(),
+    })
 }
 
 /// Episode `index` on a fresh task instance.
-pub fn run_episode(policy: &dyn PolicyEval, factory: &dyn EnvFactory, task: &TaskSpec, eval_seed: u64, stream: Stream, index: u64, mode: Mode) -> Result<Episode> {
+pub fn run_episode(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    eval_seed: u64,
+    stream: Stream,
+    index: u64,
+    mode: Mode,
+) -> Result<Episode> {
     let mut env = factory.make(task)?;
     run_episode_on(env.as_mut(), policy, eval_seed, stream, index, mode)
 }
 
 /// Episode `index` on `env` (whatever it did before: the reset determines the episode).
-pub fn run_episode_on(env: &mut dyn Env, policy: &dyn PolicyEval, eval_seed: u64, stream: Stream, index: u64, mode: Mode) -> Result<Episode> {
+pub fn run_episode_on(
+    env: &mut dyn Env,
+    policy: &dyn PolicyEval,
+    eval_seed: u64,
+    stream: Stream,
+    index: u64,
+    mode: Mode,
+) -> Result<Episode> {
     let spec = env.spec().clone();
     if spec.obs_dim != policy.obs_dim() || spec.action_dim != policy.action_dim() {
         bail!(

@@ -15,7 +15,14 @@ use crate::collect::{Mode, collect};
 use crate::protocol::Stream;
 use crate::run::{FrozenRun, header};
 
-pub fn audit(runs: &[FrozenRun], labels: &[String], factory: &dyn EnvFactory, episodes: usize, eval_seed: u64, margin: f64) -> Result<Value> {
+pub fn audit(
+    runs: &[FrozenRun],
+    labels: &[String],
+    factory: &dyn EnvFactory,
+    episodes: usize,
+    eval_seed: u64,
+    margin: f64,
+) -> Result<Value> {
     if runs.len() < 2 {
         bail!("the common-state audit needs at least two runs, got {}", runs.len());
     }
@@ -25,7 +32,13 @@ pub fn audit(runs: &[FrozenRun], labels: &[String], factory: &dyn EnvFactory, ep
     let obs_dim = runs[0].policy().obs_dim();
     for r in runs {
         if r.policy().obs_dim() != obs_dim || r.task().name != runs[0].task().name {
-            bail!("run {} is on task {} (obs dim {}), not {} (obs dim {obs_dim}); common states need one task", r.run_dir.display(), r.task().name, r.policy().obs_dim(), runs[0].task().name);
+            bail!(
+                "run {} is on task {} (obs dim {}), not {} (obs dim {obs_dim}); common states need one task",
+                r.run_dir.display(),
+                r.task().name,
+                r.policy().obs_dim(),
+                runs[0].task().name
+            );
         }
         if !r.policy().head().is_gaussian() {
             bail!("run {} has a Beta head; the common-state audit scores the Gaussian four cells", r.run_dir.display());
@@ -33,7 +46,9 @@ pub fn audit(runs: &[FrozenRun], labels: &[String], factory: &dyn EnvFactory, ep
     }
     let mut donors: Vec<Vec<f64>> = Vec::new();
     for r in runs {
-        donors.push(collect(r.policy(), factory, r.task(), eval_seed, Stream::Donor, episodes, Mode::Stochastic)?.raw_obs());
+        donors.push(
+            collect(r.policy(), factory, r.task(), eval_seed, Stream::Donor, episodes, Mode::Stochastic)?.raw_obs(),
+        );
     }
     let n_min = donors.iter().map(|d| d.len() / obs_dim).min().unwrap();
     let mut pool = Vec::with_capacity(n_min * obs_dim * donors.len());
@@ -73,7 +88,8 @@ pub fn audit(runs: &[FrozenRun], labels: &[String], factory: &dyn EnvFactory, ep
 }
 
 pub fn summary(v: &Value) -> String {
-    let policies: Vec<String> = v["policies"].as_array().into_iter().flatten().filter_map(|x| x.as_str().map(String::from)).collect();
+    let policies: Vec<String> =
+        v["policies"].as_array().into_iter().flatten().filter_map(|x| x.as_str().map(String::from)).collect();
     let mut s = String::new();
     for key in ["p10", "p11"] {
         s += &format!("common-state {} (%), donor rows x policy columns\n  {:<18}", key.to_uppercase(), "donor");

@@ -75,7 +75,8 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
     let d = policy.action_dim();
     let w = policy.head().actor_outputs();
     let od = policy.obs_dim();
-    let reward_scale = run.loaded.meta.reward_normalizer.as_ref().map(|r| (1.0 / (r.rms.var[0] + NORMALIZE_EPSILON).sqrt(), r.clip));
+    let reward_scale =
+        run.loaded.meta.reward_normalizer.as_ref().map(|r| (1.0 / (r.rms.var[0] + NORMALIZE_EPSILON).sqrt(), r.clip));
     let mut envs = Vec::new();
     let mut obs = vec![0.0; n_envs * od];
     let mut episode = vec![0u64; n_envs];
@@ -87,7 +88,19 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
         rngs.push(noise_rng(eval_seed, Stream::GradientBuffer, noise_index(b, k as u64)));
     }
     let rows = n_envs * steps;
-    let mut buf = Buffer { n: rows, obs: Vec::with_capacity(rows * od), actor_out: Vec::with_capacity(rows * w), values: Vec::new(), samples: Vec::new(), logp: Vec::new(), rewards: Vec::new(), done: Vec::new(), advantages: vec![0.0; rows], returns: vec![0.0; rows], fingerprint: String::new() };
+    let mut buf = Buffer {
+        n: rows,
+        obs: Vec::with_capacity(rows * od),
+        actor_out: Vec::with_capacity(rows * w),
+        values: Vec::new(),
+        samples: Vec::new(),
+        logp: Vec::new(),
+        rewards: Vec::new(),
+        done: Vec::new(),
+        advantages: vec![0.0; rows],
+        returns: vec![0.0; rows],
+        fingerprint: String::new(),
+    };
     let mut norm = vec![0.0; od];
     let mut sample = vec![0.0; d];
     let mut action = vec![0.0; d];
@@ -121,7 +134,10 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
             buf.done.push(terminated || truncated);
             if terminated || truncated {
                 episode[k] += 1;
-                envs[k].reset(reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, episode[k])), &mut obs[k * od..(k + 1) * od]);
+                envs[k].reset(
+                    reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, episode[k])),
+                    &mut obs[k * od..(k + 1) * od],
+                );
             } else {
                 obs[k * od..(k + 1) * od].copy_from_slice(&next);
             }
@@ -132,7 +148,17 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
         policy.normalize_obs(&obs[k * od..(k + 1) * od], &mut norm);
         last_values[k] = policy.values_normalized(&norm, 1)[0];
     }
-    gae(&buf.rewards, &buf.values, &buf.done, &last_values, n_envs, cfg.gamma, cfg.gae_lambda, &mut buf.advantages, &mut buf.returns);
+    gae(
+        &buf.rewards,
+        &buf.values,
+        &buf.done,
+        &last_values,
+        n_envs,
+        cfg.gamma,
+        cfg.gae_lambda,
+        &mut buf.advantages,
+        &mut buf.returns,
+    );
     let mut h = Sha256::new();
     for x in buf.obs.iter().chain(&buf.samples).chain(&buf.rewards) {
         h.update(x.to_le_bytes());
@@ -224,7 +250,13 @@ pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Re
     let eps = entropy_eps(run, buf.n, eval_seed, b);
     let mut grads = LossGrads::default();
     let mut parts = GradientParts::default();
-    minibatch_loss(run.policy().head(), &audit_loss_settings(run), &minibatch(run, buf, &eps), &mut grads, Some(&mut parts))?;
+    minibatch_loss(
+        run.policy().head(),
+        &audit_loss_settings(run),
+        &minibatch(run, buf, &eps),
+        &mut grads,
+        Some(&mut parts),
+    )?;
     Ok(parts)
 }
 
@@ -234,11 +266,17 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_see
         bail!("--buffers {buffers}: expected at least 2 independent buffers for intervals");
     }
     if !run.policy().head().is_gaussian() {
-        bail!("run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma", run.run_dir.display());
+        bail!(
+            "run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma",
+            run.run_dir.display()
+        );
     }
     let collected: Vec<(u64, Buffer)> = {
         use rayon::prelude::*;
-        (0..buffers as u64).into_par_iter().map(|b| Ok((b, collect_buffer(run, factory, eval_seed, b)?))).collect::<Result<_>>()?
+        (0..buffers as u64)
+            .into_par_iter()
+            .map(|b| Ok((b, collect_buffer(run, factory, eval_seed, b)?)))
+            .collect::<Result<_>>()?
     };
     audit_buffers(run, &collected, eval_seed)
 }
@@ -253,7 +291,10 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
         bail!("{buffers} buffers: expected at least 2 independent buffers for intervals");
     }
     if !run.policy().head().is_gaussian() {
-        bail!("run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma", run.run_dir.display());
+        bail!(
+            "run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma",
+            run.run_dir.display()
+        );
     }
     let has_penalty = run.config().loss_settings().penalty.is_some();
     let mut per: BTreeMap<&str, Vec<PartStats>> = BTreeMap::new();
@@ -312,7 +353,11 @@ pub fn summary(v: &Value) -> String {
     let fmt = |p: &str| match v.pointer(p) {
         None => "n/a".to_string(),
         Some(Value::Null) => "undefined".to_string(),
-        Some(x) => match (x.get("mean").and_then(Value::as_f64), x.pointer("/ci95/0").and_then(Value::as_f64), x.pointer("/ci95/1").and_then(Value::as_f64)) {
+        Some(x) => match (
+            x.get("mean").and_then(Value::as_f64),
+            x.pointer("/ci95/0").and_then(Value::as_f64),
+            x.pointer("/ci95/1").and_then(Value::as_f64),
+        ) {
             (Some(m), Some(lo), Some(hi)) => format!("{m:+.3e} [{lo:+.3e}, {hi:+.3e}]"),
             _ => x.to_string(),
         },
@@ -324,7 +369,13 @@ pub fn summary(v: &Value) -> String {
                 "  {part:<9} <g_mu, mu> {}  cos {}  inward {}   d/dlog sigma {}\n",
                 fmt(&format!("/mu/{part}/dot_mu")),
                 fmt(&format!("/mu/{part}/cosine")),
-                v.pointer(&format!("/mu/{part}/inward_fraction")).map(|x| if x.is_null() { "undefined".into() } else { format!("{:.4}", x.as_f64().unwrap_or(f64::NAN)) }).unwrap_or_default(),
+                v.pointer(&format!("/mu/{part}/inward_fraction"))
+                    .map(|x| if x.is_null() {
+                        "undefined".into()
+                    } else {
+                        format!("{:.4}", x.as_f64().unwrap_or(f64::NAN))
+                    })
+                    .unwrap_or_default(),
                 fmt(&format!("/log_std/{part}"))
             );
         }

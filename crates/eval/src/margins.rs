@@ -23,10 +23,16 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings, eval: 
             // The 5% row is compared with eval's cells, so eval must have used the 5% margin.
             && e.pointer("/settings/margin").and_then(Value::as_f64) == Some(0.05);
         if !same_ckpt {
-            bail!("the eval result given for the regression check is of another checkpoint (its sha256 differs from {})", run.sha256);
+            bail!(
+                "the eval result given for the regression check is of another checkpoint (its sha256 differs from {})",
+                run.sha256
+            );
         }
         if !same_settings {
-            bail!("the eval result given for the regression check used other settings ({}); rerun eval with matching --episodes/--eval-seed and --margin 0.05", e.get("settings").cloned().unwrap_or_default());
+            bail!(
+                "the eval result given for the regression check used other settings ({}); rerun eval with matching --episodes/--eval-seed and --margin 0.05",
+                e.get("settings").cloned().unwrap_or_default()
+            );
         }
     }
     let policy = run.policy();
@@ -88,12 +94,27 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings, eval: 
 pub fn summary(v: &Value) -> String {
     let mut s = format!("margin sweep on {} states (P11 / P10 / P01, percent)\n", v["n_states"]);
     for r in v["rows"].as_array().into_iter().flatten() {
-        let p = |k: &str| r.get(k).and_then(Value::as_f64).map(|x| format!("{:7.3}", 100.0 * x)).unwrap_or_else(|| "    n/a".into());
-        s += &format!("  {:>5.1}%  {} {} {}   realized {}\n", 100.0 * r["margin"].as_f64().unwrap_or(0.0), p("p11"), p("p10"), p("p01"), p("realized"));
+        let p = |k: &str| {
+            r.get(k).and_then(Value::as_f64).map(|x| format!("{:7.3}", 100.0 * x)).unwrap_or_else(|| "    n/a".into())
+        };
+        s += &format!(
+            "  {:>5.1}%  {} {} {}   realized {}\n",
+            100.0 * r["margin"].as_f64().unwrap_or(0.0),
+            p("p11"),
+            p("p10"),
+            p("p01"),
+            p("realized")
+        );
     }
     match v.get("regression") {
         Some(Value::Null) | None => s += "  regression check: not run (no --eval-json given)\n",
-        Some(r) => s += &format!("  regression check against eval (tolerance {} pp): {}\n", r["tolerance_pp"], if r["ok"] == true { "ok" } else { "FAILED" }),
+        Some(r) => {
+            s += &format!(
+                "  regression check against eval (tolerance {} pp): {}\n",
+                r["tolerance_pp"],
+                if r["ok"] == true { "ok" } else { "FAILED" }
+            )
+        }
     }
     s
 }

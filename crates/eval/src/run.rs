@@ -28,7 +28,8 @@ impl FrozenRun {
         if !run_dir.is_dir() {
             bail!("run directory {} does not exist", run_dir.display());
         }
-        let cks = list_checkpoints(run_dir).with_context(|| format!("{} is not a bppo run directory", run_dir.display()))?;
+        let cks =
+            list_checkpoints(run_dir).with_context(|| format!("{} is not a bppo run directory", run_dir.display()))?;
         if cks.is_empty() {
             bail!("run directory {} has no checkpoints yet", run_dir.display());
         }
@@ -36,7 +37,11 @@ impl FrozenRun {
             None => cks.last().cloned().unwrap(),
             Some(s) => cks.iter().find(|(k, _)| *k == s).cloned().ok_or_else(|| {
                 let have: Vec<String> = cks.iter().map(|(k, _)| k.to_string()).collect();
-                anyhow::anyhow!("run {} has no checkpoint at step {s}; it has steps {}", run_dir.display(), have.join(", "))
+                anyhow::anyhow!(
+                    "run {} has no checkpoint at step {s}; it has steps {}",
+                    run_dir.display(),
+                    have.join(", ")
+                )
             })?,
         };
         let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
@@ -44,8 +49,14 @@ impl FrozenRun {
         let recorded = recorded_sha256(run_dir, &path)?;
         match recorded {
             Some(r) if r == sha256 => {}
-            Some(r) => bail!("checkpoint {} has SHA-256 {sha256} but {} records {r}: the file is corrupt or was modified", path.display(), run_dir.join("checkpoints.sha256").display()),
-            None => bail!("checkpoint {} is not listed in {}", path.display(), run_dir.join("checkpoints.sha256").display()),
+            Some(r) => bail!(
+                "checkpoint {} has SHA-256 {sha256} but {} records {r}: the file is corrupt or was modified",
+                path.display(),
+                run_dir.join("checkpoints.sha256").display()
+            ),
+            None => {
+                bail!("checkpoint {} is not listed in {}", path.display(), run_dir.join("checkpoints.sha256").display())
+            }
         }
         let loaded = load_policy(&path).with_context(|| format!("loading checkpoint {}", path.display()))?;
         Ok(Self { run_dir: run_dir.to_path_buf(), step, path, sha256, loaded })
@@ -88,7 +99,10 @@ pub fn header(schema: &str, settings: &Value) -> serde_json::Map<String, Value> 
     m.insert("schema".into(), json!(schema));
     m.insert("protocol".into(), json!(PROTOCOL));
     m.insert("seed_convention".into(), json!(SEED_CONVENTION));
-    m.insert("evaluator_revision".into(), json!({ "code": ppo::checkpoint::CODE_REVISION, "settings_hash": settings_hash }));
+    m.insert(
+        "evaluator_revision".into(),
+        json!({ "code": ppo::checkpoint::CODE_REVISION, "settings_hash": settings_hash }),
+    );
     m.insert("settings".into(), settings.clone());
     m
 }

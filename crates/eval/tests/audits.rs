@@ -83,7 +83,16 @@ fn two_evaluations_of_one_checkpoint_are_identical() {
     // Task instances reused across episodes (collect) give exactly what fresh ones do.
     let x = collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 6, Mode::Stochastic).unwrap();
     for i in 0..6 {
-        let fresh = eval::collect::run_episode(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, i as u64, Mode::Stochastic).unwrap();
+        let fresh = eval::collect::run_episode(
+            r.policy(),
+            &BuiltinFactory,
+            r.task(),
+            7,
+            Stream::Canonical,
+            i as u64,
+            Mode::Stochastic,
+        )
+        .unwrap();
         assert_eq!(bits(&fresh.raw_obs), bits(&x.episodes[i].raw_obs), "episode {i}");
         assert_eq!(bits(&fresh.samples), bits(&x.episodes[i].samples), "episode {i}");
     }
@@ -104,7 +113,8 @@ fn different_policies_see_the_same_resets_and_noise() {
     let episodes = 5;
     let ca = collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Canonical, episodes, Mode::Stochastic).unwrap();
     let cb = collect(b.policy(), &BuiltinFactory, b.task(), 3, Stream::Canonical, episodes, Mode::Stochastic).unwrap();
-    let da = collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Canonical, episodes, Mode::Deterministic).unwrap();
+    let da =
+        collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Canonical, episodes, Mode::Deterministic).unwrap();
     let od = a.policy().obs_dim();
     let d = ACTION_DIM;
     let (sa, sb) = (a.policy().log_std().to_vec(), b.policy().log_std().to_vec());
@@ -125,7 +135,9 @@ fn different_policies_see_the_same_resets_and_noise() {
             let i_dim = k % d;
             let eps_a = (ea.samples[k] - ea.actor_out[k]) / sa[i_dim].exp();
             let eps_b = (eb.samples[k] - eb.actor_out[k]) / sb[i_dim].exp();
-            let scale = 1.0 + (ea.actor_out[k].abs() + ea.samples[k].abs()) / sa[i_dim].exp() + (eb.actor_out[k].abs() + eb.samples[k].abs()) / sb[i_dim].exp();
+            let scale = 1.0
+                + (ea.actor_out[k].abs() + ea.samples[k].abs()) / sa[i_dim].exp()
+                + (eb.actor_out[k].abs() + eb.samples[k].abs()) / sb[i_dim].exp();
             assert!((eps_a - eps_b).abs() <= 1e-13 * scale, "episode {i} component {k}: eps {eps_a} vs {eps_b}");
         }
     }
@@ -166,10 +178,18 @@ fn margins_five_percent_row_reproduces_eval_exactly() {
     // ... one within tolerance passes, one of another checkpoint or other settings is refused.
     let mut near = e.clone();
     near["geometry"]["p10"] = Value::from(e["geometry"]["p10"].as_f64().unwrap() + 0.0004);
-    assert_eq!(eval::margins::audit(&r, &BuiltinFactory, &s, Some(&near)).unwrap()["regression"]["ok"], Value::Bool(true));
+    assert_eq!(
+        eval::margins::audit(&r, &BuiltinFactory, &s, Some(&near)).unwrap()["regression"]["ok"],
+        Value::Bool(true)
+    );
     let mut other = e.clone();
     other["checkpoint"]["sha256"] = Value::from("00");
-    assert!(eval::margins::audit(&r, &BuiltinFactory, &s, Some(&other)).unwrap_err().to_string().contains("another checkpoint"));
+    assert!(
+        eval::margins::audit(&r, &BuiltinFactory, &s, Some(&other))
+            .unwrap_err()
+            .to_string()
+            .contains("another checkpoint")
+    );
     let err = eval::margins::audit(&r, &BuiltinFactory, &settings(5), Some(&e)).unwrap_err().to_string();
     assert!(err.contains("other settings"), "{err}");
 }
@@ -182,7 +202,11 @@ fn part_loss(st: &LossStats, part: usize) -> f64 {
 #[test]
 fn gradient_split_equals_finite_differences_of_each_part() {
     let tmp = tempfile::tempdir().unwrap();
-    for (i, condition) in [Condition::Executed, Condition::Latent, Condition::None, Condition::Tanh2Penalty, Condition::L2Penalty].into_iter().enumerate() {
+    for (i, condition) in
+        [Condition::Executed, Condition::Latent, Condition::None, Condition::Tanh2Penalty, Condition::L2Penalty]
+            .into_iter()
+            .enumerate()
+    {
         let r = with_pushed_means(run(tmp.path(), &format!("r{i}"), condition, i as u64), 0.8);
         let b = 1;
         let buf = collect_buffer(&r, &BuiltinFactory, 0, b).unwrap();
@@ -227,13 +251,20 @@ fn gradient_split_equals_finite_differences_of_each_part() {
             for part in 0..3 {
                 let fd = (part_loss(&lp, part) - part_loss(&lm, part)) / (2.0 * h);
                 let an = analytic_ls[part][j];
-                assert!(close(fd, an), "{condition:?} part {part} d/dlog sigma[{j}]: finite difference {fd} vs split {an}");
+                assert!(
+                    close(fd, an),
+                    "{condition:?} part {part} d/dlog sigma[{j}]: finite difference {fd} vs split {an}"
+                );
             }
         }
         // Each part is present exactly where the condition has it (so the check above is not vacuous).
         assert_eq!(nonzero[0], out.len(), "{condition:?}: surrogate");
         assert_eq!(nonzero[1] > 0, condition == Condition::Executed, "{condition:?}: entropy on mu");
-        assert_eq!(nonzero[2] > 0, matches!(condition, Condition::Tanh2Penalty | Condition::L2Penalty), "{condition:?}: penalty");
+        assert_eq!(
+            nonzero[2] > 0,
+            matches!(condition, Condition::Tanh2Penalty | Condition::L2Penalty),
+            "{condition:?}: penalty"
+        );
     }
 }
 
@@ -252,15 +283,33 @@ fn a_replayed_buffer_is_rejected() {
     let n_envs = r.config().num_envs;
     assert_eq!(n_envs, 2);
     for t in 0..r.config().num_steps {
-        let eps = |k: usize| -> Vec<f64> { (0..ACTION_DIM).map(|i| (b1.samples[(t * n_envs + k) * ACTION_DIM + i] - b1.actor_out[(t * n_envs + k) * ACTION_DIM + i]) / sigma[i]).collect() };
+        let eps = |k: usize| -> Vec<f64> {
+            (0..ACTION_DIM)
+                .map(|i| {
+                    (b1.samples[(t * n_envs + k) * ACTION_DIM + i] - b1.actor_out[(t * n_envs + k) * ACTION_DIM + i])
+                        / sigma[i]
+                })
+                .collect()
+        };
         let (e0, e1) = (eps(0), eps(1));
-        assert!(e0.iter().zip(&e1).all(|(a, b)| (a - b).abs() > 1e-9), "step {t}: environments share noise {e0:?} vs {e1:?}");
+        assert!(
+            e0.iter().zip(&e1).all(|(a, b)| (a - b).abs() > 1e-9),
+            "step {t}: environments share noise {e0:?} vs {e1:?}"
+        );
     }
     let fp1 = b1.fingerprint.clone();
     // The same data passed as two buffers: refused before any statistic.
     let err = audit_buffers(&r, &[(0, b0), (1, b1), (2, b0_again)], 0).unwrap_err().to_string();
     assert!(err.contains("buffers 0 and 2 are identical"), "{err}");
-    let v = audit_buffers(&r, &[(1, collect_buffer(&r, &BuiltinFactory, 0, 1).unwrap()), (2, collect_buffer(&r, &BuiltinFactory, 0, 2).unwrap())], 0).unwrap();
+    let v = audit_buffers(
+        &r,
+        &[
+            (1, collect_buffer(&r, &BuiltinFactory, 0, 1).unwrap()),
+            (2, collect_buffer(&r, &BuiltinFactory, 0, 2).unwrap()),
+        ],
+        0,
+    )
+    .unwrap();
     assert_eq!(v["fingerprints"][0], Value::from(fp1));
 }
 

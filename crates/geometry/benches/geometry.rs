@@ -51,7 +51,11 @@ fn main() {
     println!("baseline: one pass sum |mu|:                  {floor_pass:8.2} / {lo:8.2} / {hi:8.2}");
     let (floor_cdf, lo, hi) = median_ms(|| {
         let u = 0.9f64.atanh();
-        black_box(mu.iter().map(|m| geometry::special::normal_cdf(-u - m) + geometry::special::normal_cdf(m - u)).sum::<f64>());
+        black_box(
+            mu.iter()
+                .map(|m| geometry::special::normal_cdf(-u - m) + geometry::special::normal_cdf(m - u))
+                .sum::<f64>(),
+        );
     });
     println!("baseline: 2 normal_cdf per cell:              {floor_cdf:8.2} / {lo:8.2} / {hi:8.2}");
 
@@ -67,7 +71,10 @@ fn main() {
     let (med, lo, hi) = median_ms(|| {
         black_box(FourCells::tanh(&b, margins[0]));
     });
-    println!("tanh, log_std [d], cells at one margin:        {med:8.2} / {lo:8.2} / {hi:8.2}   ({:.2}x the 2-CDF baseline)", med / floor_cdf);
+    println!(
+        "tanh, log_std [d], cells at one margin:        {med:8.2} / {lo:8.2} / {hi:8.2}   ({:.2}x the 2-CDF baseline)",
+        med / floor_cdf
+    );
 
     let (med, lo, hi) = median_ms(|| {
         black_box(MeanStatistics::compute(&b, ActionBox::SYMMETRIC));

@@ -28,7 +28,9 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::entropy::{QuadratureMethod, antithetic_executed_entropy_into, executed_entropy_component, sampled_executed_entropy_into};
+use crate::entropy::{
+    QuadratureMethod, antithetic_executed_entropy_into, executed_entropy_component, sampled_executed_entropy_into,
+};
 use crate::maps::{SquashMap, log_jacobian_01, log_jacobian_11, naive_log_jacobian_11};
 
 /// Sample counts swept by the check.
@@ -110,7 +112,13 @@ fn summarize(xs: &[f64], quadrature: f64) -> EstimateSummary {
     let std = var.sqrt();
     let se = std / n.sqrt();
     let err = mean - quadrature;
-    let z = if se > 0.0 { err / se } else if err.abs() <= 1e-12 { 0.0 } else { f64::INFINITY.copysign(err) };
+    let z = if se > 0.0 {
+        err / se
+    } else if err.abs() <= 1e-12 {
+        0.0
+    } else {
+        f64::INFINITY.copysign(err)
+    };
     let m2 = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
     let m4 = xs.iter().map(|x| (x - mean).powi(4)).sum::<f64>() / n;
     let std_rel_se = if m2 > 0.0 { ((m4 / (m2 * m2) - 1.0).max(0.0) / (4.0 * n)).sqrt() } else { 0.0 };
@@ -155,7 +163,8 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
                 rng.set_stream(64 * g + k as u64);
                 let rows_drawn = if k == 1 { 1 } else { k / 2 };
                 let mut eps = vec![0.0; rows_drawn];
-                let (mut hs, mut gms, mut gss) = (Vec::with_capacity(repeats), Vec::with_capacity(repeats), Vec::with_capacity(repeats));
+                let (mut hs, mut gms, mut gss) =
+                    (Vec::with_capacity(repeats), Vec::with_capacity(repeats), Vec::with_capacity(repeats));
                 let (mut gm, mut gs) = ([0.0], [0.0]);
                 for _ in 0..repeats {
                     for e in eps.iter_mut() {
@@ -189,7 +198,8 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
                 }
                 if k >= 2 {
                     let (s2, r2) = std_k2.expect("K = 2 runs before larger K");
-                    row.std_ratio_to_k2 = Some(if s2 > 0.0 { row.entropy.std * (k as f64 / 2.0).sqrt() / s2 } else { 1.0 });
+                    row.std_ratio_to_k2 =
+                        Some(if s2 > 0.0 { row.entropy.std * (k as f64 / 2.0).sqrt() / s2 } else { 1.0 });
                     if k > 2 {
                         row.std_ratio_tolerance = Some(5.0 * (row.entropy.std_rel_se.powi(2) + r2 * r2).sqrt());
                     }
@@ -206,7 +216,9 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
                     let r = row.std_ratio_to_k2.expect("set for K >= 2");
                     let tol = row.std_ratio_tolerance.expect("set for K > 2");
                     if !((r - 1.0).abs() <= tol) {
-                        failures.push(format!("1/sqrt(K): at mu={mu}, sigma={sigma}, K={k}: std ratio {r:.4}, expected 1 +- {tol:.4}"));
+                        failures.push(format!(
+                            "1/sqrt(K): at mu={mu}, sigma={sigma}, K={k}: std ratio {r:.4}, expected 1 +- {tol:.4}"
+                        ));
                     }
                 }
                 rows.push(row);
@@ -214,7 +226,9 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
             if let (Some((s1, r1)), Some((s2, r2))) = (std_k1, std_k2)
                 && s2 > s1 * (1.0 + 5.0 * (r1 * r1 + r2 * r2).sqrt())
             {
-                failures.push(format!("antithetic: at mu={mu}, sigma={sigma}: std(K=2) {s2:.4e} exceeds std(K=1) {s1:.4e}"));
+                failures.push(format!(
+                    "antithetic: at mu={mu}, sigma={sigma}: std(K=2) {s2:.4e} exceeds std(K=1) {s1:.4e}"
+                ));
             }
             g += 1;
         }
@@ -223,14 +237,21 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
         failures.push(format!("quadrature: adaptive and trapezoid differ by {trap_diff:.3e}, expected <= 1e-12"));
     }
     if !(gh_diff_small <= 1e-12) {
-        failures.push(format!("quadrature: adaptive and Gauss-Hermite differ by {gh_diff_small:.3e} at sigma <= 1, expected <= 1e-12"));
+        failures.push(format!(
+            "quadrature: adaptive and Gauss-Hermite differ by {gh_diff_small:.3e} at sigma <= 1, expected <= 1e-12"
+        ));
     }
     if affine_err > 1e-12 {
         failures.push(format!("affine: H(tanh11) - H(tanh01) differs from log 2 by {affine_err:.3e}"));
     }
     let mut jacobian = Vec::new();
     for &u in &CHECK_JACOBIAN_US {
-        let row = JacobianRow { u, stable_01: log_jacobian_01(u), stable_11: log_jacobian_11(u), naive_11: naive_log_jacobian_11(u) };
+        let row = JacobianRow {
+            u,
+            stable_01: log_jacobian_01(u),
+            stable_11: log_jacobian_11(u),
+            naive_11: naive_log_jacobian_11(u),
+        };
         if !(row.stable_01.is_finite() && row.stable_11.is_finite()) {
             failures.push(format!("stable Jacobian not finite at u = {u}"));
         }
@@ -240,14 +261,24 @@ pub fn run_entropy_check(map: SquashMap, repeats: usize, seed: u64) -> EntropyCh
         if u.abs() >= 20.0 {
             let asym = 2.0 * (std::f64::consts::LN_2 - u.abs());
             if !((row.stable_11 - asym).abs() <= 1e-12 * asym.abs()) {
-                failures.push(format!("stable Jacobian {} differs from 2(log 2 - |u|) = {asym} at u = {u}", row.stable_11));
+                failures
+                    .push(format!("stable Jacobian {} differs from 2(log 2 - |u|) = {asym} at u = {u}", row.stable_11));
             }
         }
         jacobian.push(row);
     }
     let passed = failures.is_empty();
-    EntropyCheckReport { map, repeats, seed, rows,
+    EntropyCheckReport {
+        map,
+        repeats,
+        seed,
+        rows,
         adaptive_vs_trapezoid_max_abs_diff: trap_diff,
         adaptive_vs_gauss_hermite_max_abs_diff_sigma_le_1: gh_diff_small,
-        adaptive_vs_gauss_hermite_max_abs_diff: gh_diff, affine_shift_max_abs_err: affine_err, jacobian, failures, passed }
+        adaptive_vs_gauss_hermite_max_abs_diff: gh_diff,
+        affine_shift_max_abs_err: affine_err,
+        jacobian,
+        failures,
+        passed,
+    }
 }

@@ -87,7 +87,12 @@ pub fn antithetic_executed_entropy_into(
 }
 
 /// Allocating wrapper of [`antithetic_executed_entropy_into`].
-pub fn antithetic_executed_entropy(map: SquashMap, mu: &[f64], log_std: &[f64], eps_half: &[f64]) -> ExecutedEntropyEstimate {
+pub fn antithetic_executed_entropy(
+    map: SquashMap,
+    mu: &[f64],
+    log_std: &[f64],
+    eps_half: &[f64],
+) -> ExecutedEntropyEstimate {
     let mut grad_mu = vec![0.0; mu.len()];
     let mut grad_log_std = vec![0.0; mu.len()];
     let value = antithetic_executed_entropy_into(map, mu, log_std, eps_half, &mut grad_mu, &mut grad_log_std);
@@ -169,7 +174,12 @@ pub struct ExecutedEntropyComponent {
 /// H(a) and its gradients for one component by deterministic quadrature (`eq:ha`, `eq:hamean`,
 /// `eq:havar`). The same gradient formulas hold for `Tanh01` and `Tanh11`: the maps differ by the
 /// affine constant log 2, which shifts H only.
-pub fn executed_entropy_component(map: SquashMap, mu: f64, log_std: f64, method: QuadratureMethod) -> ExecutedEntropyComponent {
+pub fn executed_entropy_component(
+    map: SquashMap,
+    mu: f64,
+    log_std: f64,
+    method: QuadratureMethod,
+) -> ExecutedEntropyComponent {
     let sigma = log_std.exp();
     let integrand = |u: f64| {
         let (ls, t) = log_sech2_and_tanh(u);
@@ -204,7 +214,12 @@ pub fn executed_entropy_component(map: SquashMap, mu: f64, log_std: f64, method:
 }
 
 /// H(a) of one state (summed over dimensions) with its gradients, by quadrature.
-pub fn executed_entropy_quadrature(map: SquashMap, mu: &[f64], log_std: &[f64], method: QuadratureMethod) -> ExecutedEntropyEstimate {
+pub fn executed_entropy_quadrature(
+    map: SquashMap,
+    mu: &[f64],
+    log_std: &[f64],
+    method: QuadratureMethod,
+) -> ExecutedEntropyEstimate {
     assert_eq!(mu.len(), log_std.len(), "mu and log_std lengths differ");
     let mut value = 0.0;
     let mut grad_mu = Vec::with_capacity(mu.len());

@@ -246,7 +246,9 @@ impl std::str::FromStr for ActionMap {
             "tanh11" => Ok(ActionMap::Tanh11),
             "clip01" => Ok(ActionMap::Clip01),
             "clip11" => Ok(ActionMap::Clip11),
-            other => Err(crate::GeometryError::value("map", format!("{other:?}"), "one of tanh01, tanh11, clip01, clip11")),
+            other => {
+                Err(crate::GeometryError::value("map", format!("{other:?}"), "one of tanh01, tanh11, clip01, clip11"))
+            }
         }
     }
 }

@@ -97,7 +97,8 @@ const WGK: [f64; 8] = [
     0.204_432_940_075_298_9,
     0.209_482_141_084_727_8,
 ];
-const WG: [f64; 4] = [0.129_484_966_168_869_7, 0.279_705_391_489_276_7, 0.381_830_050_505_118_9, 0.417_959_183_673_469_4];
+const WG: [f64; 4] =
+    [0.129_484_966_168_869_7, 0.279_705_391_489_276_7, 0.381_830_050_505_118_9, 0.417_959_183_673_469_4];
 
 /// One G7/K15 panel on [a, b] for a vector-valued integrand: (Kronrod estimate, max over
 /// components of |Kronrod - Gauss|).
@@ -154,11 +155,7 @@ pub fn integrate_adaptive<const K: usize>(
         if total_err <= tol {
             break;
         }
-        let (worst, _) = panels
-            .iter()
-            .enumerate()
-            .max_by(|x, y| x.1.3.total_cmp(&y.1.3))
-            .expect("at least one panel");
+        let (worst, _) = panels.iter().enumerate().max_by(|x, y| x.1.3.total_cmp(&y.1.3)).expect("at least one panel");
         let (lo, hi, _, _) = panels.swap_remove(worst);
         let mid = 0.5 * (lo + hi);
         let (v1, e1) = gauss_kronrod_15(lo, mid, &mut f);
@@ -188,7 +185,11 @@ pub const EPS_TRUNCATION: f64 = 14.0;
 
 /// E[f(mu + sigma eps)], eps ~ N(0, 1), for a vector-valued f, by adaptive Gauss-Kronrod in eps
 /// over [-14, 14] to an absolute tolerance of 1e-14 times (1 + max |f(mu)|).
-pub fn gaussian_expectation_adaptive<const K: usize>(mu: f64, sigma: f64, mut f: impl FnMut(f64) -> [f64; K]) -> [f64; K] {
+pub fn gaussian_expectation_adaptive<const K: usize>(
+    mu: f64,
+    sigma: f64,
+    mut f: impl FnMut(f64) -> [f64; K],
+) -> [f64; K] {
     let scale = 1.0 + f(mu).iter().fold(0.0f64, |m, v| m.max(v.abs()));
     integrate_adaptive(-EPS_TRUNCATION, EPS_TRUNCATION, 1e-14 * scale, 4000, |e| {
         let p = crate::special::normal_pdf(e);
@@ -207,7 +208,11 @@ pub fn gaussian_expectation_adaptive<const K: usize>(mu: f64, sigma: f64, mut f:
 /// Im u = pi/2, i.e. Im eps = pi/(2 sigma)) the trapezoidal rule on the real line converges
 /// geometrically, with error ~ exp(-pi^2 / (sigma h)) = exp(-100 pi^2) here; it is an independent
 /// cross-check of the adaptive rule.
-pub fn gaussian_expectation_trapezoid<const K: usize>(mu: f64, sigma: f64, mut f: impl FnMut(f64) -> [f64; K]) -> [f64; K] {
+pub fn gaussian_expectation_trapezoid<const K: usize>(
+    mu: f64,
+    sigma: f64,
+    mut f: impl FnMut(f64) -> [f64; K],
+) -> [f64; K] {
     let h = 0.01 / sigma.max(1.0);
     let n = (EPS_TRUNCATION / h).ceil() as i64;
     let mut acc = [0.0; K];

@@ -51,7 +51,11 @@ impl TemporalCounts {
     pub fn add_episode(&mut self, y: &[f64], margin: RangeMargin) -> Result<(), GeometryError> {
         let d = self.action_dim;
         if y.is_empty() || !y.len().is_multiple_of(d) {
-            return Err(GeometryError::BadShape { what: "action sequence".into(), got: y.len(), expected: format!("T*d with T >= 1, d = {d}") });
+            return Err(GeometryError::BadShape {
+                what: "action sequence".into(),
+                got: y.len(),
+                expected: format!("T*d with T >= 1, d = {d}"),
+            });
         }
         if let Some((i, v)) = y.iter().enumerate().find(|(_, v)| !v.is_finite()) {
             return Err(GeometryError::value(format!("action sequence[flat index {i}]"), v, "a finite number"));
@@ -104,7 +108,12 @@ impl TemporalCounts {
 
 impl TemporalMetrics {
     /// Metrics of one episode `y` [T, d] at control period `dt` and margin m.
-    pub fn compute(y: &[f64], action_dim: usize, control_period_s: f64, margin: RangeMargin) -> Result<TemporalMetrics, GeometryError> {
+    pub fn compute(
+        y: &[f64],
+        action_dim: usize,
+        control_period_s: f64,
+        margin: RangeMargin,
+    ) -> Result<TemporalMetrics, GeometryError> {
         let mut c = TemporalCounts::new(action_dim)?;
         c.add_episode(y, margin)?;
         c.finish(control_period_s)

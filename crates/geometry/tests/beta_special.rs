@@ -13,7 +13,9 @@ use std::f64::consts::PI;
 fn trigamma_known_values() {
     // psi_1(1) = pi^2/6, psi_1(1/2) = pi^2/2, psi_1(2) = pi^2/6 - 1, psi_1(1/4) = pi^2 + 8 G.
     let catalan = 0.915_965_594_177_219;
-    for (x, v) in [(1.0, PI * PI / 6.0), (0.5, PI * PI / 2.0), (2.0, PI * PI / 6.0 - 1.0), (0.25, PI * PI + 8.0 * catalan)] {
+    for (x, v) in
+        [(1.0, PI * PI / 6.0), (0.5, PI * PI / 2.0), (2.0, PI * PI / 6.0 - 1.0), (0.25, PI * PI + 8.0 * catalan)]
+    {
         assert!((trigamma(x) - v).abs() < 1e-13 * v, "psi_1({x}) = {} vs {v}", trigamma(x));
     }
     assert!(trigamma(0.0).is_nan() && trigamma(-1.0).is_nan());

@@ -17,7 +17,14 @@ fn batch<'a>(mu: &'a [f64], ls: &'a [f64], n: usize, d: usize) -> PolicyBatch<'a
 }
 
 /// Fraction of sampled executed actions near a bound, sampling every cell `reps` times.
-fn mc_near_fraction(mu: &[f64], ls: &[f64], d: usize, reps: usize, near: impl Fn(f64) -> bool, rng: &mut ChaCha8Rng) -> (f64, f64) {
+fn mc_near_fraction(
+    mu: &[f64],
+    ls: &[f64],
+    d: usize,
+    reps: usize,
+    near: impl Fn(f64) -> bool,
+    rng: &mut ChaCha8Rng,
+) -> (f64, f64) {
     let mut hits = 0u64;
     let mut total = 0u64;
     for (k, &m) in mu.iter().enumerate() {
@@ -85,7 +92,9 @@ fn clip_cells_and_atoms_against_monte_carlo_of_clipping() {
     assert!((atoms.p10 - outside).abs() < 1e-15);
     assert!(atoms.p11 <= cells.p11 && atoms.p10 <= cells.p10 && atoms.p01 <= cells.p01);
     // Clip with a range margin goes through an explicit conversion; on [-1, 1] a 5% margin is 0.1.
-    let sym = FourCells::clip(&b, ActionBox::SYMMETRIC, RangeMargin::new(0.05).unwrap().to_absolute(&ActionBox::SYMMETRIC)).unwrap();
+    let sym =
+        FourCells::clip(&b, ActionBox::SYMMETRIC, RangeMargin::new(0.05).unwrap().to_absolute(&ActionBox::SYMMETRIC))
+            .unwrap();
     let (p, se) = mc_near_fraction(&mu, &ls, d, 5000, |u| u.clamp(-1.0, 1.0).abs() >= 0.9, &mut rng);
     assert!((p - sym.p11).abs() <= 5.0 * se);
     assert!(FourCells::clip(&b, bx, AbsoluteMargin::new(0.6).unwrap()).is_err());
@@ -111,7 +120,11 @@ fn mean_statistics_match_numpy() {
     // numpy 2.x: np.percentile(np.abs(x), [90, 95, 99]) -> [3.1, 3.55, 3.91].
     let mu = [0.3, -1.2, 2.5, 0.0, 4.0, -0.7, 1.1];
     let s = MeanStatistics::compute(&batch(&mu, &[0.0], 7, 1), ActionBox::UNIT);
-    assert!((s.abs_mu_p90 - 3.1).abs() < 1e-12 && (s.abs_mu_p95 - 3.55).abs() < 1e-12 && (s.abs_mu_p99 - 3.91).abs() < 1e-12);
+    assert!(
+        (s.abs_mu_p90 - 3.1).abs() < 1e-12
+            && (s.abs_mu_p95 - 3.55).abs() < 1e-12
+            && (s.abs_mu_p99 - 3.91).abs() < 1e-12
+    );
     assert!((s.mean_abs_mu - 9.8 / 7.0).abs() < 1e-15);
     // Outside [0, 1]: -1.2, 2.5, 4.0, -0.7, 1.1 (0.0 is on the bound, inside).
     assert!((s.frac_mu_outside - 5.0 / 7.0).abs() < 1e-15);

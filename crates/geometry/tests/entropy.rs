@@ -11,14 +11,16 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-const GRID: [(f64, f64); 9] = [(0.0, 0.3), (0.0, 1.0), (0.8, 0.5), (-1.5, 0.2), (1.47, 1.0), (2.5, 2.0), (-3.0, 0.7), (0.3, 4.0), (6.0, 0.1)];
+const GRID: [(f64, f64); 9] =
+    [(0.0, 0.3), (0.0, 1.0), (0.8, 0.5), (-1.5, 0.2), (1.47, 1.0), (2.5, 2.0), (-3.0, 0.7), (0.3, 4.0), (6.0, 0.1)];
 
 #[test]
 fn latent_entropy_matches_statrs_normal_entropy() {
     use statrs::statistics::Distribution;
     let ls = [-1.3, 0.0, 0.4, 2.0];
     let ours = latent_entropy(&ls);
-    let theirs: f64 = ls.iter().map(|l: &f64| statrs::distribution::Normal::new(0.7, l.exp()).unwrap().entropy().unwrap()).sum();
+    let theirs: f64 =
+        ls.iter().map(|l: &f64| statrs::distribution::Normal::new(0.7, l.exp()).unwrap().entropy().unwrap()).sum();
     assert!((ours - theirs).abs() < 1e-12, "{ours} {theirs}");
 }
 
@@ -113,7 +115,11 @@ fn executed_entropy_against_monte_carlo() {
         for j in 0..3 {
             let m = sums[j] / n as f64;
             let se = ((sq[j] / n as f64 - m * m).max(0.0) / n as f64).sqrt();
-            assert!((m - exact[j]).abs() <= 5.0 * se + 1e-12, "({mu}, {s}) j={j}: MC {m} +- {se} vs quadrature {}", exact[j]);
+            assert!(
+                (m - exact[j]).abs() <= 5.0 * se + 1e-12,
+                "({mu}, {s}) j={j}: MC {m} +- {se} vs quadrature {}",
+                exact[j]
+            );
         }
     }
 }
@@ -131,7 +137,11 @@ fn hamean_and_havar_by_finite_differences_of_the_quadrature_entropy() {
             let fd_mu = (hq(mu + h, ls) - hq(mu - h, ls)) / (2.0 * h);
             let fd_ls = (hq(mu, ls + h) - hq(mu, ls - h)) / (2.0 * h);
             assert!((fd_mu - c.grad_mu).abs() < 1e-7, "{map:?} ({mu}, {s}) mu: fd {fd_mu} vs {}", c.grad_mu);
-            assert!((fd_ls - c.grad_log_std).abs() < 1e-7, "{map:?} ({mu}, {s}) log sigma: fd {fd_ls} vs {}", c.grad_log_std);
+            assert!(
+                (fd_ls - c.grad_log_std).abs() < 1e-7,
+                "{map:?} ({mu}, {s}) log sigma: fd {fd_ls} vs {}",
+                c.grad_log_std
+            );
         }
     }
 }

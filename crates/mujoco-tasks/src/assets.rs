@@ -26,11 +26,8 @@ pub fn site_packages() -> anyhow::Result<PathBuf> {
         let lib = root.join(".venv/lib");
         tried.push(lib.display().to_string());
         if let Ok(entries) = std::fs::read_dir(&lib) {
-            let mut found: Vec<PathBuf> = entries
-                .flatten()
-                .map(|e| e.path().join("site-packages"))
-                .filter(|p| p.is_dir())
-                .collect();
+            let mut found: Vec<PathBuf> =
+                entries.flatten().map(|e| e.path().join("site-packages")).filter(|p| p.is_dir()).collect();
             found.sort();
             if let Some(dir) = found.pop() {
                 return Ok(dir);

@@ -242,7 +242,8 @@ impl DogStand {
         let xmat = self.data.xmat();
         let l = &self.layout;
         let [h_torso, h_pelvis] = self.stand_height;
-        let torso = tolerance(xpos[l.torso][2], h_torso, f64::INFINITY, h_torso, Sigmoid::Gaussian, DEFAULT_VALUE_AT_MARGIN);
+        let torso =
+            tolerance(xpos[l.torso][2], h_torso, f64::INFINITY, h_torso, Sigmoid::Gaussian, DEFAULT_VALUE_AT_MARGIN);
         let pelvis =
             tolerance(xpos[l.pelvis][2], h_pelvis, f64::INFINITY, h_pelvis, Sigmoid::Gaussian, DEFAULT_VALUE_AT_MARGIN);
         let cos = Self::min_upright_cosine();
@@ -406,7 +407,10 @@ impl Layout {
 /// The edited, compiled dog-stand model, built once per process from the installed dm_control wheel.
 pub fn dog_stand_model() -> anyhow::Result<&'static MjModel> {
     static MODEL: OnceLock<Result<MjModel, String>> = OnceLock::new();
-    MODEL.get_or_init(|| build_dog_stand_model().map_err(|e| format!("{e:#}"))).as_ref().map_err(|e| anyhow::anyhow!("{e}"))
+    MODEL
+        .get_or_init(|| build_dog_stand_model().map_err(|e| format!("{e:#}")))
+        .as_ref()
+        .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 /// dm_control `dog.make_model(floor_size=15, remove_ball=True)`, on an MjSpec.
@@ -427,4 +431,3 @@ pub fn build_dog_stand_model() -> anyhow::Result<MjModel> {
     }
     spec.compile().map_err(|e| anyhow::anyhow!("cannot compile the dog-stand model: {e}"))
 }
-

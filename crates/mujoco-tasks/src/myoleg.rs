@@ -127,13 +127,7 @@ impl Default for MyoLegOptions {
 }
 
 impl MyoLegOptions {
-    pub const KEYS: [&str; 5] = [
-        "actuation",
-        "muscle-dynamics",
-        "velocity-reward",
-        "cycle-period",
-        "reset-pose",
-    ];
+    pub const KEYS: [&str; 5] = ["actuation", "muscle-dynamics", "velocity-reward", "cycle-period", "reset-pose"];
 
     /// Parses task options (`actuation = "motor"`, ...); an unknown key or value is an error that
     /// names it and what was expected.
@@ -170,28 +164,19 @@ impl MyoLegOptions {
                     }
                 }
                 "cycle-period" => {
-                    let p: f64 = value
-                        .parse()
-                        .ok()
-                        .filter(|p: &f64| p.is_finite() && *p > 0.0)
-                        .with_context(|| {
-                            format!("myoleg-walk option cycle-period = {value:?}; expected a positive number of seconds")
-                        })?;
+                    let p: f64 = value.parse().ok().filter(|p: &f64| p.is_finite() && *p > 0.0).with_context(|| {
+                        format!("myoleg-walk option cycle-period = {value:?}; expected a positive number of seconds")
+                    })?;
                     out.cycle_period = p;
                 }
                 "reset-pose" => {
                     out.reset_pose = match value.as_str() {
                         "reference" => ResetPose::Reference,
                         "standing" => ResetPose::Standing,
-                        v => bail!(
-                            "myoleg-walk option reset-pose = {v:?}; expected reference or standing"
-                        ),
+                        v => bail!("myoleg-walk option reset-pose = {v:?}; expected reference or standing"),
                     }
                 }
-                k => bail!(
-                    "unknown myoleg-walk option {k:?}; expected one of {}",
-                    Self::KEYS.join(", ")
-                ),
+                k => bail!("unknown myoleg-walk option {k:?}; expected one of {}", Self::KEYS.join(", ")),
             }
         }
         Ok(out)
@@ -208,18 +193,12 @@ impl MyoLegOptions {
 /// Named slices of the 101-value observation, in order.
 pub fn obs_layout() -> [(&'static str, std::ops::Range<usize>); 9] {
     [
-        (
-            "qpos[2:35] (root z, root quaternion wxyz, 28 joint coordinates)",
-            0..33,
-        ),
+        ("qpos[2:35] (root z, root quaternion wxyz, 28 joint coordinates)", 0..33),
         ("qvel[0:34]", 33..67),
         ("whole-body centre-of-mass velocity (world, m/s)", 67..70),
         ("whole-body centre-of-mass height (m)", 70..71),
         ("foot heights: world z of talus_l, talus_r", 71..73),
-        (
-            "feet relative to pelvis in the heading frame e (l xyz, r xyz)",
-            73..79,
-        ),
+        ("feet relative to pelvis in the heading frame e (l xyz, r xyz)", 73..79),
         ("reference feet e* at the current phase", 79..85),
         ("reference joint angles q* of the 14 tracked joints", 85..99),
         ("phase: sin(2 pi phi), cos(2 pi phi)", 99..101),
@@ -227,18 +206,10 @@ pub fn obs_layout() -> [(&'static str, std::ops::Range<usize>); 9] {
 }
 
 /// `p_b - p_pelvis` rotated into the heading frame of the root (yaw of the root's x axis removed).
-pub(crate) fn heading_frame_offset(
-    root_xmat: &[f64; 9],
-    pelvis: &[f64; 3],
-    body: &[f64; 3],
-) -> [f64; 3] {
+pub(crate) fn heading_frame_offset(root_xmat: &[f64; 9], pelvis: &[f64; 3], body: &[f64; 3]) -> [f64; 3] {
     let yaw = root_xmat[3].atan2(root_xmat[0]);
     let (s, c) = yaw.sin_cos();
-    let w = [
-        body[0] - pelvis[0],
-        body[1] - pelvis[1],
-        body[2] - pelvis[2],
-    ];
+    let w = [body[0] - pelvis[0], body[1] - pelvis[1], body[2] - pelvis[2]];
     [c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]]
 }
 
@@ -269,8 +240,7 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
     let mut spec = assets.myosuite_spec()?;
     for joint in TRACKED_JOINTS {
         let act = spec.add_actuator().with_trntype(MjtTrn::mjTRN_JOINT);
-        act.set_name(&format!("motor_{joint}"))
-            .map_err(|e| anyhow::anyhow!("naming motor_{joint}: {e}"))?;
+        act.set_name(&format!("motor_{joint}")).map_err(|e| anyhow::anyhow!("naming motor_{joint}: {e}"))?;
         act.set_target(joint);
         act.set_to_motor();
         act.gear_mut()[0] = MOTOR_GEAR;
@@ -286,9 +256,7 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
             }
         }
     }
-    let mut model = spec
-        .compile()
-        .map_err(|e| anyhow::anyhow!("compiling the MyoLeg task model: {e}"))?;
+    let mut model = spec.compile().map_err(|e| anyhow::anyhow!("compiling the MyoLeg task model: {e}"))?;
     model::hide_terrain(&mut model)?;
     check_model(&model)?;
     Ok(model)
@@ -302,15 +270,10 @@ fn check_model(model: &MjModel) -> Result<()> {
         bail!("MyoLeg task model has nq {nq}, nv {nv}, nu {nu}, na {na}; expected 35, 34, 94, 80");
     }
     if (m.opt.timestep - TIMESTEP).abs() > 1e-15 {
-        bail!(
-            "MyoLeg model timestep {} s; expected {TIMESTEP}",
-            m.opt.timestep
-        );
+        bail!("MyoLeg model timestep {} s; expected {TIMESTEP}", m.opt.timestep);
     }
     for i in 0..NUM_MUSCLES {
-        if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE
-            || model.actuator_ctrlrange()[i] != [0.0, 1.0]
-        {
+        if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE || model.actuator_ctrlrange()[i] != [0.0, 1.0] {
             bail!("actuator {i} is not a muscle with ctrlrange [0, 1]");
         }
     }
@@ -340,22 +303,13 @@ impl MyoLegWalk {
     pub const NAME: &'static str = "myoleg-walk";
     pub const DESCRIPTION: &'static str = "MyoSuite MyoLeg (80 muscles + 14 motors, one skeleton) tracking MyoSuite's gait cycle, eq:myo_reward, 101-D observation, 250 Hz";
     pub const OPTIONS: &'static [(&'static str, &'static str)] = &[
-        (
-            "actuation",
-            "muscle (default; 80-D in [0, 1], motors idle) | motor (14-D in [-1, 1], muscles unactivated)",
-        ),
+        ("actuation", "muscle (default; 80-D in [0, 1], motors idle) | motor (14-D in [-1, 1], muscles unactivated)"),
         (
             "muscle-dynamics",
             "filter (default; native tau_act 10 ms, tau_deact 40 ms) | override (activation := command) | symmetric-tau (tau_deact := tau_act = 10 ms)",
         ),
-        (
-            "velocity-reward",
-            "off (default; r_v = 1 as in the paper) | on (r_v = exp(-0.1 sum (qdot* - qdot)^2))",
-        ),
-        (
-            "cycle-period",
-            "seconds per reference gait cycle (default 1.108333 = 133 frames at 120 Hz)",
-        ),
+        ("velocity-reward", "off (default; r_v = 1 as in the paper) | on (r_v = exp(-0.1 sum (qdot* - qdot)^2))"),
+        ("cycle-period", "seconds per reference gait cycle (default 1.108333 = 133 frames at 120 Hz)"),
         (
             "reset-pose",
             "reference (default; reference pose and velocity at a seed-drawn phase) | standing (keyframe 0, phase 0)",
@@ -373,11 +327,7 @@ impl MyoLegWalk {
 
     pub fn with_assets(assets: &MyoSuiteAssets, options: MyoLegOptions) -> Result<Self> {
         let model = build_task_model(assets, &options)?;
-        let id = |t: MjtObjBase, n: &str| {
-            model
-                .name_to_id(t, n)
-                .with_context(|| format!("MyoLeg model has no {n}"))
-        };
+        let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).with_context(|| format!("MyoLeg model has no {n}"));
         let mut tracked_qpos = [0; 14];
         let mut tracked_dof = [0; 14];
         for (k, j) in TRACKED_JOINTS.iter().enumerate() {
@@ -385,22 +335,15 @@ impl MyoLegWalk {
             tracked_qpos[k] = model.jnt_qposadr()[jid] as usize;
             tracked_dof[k] = model.jnt_dofadr()[jid] as usize;
         }
-        let ee_bodies = [
-            id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[0])?,
-            id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[1])?,
-        ];
+        let ee_bodies =
+            [id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[0])?, id(MjtObjBase::mjOBJ_BODY, END_EFFECTOR_BODIES[1])?];
         let pelvis = id(MjtObjBase::mjOBJ_BODY, "pelvis")?;
         let root = id(MjtObjBase::mjOBJ_BODY, "root")?;
         let floor = id(MjtObjBase::mjOBJ_GEOM, "floor")?;
         let collision_geoms: Vec<usize> = (0..model.ffi().ngeom as usize)
             .filter(|&g| model.geom_contype()[g] != 0 && model.geom_bodyid()[g] != 0)
             .collect();
-        let reference = ReferenceGait::load(
-            &assets.gait_cycle_csv(),
-            &model,
-            &tracked_qpos,
-            options.cycle_period,
-        )?;
+        let reference = ReferenceGait::load(&assets.gait_cycle_csv(), &model, &tracked_qpos, options.cycle_period)?;
         let action_dim = options.action_dim();
         let (lo, hi) = match options.actuation {
             Actuation::Muscle => (0.0, 1.0),
@@ -495,11 +438,7 @@ impl MyoLegWalk {
         let (xpos, xmat) = (self.data.xpos(), self.data.xmat());
         let mut e = [0.0; 6];
         for (k, &b) in self.ee_bodies.iter().enumerate() {
-            e[3 * k..3 * k + 3].copy_from_slice(&heading_frame_offset(
-                &xmat[self.root],
-                &xpos[self.pelvis],
-                &xpos[b],
-            ));
+            e[3 * k..3 * k + 3].copy_from_slice(&heading_frame_offset(&xmat[self.root], &xpos[self.pelvis], &xpos[b]));
         }
         e
     }
@@ -520,9 +459,7 @@ impl MyoLegWalk {
         let r_ee = (-40.0 * sq_e).exp();
         let r_v = if self.options.velocity_reward {
             let qvel = self.data.qvel();
-            let sq_v: f64 = (0..14)
-                .map(|j| (reference.qdot[j] - qvel[self.tracked_dof[j]]).powi(2))
-                .sum();
+            let sq_v: f64 = (0..14).map(|j| (reference.qdot[j] - qvel[self.tracked_dof[j]]).powi(2)).sum();
             (-VELOCITY_SCALE * sq_v).exp()
         } else {
             // The paper's environment sets the velocity difference to zero, so r_v = 1.
@@ -539,12 +476,7 @@ impl MyoLegWalk {
     }
 
     fn write_obs(&self, reference: &ReferenceFrame, obs: &mut [f64]) {
-        assert_eq!(
-            obs.len(),
-            OBS_DIM,
-            "myoleg-walk observation buffer has {} values, expected {OBS_DIM}",
-            obs.len()
-        );
+        assert_eq!(obs.len(), OBS_DIM, "myoleg-walk observation buffer has {} values, expected {OBS_DIM}", obs.len());
         let d = &self.data;
         obs[0..33].copy_from_slice(&d.qpos()[2..35]);
         obs[33..67].copy_from_slice(&d.qvel()[0..34]);
@@ -562,11 +494,7 @@ impl MyoLegWalk {
 
     fn state_finite(&self) -> bool {
         let d = &self.data;
-        d.qpos()
-            .iter()
-            .chain(d.qvel())
-            .chain(d.act())
-            .all(|x| x.is_finite())
+        d.qpos().iter().chain(d.qvel()).chain(d.act()).all(|x| x.is_finite())
     }
 }
 
@@ -585,16 +513,10 @@ impl Env for MyoLegWalk {
     /// `reference`, the root is lifted or lowered so the lowest collision geom is 1 mm above the
     /// floor (exact geom distances, `mj_geomDistance`).
     fn reset(&mut self, seed: u64, obs: &mut [f64]) {
-        self.data
-            .reset_keyframe(0)
-            .expect("the MyoLeg model has keyframe 0");
+        self.data.reset_keyframe(0).expect("the MyoLeg model has keyframe 0");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let reference_start = self.options.reset_pose == ResetPose::Reference;
-        self.phase0 = if reference_start {
-            rng.random::<f64>()
-        } else {
-            0.0
-        };
+        self.phase0 = if reference_start { rng.random::<f64>() } else { 0.0 };
         let frame = self.reference.at_phase(self.phase0);
         let (tracked, tracked_dof) = (self.tracked_qpos, self.tracked_dof);
         {
@@ -616,10 +538,7 @@ impl Env for MyoLegWalk {
         self.data.qpos_mut().copy_from_slice(&qpos);
         if reference_start {
             self.data.kinematics();
-            let x_axis = [
-                self.data.xmat()[self.root][0],
-                self.data.xmat()[self.root][3],
-            ];
+            let x_axis = [self.data.xmat()[self.root][0], self.data.xmat()[self.root][3]];
             let yaw = x_axis[1].atan2(x_axis[0]);
             let (s, c) = yaw.sin_cos();
             let v = frame.pelvis_vel;
@@ -632,10 +551,8 @@ impl Env for MyoLegWalk {
             }
             let floor = self.floor;
             let geoms = self.collision_geoms.clone();
-            let lowest = geoms
-                .into_iter()
-                .map(|g| self.data.geom_distance(floor, g, 2.0, None))
-                .fold(f64::INFINITY, f64::min);
+            let lowest =
+                geoms.into_iter().map(|g| self.data.geom_distance(floor, g, 2.0, None)).fold(f64::INFINITY, f64::min);
             if lowest.is_finite() {
                 self.data.qpos_mut()[2] += 0.001 - lowest;
             }
@@ -687,22 +604,12 @@ impl Env for MyoLegWalk {
             for x in obs.iter_mut().filter(|x| !x.is_finite()) {
                 *x = 0.0;
             }
-            return StepOutcome {
-                reward: 0.0,
-                terminated: true,
-                truncated: false,
-                unstable: true,
-            };
+            return StepOutcome { reward: 0.0, terminated: true, truncated: false, unstable: true };
         }
         let reward = self.reward(&reference);
         let terminated = self.fallen();
         let truncated = !terminated && self.steps >= MAX_EPISODE_STEPS;
-        StepOutcome {
-            reward,
-            terminated,
-            truncated,
-            unstable: false,
-        }
+        StepOutcome { reward, terminated, truncated, unstable: false }
     }
 }
 
@@ -711,11 +618,7 @@ impl Env for MyoLegWalk {
 /// `steps x action_dim`), i.e. the same episode starts and the same `ctrl`, but nothing besides
 /// `FRAME_SKIP` x `mj_step` per control step (no observation, reward, override write or checks).
 /// Returns (task control steps/s, raw control steps/s), both measured here on one thread.
-pub fn task_and_raw_steps_per_second(
-    options: &MyoLegOptions,
-    steps: usize,
-    actions: &[f64],
-) -> Result<(f64, f64)> {
+pub fn task_and_raw_steps_per_second(options: &MyoLegOptions, steps: usize, actions: &[f64]) -> Result<(f64, f64)> {
     let mut env = MyoLegWalk::new(options.clone())?;
     let dim = env.spec.action_dim;
     if actions.len() != steps * dim {
@@ -733,12 +636,7 @@ pub fn task_and_raw_steps_per_second(
     let mut begin = 0;
     for t in 0..steps {
         if t == begin {
-            starts.push((
-                t,
-                env.qpos().to_vec(),
-                env.qvel().to_vec(),
-                env.act().to_vec(),
-            ));
+            starts.push((t, env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec()));
         }
         let out = env.step(&actions[t * dim..(t + 1) * dim], &mut obs);
         ctrl.extend_from_slice(env.ctrl());

@@ -57,7 +57,15 @@ fn replay_against_dm_control(seed: u64) {
 
     let mut env = DogStand::new().unwrap();
     let model = env.model().ffi();
-    for (key, value) in [("nq", model.nq), ("nv", model.nv), ("nu", model.nu), ("na", model.na), ("nbody", model.nbody), ("ngeom", model.ngeom), ("njnt", model.njnt)] {
+    for (key, value) in [
+        ("nq", model.nq),
+        ("nv", model.nv),
+        ("nu", model.nu),
+        ("na", model.na),
+        ("nbody", model.nbody),
+        ("ngeom", model.ngeom),
+        ("njnt", model.njnt),
+    ] {
         assert_eq!(meta[key].as_i64().unwrap(), value, "model size {key}");
     }
     assert_eq!(meta["timestep"].as_f64().unwrap(), DogStand::PHYSICS_TIMESTEP);
@@ -94,8 +102,16 @@ fn replay_against_dm_control(seed: u64) {
     eprintln!(
         "seed {seed}: {STEPS} steps; obs {}/{} values not bitwise equal (max |diff| {:e}); rewards {}/{} (max {:e}); \
          qpos/qvel/act {}/{} (max {:e}); mean reward {:.6}",
-        d_obs.unequal, d_obs.total, d_obs.max_abs, d_rew.unequal, d_rew.total, d_rew.max_abs,
-        d_state.unequal, d_state.total, d_state.max_abs, reward_ref.mean().unwrap()
+        d_obs.unequal,
+        d_obs.total,
+        d_obs.max_abs,
+        d_rew.unequal,
+        d_rew.total,
+        d_rew.max_abs,
+        d_state.unequal,
+        d_state.total,
+        d_state.max_abs,
+        reward_ref.mean().unwrap()
     );
     assert!(d_obs.max_abs <= TOLERANCE, "seed {seed}: observation differs from dm_control by {:e}", d_obs.max_abs);
     assert!(d_rew.max_abs <= TOLERANCE, "seed {seed}: reward differs from dm_control by {:e}", d_rew.max_abs);

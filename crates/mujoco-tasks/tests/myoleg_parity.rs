@@ -19,16 +19,12 @@ const CONTROL_STEPS: usize = 600;
 const SUBSTEPS: usize = 4;
 
 fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../..")
-        .canonicalize()
-        .unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
 }
 
 fn python() -> PathBuf {
-    let python = std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join(".venv/bin/python"));
+    let python =
+        std::env::var_os("BPPO_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".venv/bin/python"));
     assert!(
         python.exists(),
         "the MyoLeg parity test needs the project's Python environment (mujoco 3.17.0, myosuite 3.0.0): \
@@ -82,10 +78,7 @@ fn unmodified_myoleg_matches_python_mujoco_loaded_by_myosuite() {
         )),
         "model sizes differ: python {summary}"
     );
-    assert!(
-        summary.contains("dynprm [(np.float64(0.01), np.float64(0.04), np.float64(0.0))]"),
-        "{summary}"
-    );
+    assert!(summary.contains("dynprm [(np.float64(0.01), np.float64(0.04), np.float64(0.0))]"), "{summary}");
 
     let py_qpos: Array2<f64> = read_npy(py_dir.join("qpos.npy")).unwrap();
     let py_qvel: Array2<f64> = read_npy(py_dir.join("qvel.npy")).unwrap();
@@ -98,15 +91,12 @@ fn unmodified_myoleg_matches_python_mujoco_loaded_by_myosuite() {
     let mut not_bitwise = 0usize;
     let mut k = 0;
     for t in 0..CONTROL_STEPS {
-        data.ctrl_mut()
-            .copy_from_slice(ctrl.row(t).as_slice().unwrap());
+        data.ctrl_mut().copy_from_slice(ctrl.row(t).as_slice().unwrap());
         for _ in 0..SUBSTEPS {
             data.step();
-            for (rust, py) in [
-                (data.qpos(), py_qpos.row(k)),
-                (data.qvel(), py_qvel.row(k)),
-                (data.act(), py_act.row(k)),
-            ] {
+            for (rust, py) in
+                [(data.qpos(), py_qpos.row(k)), (data.qvel(), py_qvel.row(k)), (data.act(), py_act.row(k))]
+            {
                 assert_eq!(rust.len(), py.len());
                 for (a, b) in rust.iter().zip(py.iter()) {
                     if a.to_bits() != b.to_bits() {
@@ -119,18 +109,8 @@ fn unmodified_myoleg_matches_python_mujoco_loaded_by_myosuite() {
         }
     }
     // The trajectory must actually exercise the model: the walker collapses under random commands.
-    let moved = (0..35)
-        .map(|i| (py_qpos[[0, i]] - py_qpos[[k - 1, i]]).abs())
-        .fold(0.0, f64::max);
-    assert!(
-        moved > 0.05,
-        "the trajectory barely moves (max |qpos change| {moved})"
-    );
-    println!(
-        "{k} physics steps compared: {not_bitwise} values not bitwise equal, max |diff| {worst:e}"
-    );
-    assert!(
-        worst <= 1e-9,
-        "max |rust - python| = {worst:e} over qpos/qvel/act ({not_bitwise} values differ)"
-    );
+    let moved = (0..35).map(|i| (py_qpos[[0, i]] - py_qpos[[k - 1, i]]).abs()).fold(0.0, f64::max);
+    assert!(moved > 0.05, "the trajectory barely moves (max |qpos change| {moved})");
+    println!("{k} physics steps compared: {not_bitwise} values not bitwise equal, max |diff| {worst:e}");
+    assert!(worst <= 1e-9, "max |rust - python| = {worst:e} over qpos/qvel/act ({not_bitwise} values differ)");
 }

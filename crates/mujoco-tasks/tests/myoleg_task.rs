@@ -7,8 +7,7 @@ use envs::{Env, EnvFactory, TaskSpec};
 use mujoco_rs::prelude::*;
 use mujoco_tasks::TaskRegistry;
 use mujoco_tasks::myoleg::{
-    Actuation, MOTOR_GEAR, MuscleDynamics, MyoLegOptions, MyoLegWalk, NUM_MUSCLES, OBS_DIM,
-    SYMMETRIC_TAU,
+    Actuation, MOTOR_GEAR, MuscleDynamics, MyoLegOptions, MyoLegWalk, NUM_MUSCLES, OBS_DIM, SYMMETRIC_TAU,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -22,33 +21,23 @@ fn env(actuation: &str, dynamics: &str) -> MyoLegWalk {
 
 fn random_action(env: &MyoLegWalk, rng: &mut ChaCha8Rng) -> Vec<f64> {
     let s = env.spec();
-    (0..s.action_dim)
-        .map(|i| rng.random_range(s.action_low[i]..s.action_high[i]))
-        .collect()
+    (0..s.action_dim).map(|i| rng.random_range(s.action_low[i]..s.action_high[i])).collect()
 }
 
 #[test]
 fn every_variant_has_the_paper_sizes() {
     for actuation in ["muscle", "motor"] {
         for dynamics in ["filter", "override", "symmetric-tau"] {
-            let task = TaskSpec::new("myoleg-walk")
-                .with("actuation", actuation)
-                .with("muscle-dynamics", dynamics);
+            let task = TaskSpec::new("myoleg-walk").with("actuation", actuation).with("muscle-dynamics", dynamics);
             let mut e = TaskRegistry.make(&task).unwrap();
             let s = e.spec().clone();
             assert_eq!(s.name, "myoleg-walk");
             assert_eq!(s.obs_dim, 101);
             assert_eq!(s.control_dt, 0.004);
             assert_eq!(s.max_episode_steps, 1000);
-            let (dim, lo, hi) = if actuation == "muscle" {
-                (80, 0.0, 1.0)
-            } else {
-                (14, -1.0, 1.0)
-            };
+            let (dim, lo, hi) = if actuation == "muscle" { (80, 0.0, 1.0) } else { (14, -1.0, 1.0) };
             assert_eq!(s.action_dim, dim);
-            assert!(
-                s.action_low.iter().all(|&x| x == lo) && s.action_high.iter().all(|&x| x == hi)
-            );
+            assert!(s.action_low.iter().all(|&x| x == lo) && s.action_high.iter().all(|&x| x == hi));
             let mut obs = vec![0.0; 101];
             e.reset(3, &mut obs);
             let out = e.step(&vec![0.5 * (lo + hi); dim], &mut obs);
@@ -88,10 +77,7 @@ fn reset_is_a_pure_function_of_the_seed() {
         b.step(&act, &mut ob);
     }
     b.reset(7, &mut ob);
-    assert_eq!(
-        oa.iter().map(|x| x.to_bits()).collect::<Vec<_>>(),
-        ob.iter().map(|x| x.to_bits()).collect::<Vec<_>>()
-    );
+    assert_eq!(oa.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), ob.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
     assert_eq!(a.data().qpos(), b.data().qpos());
     assert_eq!(a.data().qvel(), b.data().qvel());
     assert_eq!(a.data().act(), b.data().act());
@@ -110,11 +96,7 @@ fn reset_is_a_pure_function_of_the_seed() {
     let phase8 = a.initial_phase();
     a.reset(7, &mut oa);
     assert_ne!(phase8, a.initial_phase());
-    let diff = oa
-        .iter()
-        .zip(&oc)
-        .map(|(x, y)| (x - y).abs())
-        .fold(0.0, f64::max);
+    let diff = oa.iter().zip(&oc).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max);
     assert!(diff > 1e-4, "seed 7 vs 8 differ by {diff}");
 }
 
@@ -125,19 +107,10 @@ fn reference_reset_starts_on_the_reference_with_feet_on_the_floor() {
     for seed in 0..5 {
         e.reset(seed, &mut obs);
         let frame = e.reference().at_phase(e.initial_phase());
-        assert_eq!(
-            &obs[85..99],
-            &frame.q[..],
-            "q* in the observation is the reset phase's"
-        );
+        assert_eq!(&obs[85..99], &frame.q[..], "q* in the observation is the reset phase's");
         let q = e.tracked_q();
         for j in 0..14 {
-            assert!(
-                (q[j] - frame.q[j]).abs() <= 0.02 + 1e-12,
-                "joint {j}: {} vs {}",
-                q[j],
-                frame.q[j]
-            );
+            assert!((q[j] - frame.q[j]).abs() <= 0.02 + 1e-12, "joint {j}: {} vs {}", q[j], frame.q[j]);
         }
         // The lowest collision geom is 1 mm above the floor (contacts start within the margin).
         let model = e.model().clone();
@@ -149,17 +122,10 @@ fn reference_reset_starts_on_the_reference_with_feet_on_the_floor() {
             .filter(|&g| model.geom_contype()[g] != 0 && model.geom_bodyid()[g] != 0)
             .map(|g| data.geom_distance(floor, g, 2.0, None))
             .fold(f64::INFINITY, f64::min);
-        assert!(
-            (lowest - 0.001).abs() < 1e-9,
-            "seed {seed}: lowest geom {lowest} m above the floor"
-        );
+        assert!((lowest - 0.001).abs() < 1e-9, "seed {seed}: lowest geom {lowest} m above the floor");
         // Close to the reference: the first step earns most of the ceiling of 17.
         let out = e.step(&[0.0; 80], &mut obs);
-        assert!(
-            out.reward > 10.0 && out.reward <= 17.0,
-            "seed {seed}: first reward {}",
-            out.reward
-        );
+        assert!(out.reward > 10.0 && out.reward <= 17.0, "seed {seed}: first reward {}", out.reward);
     }
 }
 
@@ -174,9 +140,7 @@ fn standing_reset_is_the_keyframe_at_phase_zero() {
     let key0 = e.model().key_qpos()[0..35].to_vec();
     let qpos = e.data().qpos();
     assert_eq!(&qpos[0..7], &key0[0..7], "root as in keyframe 0");
-    let max_dev = (7..35)
-        .map(|i| (qpos[i] - key0[i]).abs())
-        .fold(0.0, f64::max);
+    let max_dev = (7..35).map(|i| (qpos[i] - key0[i]).abs()).fold(0.0, f64::max);
     assert!(max_dev > 0.0 && max_dev < 0.05, "joint noise {max_dev}");
     assert!(e.data().qvel().iter().all(|&v| v == 0.0));
     assert_eq!(&obs[99..101], &[0.0, 1.0]);
@@ -190,21 +154,11 @@ fn symmetric_tau_sets_deactivation_equal_to_activation() {
         assert_eq!(filter.model().actuator_dynprm()[i][..3], [0.01, 0.04, 0.0]);
         let p = sym.model().actuator_dynprm()[i];
         assert_eq!(p[0], SYMMETRIC_TAU);
-        assert_eq!(
-            p[1], p[0],
-            "muscle {i}: tau_deact {} != tau_act {}",
-            p[1], p[0]
-        );
+        assert_eq!(p[1], p[0], "muscle {i}: tau_deact {} != tau_act {}", p[1], p[0]);
         assert_eq!(p[2], 0.0);
         // Nothing else about the muscle changes.
-        assert_eq!(
-            filter.model().actuator_gainprm()[i],
-            sym.model().actuator_gainprm()[i]
-        );
-        assert_eq!(
-            filter.model().actuator_biasprm()[i],
-            sym.model().actuator_biasprm()[i]
-        );
+        assert_eq!(filter.model().actuator_gainprm()[i], sym.model().actuator_gainprm()[i]);
+        assert_eq!(filter.model().actuator_biasprm()[i], sym.model().actuator_biasprm()[i]);
     }
     // Deactivation is now faster: after a step of full command and a step of zero command the
     // symmetric model has decayed further.
@@ -219,12 +173,7 @@ fn symmetric_tau_sets_deactivation_equal_to_activation() {
         e.step(&[0.0; 80], &mut obs);
         decayed[k] = peak - e.data().act()[0];
     }
-    assert!(
-        decayed[1] > 1.5 * decayed[0],
-        "decay filter {} vs symmetric {}",
-        decayed[0],
-        decayed[1]
-    );
+    assert!(decayed[1] > 1.5 * decayed[0], "decay filter {} vs symmetric {}", decayed[0], decayed[1]);
 }
 
 #[test]
@@ -235,11 +184,7 @@ fn override_sets_activation_to_the_command_after_one_step() {
     let mut obs = vec![0.0; OBS_DIM];
     over.reset(0, &mut obs);
     filt.reset(0, &mut obs);
-    assert_eq!(
-        over.model().actuator_dynprm()[0][..2],
-        [0.01, 0.04],
-        "override keeps the model"
-    );
+    assert_eq!(over.model().actuator_dynprm()[0][..2], [0.01, 0.04], "override keeps the model");
     for _ in 0..5 {
         let a = random_action(&over, &mut rng);
         over.step(&a, &mut obs);
@@ -247,13 +192,8 @@ fn override_sets_activation_to_the_command_after_one_step() {
         for i in 0..NUM_MUSCLES {
             assert_eq!(over.data().act()[i].to_bits(), a[i].to_bits(), "muscle {i}");
         }
-        let lag = (0..NUM_MUSCLES)
-            .map(|i| (filt.data().act()[i] - a[i]).abs())
-            .fold(0.0, f64::max);
-        assert!(
-            lag > 0.05,
-            "the native filter lags the command (max lag {lag})"
-        );
+        let lag = (0..NUM_MUSCLES).map(|i| (filt.data().act()[i] - a[i]).abs()).fold(0.0, f64::max);
+        assert!(lag > 0.05, "the native filter lags the command (max lag {lag})");
     }
 }
 
@@ -268,10 +208,7 @@ fn motor_actuation_leaves_muscles_unactivated_and_muscle_actuation_leaves_motors
         let a = random_action(&motor, &mut rng);
         let out = motor.step(&a, &mut obs);
         let d = motor.data();
-        assert!(
-            d.act().iter().all(|&x| x == 0.0),
-            "muscle activation left zero"
-        );
+        assert!(d.act().iter().all(|&x| x == 0.0), "muscle activation left zero");
         assert!(d.ctrl()[..NUM_MUSCLES].iter().all(|&x| x == 0.0));
         assert_eq!(&d.ctrl()[NUM_MUSCLES..], &a[..]);
         // Motor force in actuation space is the command (gain 1); the joint torque is gear x that.
@@ -314,16 +251,10 @@ fn reward_is_eq_myo_reward_of_the_observed_tracking_errors() {
         let a = random_action(&e, &mut rng);
         let out = e.step(&a, &mut obs);
         // obs[0..33] is qpos[2..35].
-        let sq_q: f64 = (0..14)
-            .map(|j| (obs[85 + j] - obs[tracked_qpos[j] - 2]).powi(2))
-            .sum();
+        let sq_q: f64 = (0..14).map(|j| (obs[85 + j] - obs[tracked_qpos[j] - 2]).powi(2)).sum();
         let sq_e: f64 = (0..6).map(|i| (obs[79 + i] - obs[73 + i]).powi(2)).sum();
         let expect = 20.0 * (-40.0 * sq_e).exp() * (0.75 * (-0.857 * sq_q).exp() + 0.10);
-        assert!(
-            (out.reward - expect).abs() <= 1e-12 * expect.max(1.0),
-            "{} vs {expect}",
-            out.reward
-        );
+        assert!((out.reward - expect).abs() <= 1e-12 * expect.max(1.0), "{} vs {expect}", out.reward);
         assert!(out.reward > 0.0 && out.reward <= 17.0);
         checked += 1;
         if out.done() {
@@ -384,12 +315,7 @@ fn reference_follows_the_csv_at_the_stated_period() {
     for i in 0..247 {
         let ee = r.ee_row(i);
         assert!(ee[2] < -0.6 && ee[5] < -0.6, "row {i}: {ee:?}");
-        assert!(
-            ee[1] > ee[4],
-            "row {i}: left foot lateral {} vs right {}",
-            ee[1],
-            ee[4]
-        );
+        assert!(ee[1] > ee[4], "row {i}: left foot lateral {} vs right {}", ee[1], ee[4]);
     }
 }
 
@@ -416,21 +342,14 @@ fn a_limp_walker_falls_and_the_episode_terminates() {
 
 #[test]
 fn non_finite_action_is_an_unstable_episode_end_not_a_panic() {
-    for (actuation, dynamics) in [
-        ("muscle", "filter"),
-        ("muscle", "override"),
-        ("motor", "filter"),
-    ] {
+    for (actuation, dynamics) in [("muscle", "filter"), ("muscle", "override"), ("motor", "filter")] {
         let mut e = env(actuation, dynamics);
         let mut obs = vec![0.0; OBS_DIM];
         e.reset(0, &mut obs);
         let mut a = vec![0.0; e.spec().action_dim];
         a[3] = f64::NAN;
         let out = e.step(&a, &mut obs);
-        assert!(
-            out.unstable && out.terminated,
-            "{actuation}/{dynamics}: {out:?}"
-        );
+        assert!(out.unstable && out.terminated, "{actuation}/{dynamics}: {out:?}");
         assert_eq!(out.reward, 0.0);
         assert!(obs.iter().all(|x| x.is_finite()));
         // The task is usable again after a reset.
@@ -445,9 +364,5 @@ fn options_round_trip_through_the_registry() {
     let o = MyoLegOptions::default();
     assert_eq!(o.actuation, Actuation::Muscle);
     assert_eq!(o.muscle_dynamics, MuscleDynamics::Filter);
-    assert!(
-        TaskRegistry
-            .make(&TaskSpec::new("myoleg-walk").with("actuation", "legs"))
-            .is_err()
-    );
+    assert!(TaskRegistry.make(&TaskSpec::new("myoleg-walk").with("actuation", "legs")).is_err());
 }

@@ -102,7 +102,8 @@ fn ks_statistic_detects_a_wrong_scale() {
     use rand_distr::{Distribution, StandardNormal};
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
     let a: Vec<f64> = (0..EPISODES).map(|_| StandardNormal.sample(&mut rng)).collect();
-    let b: Vec<f64> = (0..EPISODES).map(|_| 2.0 * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng)).collect();
+    let b: Vec<f64> =
+        (0..EPISODES).map(|_| 2.0 * <StandardNormal as Distribution<f64>>::sample(&StandardNormal, &mut rng)).collect();
     let d = ks_statistic(&a, &b);
     assert!(d > 1.949 * (2.0 / EPISODES as f64).sqrt(), "D = {d}");
 }

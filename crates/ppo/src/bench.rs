@@ -33,7 +33,10 @@ impl Env for StandIn {
     }
     fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
         obs.iter_mut().for_each(|o| *o = self.rng.random_range(-1.0..1.0));
-        StepOutcome { reward: action.iter().map(|a| -a * a).sum::<f64>() + self.rng.random_range(-1.0..1.0), ..Default::default() }
+        StepOutcome {
+            reward: action.iter().map(|a| -a * a).sum::<f64>() + self.rng.random_range(-1.0..1.0),
+            ..Default::default()
+        }
     }
 }
 
@@ -76,7 +79,12 @@ pub struct UpdateTiming {
 }
 
 /// The configuration benchmarked for a size (`dog` or `myoleg`).
-pub fn bench_config(size: &str, precision: Precision, update_threads: usize, condition: Condition) -> anyhow::Result<(TrainConfig, StandInDims)> {
+pub fn bench_config(
+    size: &str,
+    precision: Precision,
+    update_threads: usize,
+    condition: Condition,
+) -> anyhow::Result<(TrainConfig, StandInDims)> {
     let (mut cfg, dims) = match size {
         "dog" => (TrainConfig::cleanrl_dog(), StandInDims { obs_dim: 223, action_dim: 38, unit_box: false }),
         "myoleg" => {
@@ -103,7 +111,13 @@ pub struct StandInDims {
 }
 
 /// Times `repeats` update phases after one warm-up rollout + update.
-pub fn bench_update(size: &str, precision: Precision, update_threads: usize, condition: Condition, repeats: usize) -> anyhow::Result<UpdateTiming> {
+pub fn bench_update(
+    size: &str,
+    precision: Precision,
+    update_threads: usize,
+    condition: Condition,
+    repeats: usize,
+) -> anyhow::Result<UpdateTiming> {
     let (cfg, dims) = bench_config(size, precision, update_threads, condition)?;
     match precision {
         Precision::F32 => run::<f32>(size, cfg, dims, repeats),

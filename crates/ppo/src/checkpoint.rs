@@ -59,7 +59,11 @@ pub struct RngState {
 
 impl RngState {
     pub fn of(rng: &ChaCha8Rng) -> Self {
-        Self { seed_hex: hex::encode(rng.get_seed()), stream: rng.get_stream(), word_pos: rng.get_word_pos().to_string() }
+        Self {
+            seed_hex: hex::encode(rng.get_seed()),
+            stream: rng.get_stream(),
+            word_pos: rng.get_word_pos().to_string(),
+        }
     }
 
     pub fn restore(&self) -> anyhow::Result<ChaCha8Rng> {
@@ -133,8 +137,11 @@ impl TensorSet {
         self.items.push((name.to_string(), T::safetensors_dtype(), vec![data.len()], T::to_le_bytes_vec(data)));
     }
     pub fn to_bytes(&self, meta: &CheckpointMeta) -> anyhow::Result<Vec<u8>> {
-        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> =
-            self.items.iter().map(|(n, d, s, b)| Ok((n.clone(), safetensors::tensor::TensorView::new(*d, s.clone(), b)?))).collect::<anyhow::Result<_>>()?;
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
+            .items
+            .iter()
+            .map(|(n, d, s, b)| Ok((n.clone(), safetensors::tensor::TensorView::new(*d, s.clone(), b)?)))
+            .collect::<anyhow::Result<_>>()?;
         let info = HashMap::from([("bppo".to_string(), serde_json::to_string(meta)?)]);
         canonical_header(safetensors::serialize(views, Some(info))?)
     }
@@ -171,9 +178,15 @@ pub struct CheckpointFile {
 impl CheckpointFile {
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
-        let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
-        let json = md.metadata().as_ref().and_then(|m| m.get("bppo")).ok_or_else(|| anyhow::anyhow!("{} has no bppo metadata", path.display()))?;
-        let meta: CheckpointMeta = serde_json::from_str(json).with_context(|| format!("bppo metadata of {}", path.display()))?;
+        let (_, md) = safetensors::SafeTensors::read_metadata(&bytes)
+            .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
+        let json = md
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("bppo"))
+            .ok_or_else(|| anyhow::anyhow!("{} has no bppo metadata", path.display()))?;
+        let meta: CheckpointMeta =
+            serde_json::from_str(json).with_context(|| format!("bppo metadata of {}", path.display()))?;
         if meta.format != FORMAT {
             bail!("{}: checkpoint format {:?}, expected {FORMAT:?}", path.display(), meta.format);
         }
@@ -207,13 +220,24 @@ impl CheckpointFile {
         let a = self.tensor::<T>("actor")?;
         let c = self.tensor::<T>("critic")?;
         if a.len() != actor.num_params() || c.len() != critic.num_params() {
-            bail!("checkpoint networks have {} / {} parameters; sizes {:?} / {:?} need {} / {}", a.len(), c.len(), m.actor_sizes, m.critic_sizes, actor.num_params(), critic.num_params());
+            bail!(
+                "checkpoint networks have {} / {} parameters; sizes {:?} / {:?} need {} / {}",
+                a.len(),
+                c.len(),
+                m.actor_sizes,
+                m.critic_sizes,
+                actor.num_params(),
+                critic.num_params()
+            );
         }
         actor.params = a;
         critic.params = c;
         let log_std = self.tensor::<f64>("log_std")?;
         let obs_normalizer = match m.obs_rms_count {
-            Some(count) => Some(ObsNormalizer { rms: RunningMeanStd { mean: self.tensor("obs_rms.mean")?, var: self.tensor("obs_rms.var")?, count }, clip: m.config.obs_clip }),
+            Some(count) => Some(ObsNormalizer {
+                rms: RunningMeanStd { mean: self.tensor("obs_rms.mean")?, var: self.tensor("obs_rms.var")?, count },
+                clip: m.config.obs_clip,
+            }),
             None => None,
         };
         Ok(Policy { actor, critic, log_std, head: m.head.clone(), obs_normalizer })

@@ -246,7 +246,13 @@ impl TrainConfig {
             resume_every: 1,
             tensorboard: true,
             task: TaskSpec::new("dog-stand"),
-            network: NetworkConfig { actor_hidden: vec![64, 64], critic_hidden: vec![64, 64], activation: Activation::Tanh, init: InitScheme::Cleanrl, log_std_init: 0.0 },
+            network: NetworkConfig {
+                actor_hidden: vec![64, 64],
+                critic_hidden: vec![64, 64],
+                activation: Activation::Tanh,
+                init: InitScheme::Cleanrl,
+                log_std_init: 0.0,
+            },
         }
     }
 
@@ -273,7 +279,13 @@ impl TrainConfig {
             checkpoint_steps: vec![],
             checkpoint_every: 10_027_008,
             task: TaskSpec::new("myoleg-walk"),
-            network: NetworkConfig { actor_hidden: vec![512, 512], critic_hidden: vec![512, 512], activation: Activation::Relu, init: InitScheme::Sb3, log_std_init: 0.0 },
+            network: NetworkConfig {
+                actor_hidden: vec![512, 512],
+                critic_hidden: vec![512, 512],
+                activation: Activation::Relu,
+                init: InitScheme::Sb3,
+                log_std_init: 0.0,
+            },
             ..Self::cleanrl_dog()
         }
     }
@@ -354,10 +366,16 @@ impl TrainConfig {
         positive("resume_every", self.resume_every)?;
         let batch = self.batch_size();
         if self.minibatch_size == 0 || self.minibatch_size > batch {
-            bail!("minibatch_size = {} with a rollout batch of num_envs * num_steps = {batch}: expected 1..={batch}", self.minibatch_size);
+            bail!(
+                "minibatch_size = {} with a rollout batch of num_envs * num_steps = {batch}: expected 1..={batch}",
+                self.minibatch_size
+            );
         }
         if !batch.is_multiple_of(self.minibatch_size) {
-            bail!("minibatch_size = {} does not divide the rollout batch num_envs * num_steps = {batch}", self.minibatch_size);
+            bail!(
+                "minibatch_size = {} does not divide the rollout batch num_envs * num_steps = {batch}",
+                self.minibatch_size
+            );
         }
         if self.norm_adv && self.minibatch_size < 2 {
             bail!("minibatch_size = 1 with norm_adv = true: advantage normalisation needs at least 2 samples");
@@ -374,20 +392,30 @@ impl TrainConfig {
         if !(0.0..=1.0).contains(&self.gae_lambda) {
             bail!("gae_lambda = {}: expected a value in [0, 1]", self.gae_lambda);
         }
-        for (name, v) in [("clip_coef", self.clip_coef), ("vf_clip_coef", self.vf_clip_coef), ("max_grad_norm", self.max_grad_norm), ("adam_eps", self.adam_eps), ("obs_clip", self.obs_clip), ("reward_clip", self.reward_clip)] {
+        for (name, v) in [
+            ("clip_coef", self.clip_coef),
+            ("vf_clip_coef", self.vf_clip_coef),
+            ("max_grad_norm", self.max_grad_norm),
+            ("adam_eps", self.adam_eps),
+            ("obs_clip", self.obs_clip),
+            ("reward_clip", self.reward_clip),
+        ] {
             if !(v > 0.0 && v.is_finite()) {
                 bail!("{name} = {v}: expected a finite value > 0");
             }
         }
-        for (name, v) in [("vf_coef", self.vf_coef), ("value_loss_scale", self.value_loss_scale), ("ent_coef", self.ent_coef)] {
+        for (name, v) in
+            [("vf_coef", self.vf_coef), ("value_loss_scale", self.value_loss_scale), ("ent_coef", self.ent_coef)]
+        {
             if !(v >= 0.0 && v.is_finite()) {
                 bail!("{name} = {v}: expected a finite value >= 0");
             }
         }
         if let Some(l) = self.penalty_coef
-            && !(l >= 0.0 && l.is_finite()) {
-                bail!("penalty_coef = {l}: expected a finite value >= 0");
-            }
+            && !(l >= 0.0 && l.is_finite())
+        {
+            bail!("penalty_coef = {l}: expected a finite value >= 0");
+        }
         if self.executed_samples < 2 || !self.executed_samples.is_multiple_of(2) {
             bail!("executed_samples = {}: the antithetic estimator needs an even K >= 2", self.executed_samples);
         }
@@ -395,8 +423,13 @@ impl TrainConfig {
             bail!("update_threads = {}: expected 1 or 2 (actor and critic)", self.update_threads);
         }
         match (self.head, self.condition) {
-            (HeadKind::Clip, Condition::Executed) => bail!("condition \"executed\" with head \"clip\": clipping is not invertible and H(a) is not defined; use head \"tanh\""),
-            (HeadKind::Beta, Condition::Tanh2Penalty | Condition::L2Penalty) => bail!("condition {:?} with head \"beta\": the mean penalties act on a Gaussian mean; use head \"tanh\" or \"clip\"", self.condition.name()),
+            (HeadKind::Clip, Condition::Executed) => bail!(
+                "condition \"executed\" with head \"clip\": clipping is not invertible and H(a) is not defined; use head \"tanh\""
+            ),
+            (HeadKind::Beta, Condition::Tanh2Penalty | Condition::L2Penalty) => bail!(
+                "condition {:?} with head \"beta\": the mean penalties act on a Gaussian mean; use head \"tanh\" or \"clip\"",
+                self.condition.name()
+            ),
             _ => {}
         }
         if let Some(b) = self.latent_box {
@@ -408,7 +441,11 @@ impl TrainConfig {
             }
         }
         if self.network.actor_hidden.contains(&0) || self.network.critic_hidden.contains(&0) {
-            bail!("network hidden widths {:?} / {:?}: every width must be at least 1", self.network.actor_hidden, self.network.critic_hidden);
+            bail!(
+                "network hidden widths {:?} / {:?}: every width must be at least 1",
+                self.network.actor_hidden,
+                self.network.critic_hidden
+            );
         }
         if !self.network.log_std_init.is_finite() {
             bail!("network.log_std_init = {}: expected a finite value", self.network.log_std_init);
@@ -447,7 +484,8 @@ pub fn resolve(preset: &str, file: Option<&str>, overrides: &[String]) -> anyhow
         };
         set_path(&mut value, key.trim(), parsed).with_context(|| format!("override {o:?}"))?;
     }
-    let mut cfg: TrainConfig = value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
+    let mut cfg: TrainConfig =
+        value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
     // SB3's latent interface box belongs to the Gaussian heads: a Beta head samples inside the
     // action box and has no latent sample to clip. A box that comes from the preset is therefore
     // dropped for Beta (the resolved config.toml records it as absent); asking for a box and a Beta
@@ -484,7 +522,11 @@ fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> anyhow::Result
         let table = cur.as_table_mut().ok_or_else(|| anyhow::anyhow!("{} is not a table", parts[..i].join(".")))?;
         if i + 1 == parts.len() {
             // task.options values are strings.
-            let v = if i > 0 && parts[i - 1] == "options" && !v.is_str() { toml::Value::String(v.to_string().trim_matches('"').to_string()) } else { v };
+            let v = if i > 0 && parts[i - 1] == "options" && !v.is_str() {
+                toml::Value::String(v.to_string().trim_matches('"').to_string())
+            } else {
+                v
+            };
             table.insert(p.to_string(), v);
             return Ok(());
         }
@@ -509,7 +551,8 @@ mod tests {
         assert_eq!(cfg.latent_box, None);
         let gauss = super::resolve("sb3-myoleg", None, &["head=clip".to_string()]).unwrap();
         assert_eq!(gauss.latent_box, Some(10.0));
-        let err = super::resolve("sb3-myoleg", None, &["head=beta".to_string(), "latent_box=10.0".to_string()]).unwrap_err();
+        let err =
+            super::resolve("sb3-myoleg", None, &["head=beta".to_string(), "latent_box=10.0".to_string()]).unwrap_err();
         assert!(format!("{err:#}").contains("latent_box"), "{err:#}");
     }
 
@@ -518,20 +561,47 @@ mod tests {
     #[test]
     fn presets_reproduce_the_appendix_table() {
         let d = TrainConfig::cleanrl_dog();
-        assert_eq!((d.num_envs, d.num_steps, d.batch_size(), d.minibatch_size, d.batch_size() / d.minibatch_size), (1, 2048, 2048, 64, 32));
-        assert_eq!((d.update_epochs, d.learning_rate, d.anneal_lr, d.gamma, d.gae_lambda), (10, 3e-4, true, 0.99, 0.95));
-        assert_eq!((d.clip_coef, d.vf_coef, d.clip_vloss, d.vf_clip_coef, d.max_grad_norm, d.adam_eps), (0.2, 0.5, true, 0.2, 0.5, 1e-5));
-        assert!(d.normalize_obs && d.normalize_reward && d.obs_clip == 10.0 && d.reward_clip == 10.0 && d.latent_box.is_none());
+        assert_eq!(
+            (d.num_envs, d.num_steps, d.batch_size(), d.minibatch_size, d.batch_size() / d.minibatch_size),
+            (1, 2048, 2048, 64, 32)
+        );
+        assert_eq!(
+            (d.update_epochs, d.learning_rate, d.anneal_lr, d.gamma, d.gae_lambda),
+            (10, 3e-4, true, 0.99, 0.95)
+        );
+        assert_eq!(
+            (d.clip_coef, d.vf_coef, d.clip_vloss, d.vf_clip_coef, d.max_grad_norm, d.adam_eps),
+            (0.2, 0.5, true, 0.2, 0.5, 1e-5)
+        );
+        assert!(
+            d.normalize_obs
+                && d.normalize_reward
+                && d.obs_clip == 10.0
+                && d.reward_clip == 10.0
+                && d.latent_box.is_none()
+        );
         assert_eq!((d.total_steps, d.num_iterations()), (3_000_320, 1465));
         assert_eq!(d.checkpoint_steps, vec![2_015_232, 2_519_040, 3_000_320]);
         assert_eq!(d.network.actor_hidden, vec![64, 64]);
         assert_eq!(d.network.activation, Activation::Tanh);
         let m = TrainConfig::sb3_myoleg();
-        assert_eq!((m.num_envs, m.num_steps, m.batch_size(), m.minibatch_size, m.update_epochs), (12, 2048, 24_576, 128, 10));
-        assert_eq!((m.learning_rate, m.anneal_lr, m.gamma, m.gae_lambda, m.clip_coef, m.vf_coef), (1e-4, false, 0.99, 0.99, 0.2, 0.5));
+        assert_eq!(
+            (m.num_envs, m.num_steps, m.batch_size(), m.minibatch_size, m.update_epochs),
+            (12, 2048, 24_576, 128, 10)
+        );
+        assert_eq!(
+            (m.learning_rate, m.anneal_lr, m.gamma, m.gae_lambda, m.clip_coef, m.vf_coef),
+            (1e-4, false, 0.99, 0.99, 0.2, 0.5)
+        );
         assert!(!m.clip_vloss && !m.normalize_obs && !m.normalize_reward && m.norm_adv);
-        assert_eq!((m.latent_box, m.squash, m.truncation, m.max_grad_norm), (Some(10.0), Squash::Tanh01, Truncation::Sb3, 0.5));
-        assert_eq!((m.total_steps, m.network.activation, m.network.actor_hidden.clone()), (145_022_976, Activation::Relu, vec![512, 512]));
+        assert_eq!(
+            (m.latent_box, m.squash, m.truncation, m.max_grad_norm),
+            (Some(10.0), Squash::Tanh01, Truncation::Sb3, 0.5)
+        );
+        assert_eq!(
+            (m.total_steps, m.network.activation, m.network.actor_hidden.clone()),
+            (145_022_976, Activation::Relu, vec![512, 512])
+        );
         for c in [d, m, TrainConfig::quick()] {
             c.validate().unwrap();
             assert_eq!(TrainConfig::from_toml(&c.to_toml().unwrap()).unwrap(), c);
@@ -551,7 +621,12 @@ mod tests {
 
     #[test]
     fn overrides_and_bad_input() {
-        let c = resolve("quick", Some("learning_rate = 1e-3\n[network]\nactivation = \"relu\"\n"), &["condition=executed".into(), "task.options.action-dim=4".into(), "network.actor_hidden=[8]".into()]).unwrap();
+        let c = resolve(
+            "quick",
+            Some("learning_rate = 1e-3\n[network]\nactivation = \"relu\"\n"),
+            &["condition=executed".into(), "task.options.action-dim=4".into(), "network.actor_hidden=[8]".into()],
+        )
+        .unwrap();
         assert_eq!(c.learning_rate, 1e-3);
         assert_eq!(c.network.activation, Activation::Relu);
         assert_eq!(c.network.critic_hidden, vec![64, 64]);
@@ -563,7 +638,9 @@ mod tests {
         assert!(err(resolve("quick", None, &["condition=entropic".into()])).contains("entropic"));
         assert!(err(resolve("quick", None, &["minibatch_size=4096".into()])).contains("minibatch_size = 4096"));
         assert!(err(resolve("quick", None, &["lerning_rate=1".into()])).contains("lerning_rate"));
-        assert!(err(resolve("quick", None, &["head=clip".into(), "condition=executed".into()])).contains("not invertible"));
+        assert!(
+            err(resolve("quick", None, &["head=clip".into(), "condition=executed".into()])).contains("not invertible")
+        );
         assert!("bogus".parse::<Condition>().is_err());
     }
 }

@@ -43,7 +43,14 @@ pub fn log_sech2_and_tanh_fast(u: f64) -> (f64, f64) {
 }
 
 /// Same contract as `geometry::entropy::antithetic_executed_entropy_into`.
-pub fn antithetic_executed_entropy_fast(map: SquashMap, mu: &[f64], log_std: &[f64], eps_half: &[f64], grad_mu: &mut [f64], grad_log_std: &mut [f64]) -> f64 {
+pub fn antithetic_executed_entropy_fast(
+    map: SquashMap,
+    mu: &[f64],
+    log_std: &[f64],
+    eps_half: &[f64],
+    grad_mu: &mut [f64],
+    grad_log_std: &mut [f64],
+) -> f64 {
     let d = mu.len();
     let m = eps_half.len() / d;
     let inv_k = 1.0 / (2 * m) as f64;

@@ -8,7 +8,17 @@
 
 /// Writes advantages and returns (`advantages + values`).
 #[allow(clippy::too_many_arguments)]
-pub fn gae(rewards: &[f64], values: &[f64], done: &[bool], last_values: &[f64], num_envs: usize, gamma: f64, lambda: f64, advantages: &mut [f64], returns: &mut [f64]) {
+pub fn gae(
+    rewards: &[f64],
+    values: &[f64],
+    done: &[bool],
+    last_values: &[f64],
+    num_envs: usize,
+    gamma: f64,
+    lambda: f64,
+    advantages: &mut [f64],
+    returns: &mut [f64],
+) {
     let n = num_envs;
     let steps = rewards.len() / n;
     assert!(values.len() == rewards.len() && done.len() == rewards.len() && last_values.len() == n);

@@ -76,19 +76,30 @@ pub struct ClipCounts {
 }
 
 impl ActionHead {
-    pub fn new(kind: HeadKind, squash: SquashMap, low: Vec<f64>, high: Vec<f64>, latent_box: Option<f64>) -> anyhow::Result<Self> {
+    pub fn new(
+        kind: HeadKind,
+        squash: SquashMap,
+        low: Vec<f64>,
+        high: Vec<f64>,
+        latent_box: Option<f64>,
+    ) -> anyhow::Result<Self> {
         if low.len() != high.len() || low.is_empty() {
             anyhow::bail!("action box bounds have lengths {} and {}", low.len(), high.len());
         }
         for i in 0..low.len() {
             if !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i]) {
-                anyhow::bail!("action box dimension {i} is [{}, {}]; a {kind:?} head needs finite bounds with low < high", low[i], high[i]);
+                anyhow::bail!(
+                    "action box dimension {i} is [{}, {}]; a {kind:?} head needs finite bounds with low < high",
+                    low[i],
+                    high[i]
+                );
             }
         }
         if let Some(b) = latent_box
-            && !(b > 0.0) {
-                anyhow::bail!("latent_box = {b}: expected a positive half-width");
-            }
+            && !(b > 0.0)
+        {
+            anyhow::bail!("latent_box = {b}: expected a positive half-width");
+        }
         Ok(Self { kind, squash, low, high, latent_box })
     }
 
@@ -131,7 +142,8 @@ impl ActionHead {
     pub fn beta_params(&self, out: &[f64], i: usize) -> anyhow::Result<BetaDist> {
         let d = self.action_dim();
         let (za, zb) = (out[i], out[d + i]);
-        let dist = BetaDist::new(softplus(za) + 1.0, softplus(zb) + 1.0).map_err(|e| anyhow::anyhow!("Beta head, dimension {i}: {e} (actor outputs {za}, {zb})"))?;
+        let dist = BetaDist::new(softplus(za) + 1.0, softplus(zb) + 1.0)
+            .map_err(|e| anyhow::anyhow!("Beta head, dimension {i}: {e} (actor outputs {za}, {zb})"))?;
         Ok(dist)
     }
 
@@ -144,11 +156,16 @@ impl ActionHead {
                 HeadKind::Clip | HeadKind::Tanh => {
                     let mut u = sample[i];
                     if let Some(b) = self.latent_box
-                        && u.abs() > b {
-                            clipped += 1;
-                            u = u.clamp(-b, b);
-                        }
-                    if self.kind == HeadKind::Clip { u.clamp(self.low[i], self.high[i]) } else { self.squash_to_box(i, u) }
+                        && u.abs() > b
+                    {
+                        clipped += 1;
+                        u = u.clamp(-b, b);
+                    }
+                    if self.kind == HeadKind::Clip {
+                        u.clamp(self.low[i], self.high[i])
+                    } else {
+                        self.squash_to_box(i, u)
+                    }
                 }
             };
         }
@@ -174,14 +191,22 @@ impl ActionHead {
 
     /// Draws a sample for one state from `rng` and returns its log-density. Gaussian heads draw `d`
     /// standard normals in dimension order; Beta draws from `rand_distr::Beta` per dimension.
-    pub fn sample<R: Rng + ?Sized>(&self, out: &[f64], log_std: &[f64], rng: &mut R, sample: &mut [f64], counts: &mut ClipCounts) -> anyhow::Result<f64> {
+    pub fn sample<R: Rng + ?Sized>(
+        &self,
+        out: &[f64],
+        log_std: &[f64],
+        rng: &mut R,
+        sample: &mut [f64],
+        counts: &mut ClipCounts,
+    ) -> anyhow::Result<f64> {
         let d = self.action_dim();
         match self.kind {
             HeadKind::Beta => {
                 let mut logp = 0.0;
                 for i in 0..d {
                     let dist = self.beta_params(out, i)?;
-                    let sampler = rand_distr::Beta::new(dist.alpha, dist.beta).map_err(|e| anyhow::anyhow!("Beta({}, {}): {e}", dist.alpha, dist.beta))?;
+                    let sampler = rand_distr::Beta::new(dist.alpha, dist.beta)
+                        .map_err(|e| anyhow::anyhow!("Beta({}, {}): {e}", dist.alpha, dist.beta))?;
                     let mut x: f64 = sampler.sample(rng);
                     if !(BETA_EDGE..=1.0 - BETA_EDGE).contains(&x) {
                         if !x.is_finite() {
@@ -209,7 +234,14 @@ impl ActionHead {
 
     /// Log-density of a stored sample, with its gradient with respect to the actor output row
     /// (`d_out`, overwritten) and the log-std vector (`d_log_std`, overwritten; zeros for Beta).
-    pub fn log_prob_grad(&self, out: &[f64], log_std: &[f64], sample: &[f64], d_out: &mut [f64], d_log_std: &mut [f64]) -> anyhow::Result<f64> {
+    pub fn log_prob_grad(
+        &self,
+        out: &[f64],
+        log_std: &[f64],
+        sample: &[f64],
+        d_out: &mut [f64],
+        d_log_std: &mut [f64],
+    ) -> anyhow::Result<f64> {
         let d = self.action_dim();
         match self.kind {
             HeadKind::Beta => {
@@ -303,10 +335,12 @@ mod tests {
         let lp1 = g.sample(&mu, &ls, &mut ChaCha8Rng::seed_from_u64(4), &mut u1, &mut c).unwrap();
         let lp2 = g.sample(&mu, &ls, &mut ChaCha8Rng::seed_from_u64(4), &mut u2, &mut c).unwrap();
         assert_eq!((u1, lp1), (u2, lp2));
-        let want: f64 = (0..2).map(|i| {
-            let s = f64::exp(ls[i]);
-            -((u1[i] - mu[i]) / s).powi(2) / 2.0 - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
-        }).sum();
+        let want: f64 = (0..2)
+            .map(|i| {
+                let s = f64::exp(ls[i]);
+                -((u1[i] - mu[i]) / s).powi(2) / 2.0 - s.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln()
+            })
+            .sum();
         assert!((lp1 - want).abs() < 1e-12);
         assert!((g.log_prob(&mu, &ls, &u1).unwrap() - want).abs() < 1e-12);
     }

@@ -105,7 +105,13 @@ pub struct GradientParts {
 }
 
 /// Loss value, statistics and gradients of one minibatch (see the module docs).
-pub fn minibatch_loss(head: &ActionHead, s: &LossSettings, mb: &Minibatch<'_>, grads: &mut LossGrads, mut parts: Option<&mut GradientParts>) -> anyhow::Result<LossStats> {
+pub fn minibatch_loss(
+    head: &ActionHead,
+    s: &LossSettings,
+    mb: &Minibatch<'_>,
+    grads: &mut LossGrads,
+    mut parts: Option<&mut GradientParts>,
+) -> anyhow::Result<LossStats> {
     let n = mb.n;
     let d = head.action_dim();
     let w = head.actor_outputs();
@@ -190,7 +196,14 @@ pub fn minibatch_loss(head: &ActionHead, s: &LossSettings, mb: &Minibatch<'_>, g
             (EntropyKind::Executed, _) => {
                 let eps = &mb.entropy_eps[k * half * d..(k + 1) * half * d];
                 let h = if s.fast_math {
-                    crate::fastmath::antithetic_executed_entropy_fast(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls)
+                    crate::fastmath::antithetic_executed_entropy_fast(
+                        head.squash,
+                        &out[..d],
+                        mb.log_std,
+                        eps,
+                        &mut g_mu,
+                        &mut g_ls,
+                    )
                 } else {
                     antithetic_executed_entropy_into(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls)
                 };
@@ -309,7 +322,13 @@ mod tests {
         }
     }
 
-    fn case(kind: HeadKind, entropy: EntropyKind, penalty: Option<(MeanPenalty, f64)>, clip_vloss: bool, seed: u64) -> Case {
+    fn case(
+        kind: HeadKind,
+        entropy: EntropyKind,
+        penalty: Option<(MeanPenalty, f64)>,
+        clip_vloss: bool,
+        seed: u64,
+    ) -> Case {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut n01 = || -> f64 { StandardNormal.sample(&mut rng) };
         let (n, d) = (5, 3);

@@ -142,7 +142,22 @@ impl<T: Real> Mlp<T> {
             }
             // SAFETY: input is batch x n_in, W is n_out x n_in (read as its transpose), out batch x n_out.
             unsafe {
-                T::gemm(batch, n_in, n_out, T::ONE, input.as_ptr(), n_in as isize, 1, self.params[wo..].as_ptr(), 1, n_in as isize, T::ONE, out.as_mut_ptr(), n_out as isize, 1);
+                T::gemm(
+                    batch,
+                    n_in,
+                    n_out,
+                    T::ONE,
+                    input.as_ptr(),
+                    n_in as isize,
+                    1,
+                    self.params[wo..].as_ptr(),
+                    1,
+                    n_in as isize,
+                    T::ONE,
+                    out.as_mut_ptr(),
+                    n_out as isize,
+                    1,
+                );
             }
             if l + 1 < layers {
                 activate(self.activation, out);
@@ -165,7 +180,22 @@ impl<T: Real> Mlp<T> {
             let input: &[T] = if l == 0 { x } else { &outs[l - 1] };
             // dW = delta^T X  (n_out x n_in)
             unsafe {
-                T::gemm(n_out, batch, n_in, T::ONE, delta.as_ptr(), 1, n_out as isize, input.as_ptr(), n_in as isize, 1, T::ZERO, grad[wo..].as_mut_ptr(), n_in as isize, 1);
+                T::gemm(
+                    n_out,
+                    batch,
+                    n_in,
+                    T::ONE,
+                    delta.as_ptr(),
+                    1,
+                    n_out as isize,
+                    input.as_ptr(),
+                    n_in as isize,
+                    1,
+                    T::ZERO,
+                    grad[wo..].as_mut_ptr(),
+                    n_in as isize,
+                    1,
+                );
             }
             let db = &mut grad[bo..bo + n_out];
             db.iter_mut().for_each(|g| *g = T::ZERO);
@@ -179,7 +209,22 @@ impl<T: Real> Mlp<T> {
                 delta_prev.clear();
                 delta_prev.resize(batch * n_in, T::ZERO);
                 unsafe {
-                    T::gemm(batch, n_out, n_in, T::ONE, delta.as_ptr(), n_out as isize, 1, self.params[wo..].as_ptr(), n_in as isize, 1, T::ZERO, delta_prev.as_mut_ptr(), n_in as isize, 1);
+                    T::gemm(
+                        batch,
+                        n_out,
+                        n_in,
+                        T::ONE,
+                        delta.as_ptr(),
+                        n_out as isize,
+                        1,
+                        self.params[wo..].as_ptr(),
+                        n_in as isize,
+                        1,
+                        T::ZERO,
+                        delta_prev.as_mut_ptr(),
+                        n_in as isize,
+                        1,
+                    );
                 }
                 activation_backward(self.activation, delta_prev, &outs[l - 1]);
                 std::mem::swap(delta, delta_prev);
@@ -215,7 +260,9 @@ fn activate_portable<T: Real>(act: Activation, out: &mut [T]) {
 #[inline(always)]
 fn activation_backward_portable<T: Real>(act: Activation, delta: &mut [T], h: &[T]) {
     match act {
-        Activation::Tanh => delta.iter_mut().zip(h).for_each(|(d, &y)| *d = d.mul(T::ONE.add(T::from_f64(-1.0).mul(y.mul(y))))),
+        Activation::Tanh => {
+            delta.iter_mut().zip(h).for_each(|(d, &y)| *d = d.mul(T::ONE.add(T::from_f64(-1.0).mul(y.mul(y)))))
+        }
         Activation::Relu => delta.iter_mut().zip(h).for_each(|(d, &y)| {
             if !(y > T::ZERO) {
                 *d = T::ZERO
@@ -293,7 +340,10 @@ mod tests {
             let mut net = Mlp::<f64>::new(&[5, 7, 6, 3], act);
             net.init_orthogonal(&mut rng, 2f64.sqrt(), 1.0);
             for p in &mut net.params {
-                { let e: f64 = StandardNormal.sample(&mut rng); *p += 0.1 * e; }
+                {
+                    let e: f64 = StandardNormal.sample(&mut rng);
+                    *p += 0.1 * e;
+                }
             }
             let batch = 4;
             let x: Vec<f64> = (0..batch * 5).map(|_| StandardNormal.sample(&mut rng)).collect();
@@ -323,7 +373,9 @@ mod tests {
             let (n, m, rowwise) = if r <= c { (r, c, true) } else { (c, r, false) };
             for i in 0..n {
                 for j in 0..n {
-                    let dot: f64 = (0..m).map(|k| if rowwise { w[i * c + k] * w[j * c + k] } else { w[k * c + i] * w[k * c + j] }).sum();
+                    let dot: f64 = (0..m)
+                        .map(|k| if rowwise { w[i * c + k] * w[j * c + k] } else { w[k * c + i] * w[k * c + j] })
+                        .sum();
                     assert!((dot - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
                 }
             }
@@ -351,7 +403,8 @@ mod tests {
         let (w0, b0) = net.layer(0);
         let (w1, b1) = net.layer(1);
         for b in 0..2 {
-            let h: Vec<f64> = (0..4).map(|o| (b0[o] + (0..3).map(|i| w0[o * 3 + i] * x[b * 3 + i]).sum::<f64>()).tanh()).collect();
+            let h: Vec<f64> =
+                (0..4).map(|o| (b0[o] + (0..3).map(|i| w0[o * 3 + i] * x[b * 3 + i]).sum::<f64>()).tanh()).collect();
             for o in 0..2 {
                 let y = b1[o] + (0..4).map(|i| w1[o * 4 + i] * h[i]).sum::<f64>();
                 assert!((y - tape.output()[b * 2 + o]).abs() < 1e-14);

@@ -149,10 +149,13 @@ mod tests {
         let here = std::thread::current().id();
         for i in 0..200u64 {
             let (mut x, mut y, mut tb) = (0u64, 0u64, None);
-            w.join(|| x = i * 2, || {
-                y = i * 3;
-                tb = Some(std::thread::current().id());
-            });
+            w.join(
+                || x = i * 2,
+                || {
+                    y = i * 3;
+                    tb = Some(std::thread::current().id());
+                },
+            );
             assert_eq!((x, y), (i * 2, i * 3));
             assert_ne!(tb, Some(here), "b must run on the helper thread");
             if i == 100 {

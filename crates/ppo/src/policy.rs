@@ -36,7 +36,8 @@ impl<T: Real> Policy<T> {
     /// A freshly initialised policy for a task (initialisation of `cfg.network.init`).
     pub fn new<R: Rng + ?Sized>(cfg: &TrainConfig, spec: &EnvSpec, rng: &mut R) -> anyhow::Result<Self> {
         let squash = cfg.squash_for(&spec.action_low, &spec.action_high);
-        let head = ActionHead::new(cfg.head, squash, spec.action_low.clone(), spec.action_high.clone(), cfg.latent_box)?;
+        let head =
+            ActionHead::new(cfg.head, squash, spec.action_low.clone(), spec.action_high.clone(), cfg.latent_box)?;
         let mut sizes = vec![spec.obs_dim];
         sizes.extend(&cfg.network.actor_hidden);
         sizes.push(head.actor_outputs());
@@ -71,7 +72,14 @@ impl<T: Real> Policy<T> {
 
     /// Forward pass on `n` *normalised* observations: actor outputs (`n x head.actor_outputs()`) and,
     /// if asked, values (`n`), both in f64.
-    pub fn forward_normalized(&self, obs: &[f64], n: usize, ws: &mut PolicyWorkspace<T>, actor_out: &mut Vec<f64>, values: Option<&mut Vec<f64>>) {
+    pub fn forward_normalized(
+        &self,
+        obs: &[f64],
+        n: usize,
+        ws: &mut PolicyWorkspace<T>,
+        actor_out: &mut Vec<f64>,
+        values: Option<&mut Vec<f64>>,
+    ) {
         ws.obs.clear();
         ws.obs.extend(obs.iter().map(|&x| T::from_f64(x)));
         self.actor.forward(&ws.obs, n, &mut ws.actor_tape);
@@ -114,7 +122,13 @@ pub trait PolicyEval: Send + Sync {
 
     /// Samples one state's stored sample (latent `u`, or Beta `x`) from the caller's RNG and returns
     /// its log-density (Gaussian heads draw `d` standard normals in dimension order).
-    fn sample(&self, actor_out: &[f64], rng: &mut dyn rand::Rng, sample: &mut [f64], counts: &mut ClipCounts) -> anyhow::Result<f64> {
+    fn sample(
+        &self,
+        actor_out: &[f64],
+        rng: &mut dyn rand::Rng,
+        sample: &mut [f64],
+        counts: &mut ClipCounts,
+    ) -> anyhow::Result<f64> {
         self.head().sample(actor_out, self.log_std(), rng, sample, counts)
     }
 

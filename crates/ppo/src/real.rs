@@ -28,7 +28,22 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
     /// # Safety
     /// The pointers and strides must describe valid `m x k`, `k x n` and `m x n` matrices.
     #[allow(clippy::too_many_arguments)]
-    unsafe fn gemm(m: usize, k: usize, n: usize, alpha: Self, a: *const Self, rsa: isize, csa: isize, b: *const Self, rsb: isize, csb: isize, beta: Self, c: *mut Self, rsc: isize, csc: isize);
+    unsafe fn gemm(
+        m: usize,
+        k: usize,
+        n: usize,
+        alpha: Self,
+        a: *const Self,
+        rsa: isize,
+        csa: isize,
+        b: *const Self,
+        rsb: isize,
+        csb: isize,
+        beta: Self,
+        c: *mut Self,
+        rsc: isize,
+        csc: isize,
+    );
     fn safetensors_dtype() -> safetensors::Dtype;
     fn to_le_bytes_vec(xs: &[Self]) -> Vec<u8>;
     fn from_le_bytes_slice(b: &[u8]) -> Vec<Self>;
@@ -74,7 +89,22 @@ macro_rules! impl_real {
                 <$t>::sqrt(self)
             }
             #[inline]
-            unsafe fn gemm(m: usize, k: usize, n: usize, alpha: Self, a: *const Self, rsa: isize, csa: isize, b: *const Self, rsb: isize, csb: isize, beta: Self, c: *mut Self, rsc: isize, csc: isize) {
+            unsafe fn gemm(
+                m: usize,
+                k: usize,
+                n: usize,
+                alpha: Self,
+                a: *const Self,
+                rsa: isize,
+                csa: isize,
+                b: *const Self,
+                rsb: isize,
+                csb: isize,
+                beta: Self,
+                c: *mut Self,
+                rsc: isize,
+                csc: isize,
+            ) {
                 unsafe { $gemm(m, k, n, alpha, a, rsa, csa, b, rsb, csb, beta, c, rsc, csc) }
             }
             fn safetensors_dtype() -> safetensors::Dtype {

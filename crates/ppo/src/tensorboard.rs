@@ -166,7 +166,10 @@ mod tests {
         let mut n = 0;
         while off < bytes.len() {
             let len = u64::from_le_bytes(bytes[off..off + 8].try_into().unwrap()) as usize;
-            assert_eq!(u32::from_le_bytes(bytes[off + 8..off + 12].try_into().unwrap()), masked_crc(&bytes[off..off + 8]));
+            assert_eq!(
+                u32::from_le_bytes(bytes[off + 8..off + 12].try_into().unwrap()),
+                masked_crc(&bytes[off..off + 8])
+            );
             let data = &bytes[off + 12..off + 12 + len];
             assert_eq!(u32::from_le_bytes(bytes[off + 12 + len..off + 16 + len].try_into().unwrap()), masked_crc(data));
             off += 16 + len;

@@ -23,7 +23,10 @@ use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::Adam;
-use crate::checkpoint::{AdamMeta, CODE_REVISION, CheckpointFile, CheckpointKind, CheckpointMeta, EnvMeta, FORMAT, RngState, TensorSet, checkpoint_stem, record_sha256, write_atomic};
+use crate::checkpoint::{
+    AdamMeta, CODE_REVISION, CheckpointFile, CheckpointKind, CheckpointMeta, EnvMeta, FORMAT, RngState, TensorSet,
+    checkpoint_stem, record_sha256, write_atomic,
+};
 use crate::config::{Condition, Precision, TrainConfig, Truncation};
 use crate::gae::gae;
 use crate::head::{ClipCounts, HeadKind};
@@ -85,9 +88,33 @@ pub struct IterationMetrics {
 
 impl IterationMetrics {
     pub const COLUMNS: [&'static str; 27] = [
-        "iteration", "global_step", "learning_rate", "episodes", "episode_return", "episode_length", "mean_log_std", "entropy", "approx_kl", "old_approx_kl", "clip_frac", "pg_loss",
-        "value_loss", "entropy_loss", "penalty_loss", "grad_norm", "explained_variance", "mean_abs_mu", "p11", "p10", "p01", "latent_clip_components", "latent_clip_steps", "beta_edge_clamps", "sps",
-        "", "",
+        "iteration",
+        "global_step",
+        "learning_rate",
+        "episodes",
+        "episode_return",
+        "episode_length",
+        "mean_log_std",
+        "entropy",
+        "approx_kl",
+        "old_approx_kl",
+        "clip_frac",
+        "pg_loss",
+        "value_loss",
+        "entropy_loss",
+        "penalty_loss",
+        "grad_norm",
+        "explained_variance",
+        "mean_abs_mu",
+        "p11",
+        "p10",
+        "p01",
+        "latent_clip_components",
+        "latent_clip_steps",
+        "beta_edge_clamps",
+        "sps",
+        "",
+        "",
     ];
 
     pub fn header() -> String {
@@ -97,9 +124,30 @@ impl IterationMetrics {
     pub fn csv_row(&self) -> String {
         let f = |x: f64| format!("{x}");
         [
-            self.iteration.to_string(), self.global_step.to_string(), f(self.learning_rate), self.episodes.to_string(), f(self.episode_return), f(self.episode_length), f(self.mean_log_std),
-            f(self.entropy), f(self.approx_kl), f(self.old_approx_kl), f(self.clip_frac), f(self.pg_loss), f(self.value_loss), f(self.entropy_loss), f(self.penalty_loss), f(self.grad_norm),
-            f(self.explained_variance), f(self.mean_abs_mu), f(self.p11), f(self.p10), f(self.p01), f(self.latent_clip_components), f(self.latent_clip_steps), self.beta_edge_clamps.to_string(),
+            self.iteration.to_string(),
+            self.global_step.to_string(),
+            f(self.learning_rate),
+            self.episodes.to_string(),
+            f(self.episode_return),
+            f(self.episode_length),
+            f(self.mean_log_std),
+            f(self.entropy),
+            f(self.approx_kl),
+            f(self.old_approx_kl),
+            f(self.clip_frac),
+            f(self.pg_loss),
+            f(self.value_loss),
+            f(self.entropy_loss),
+            f(self.penalty_loss),
+            f(self.grad_norm),
+            f(self.explained_variance),
+            f(self.mean_abs_mu),
+            f(self.p11),
+            f(self.p10),
+            f(self.p01),
+            f(self.latent_clip_components),
+            f(self.latent_clip_steps),
+            self.beta_edge_clamps.to_string(),
             format!("{:.1}", self.sps),
         ]
         .join(",")
@@ -108,12 +156,28 @@ impl IterationMetrics {
     /// Scalars for TensorBoard (tag, value).
     pub fn scalars(&self) -> Vec<(&'static str, f64)> {
         vec![
-            ("charts/learning_rate", self.learning_rate), ("charts/episode_return", self.episode_return), ("charts/episode_length", self.episode_length), ("charts/sps", self.sps),
-            ("policy/mean_log_std", self.mean_log_std), ("policy/mean_abs_mu", self.mean_abs_mu), ("policy/p11", self.p11), ("policy/p10", self.p10), ("policy/p01", self.p01),
-            ("losses/entropy", self.entropy), ("losses/approx_kl", self.approx_kl), ("losses/old_approx_kl", self.old_approx_kl), ("losses/clip_frac", self.clip_frac),
-            ("losses/policy_loss", self.pg_loss), ("losses/value_loss", self.value_loss), ("losses/entropy_loss", self.entropy_loss), ("losses/penalty_loss", self.penalty_loss),
-            ("losses/grad_norm", self.grad_norm), ("losses/explained_variance", self.explained_variance), ("interface/latent_clip_components", self.latent_clip_components),
-            ("interface/latent_clip_steps", self.latent_clip_steps), ("interface/beta_edge_clamps", self.beta_edge_clamps as f64),
+            ("charts/learning_rate", self.learning_rate),
+            ("charts/episode_return", self.episode_return),
+            ("charts/episode_length", self.episode_length),
+            ("charts/sps", self.sps),
+            ("policy/mean_log_std", self.mean_log_std),
+            ("policy/mean_abs_mu", self.mean_abs_mu),
+            ("policy/p11", self.p11),
+            ("policy/p10", self.p10),
+            ("policy/p01", self.p01),
+            ("losses/entropy", self.entropy),
+            ("losses/approx_kl", self.approx_kl),
+            ("losses/old_approx_kl", self.old_approx_kl),
+            ("losses/clip_frac", self.clip_frac),
+            ("losses/policy_loss", self.pg_loss),
+            ("losses/value_loss", self.value_loss),
+            ("losses/entropy_loss", self.entropy_loss),
+            ("losses/penalty_loss", self.penalty_loss),
+            ("losses/grad_norm", self.grad_norm),
+            ("losses/explained_variance", self.explained_variance),
+            ("interface/latent_clip_components", self.latent_clip_components),
+            ("interface/latent_clip_steps", self.latent_clip_steps),
+            ("interface/beta_edge_clamps", self.beta_edge_clamps as f64),
         ]
     }
 }
@@ -175,8 +239,19 @@ impl<T: Real> Trainer<T> {
         Ok(t)
     }
 
-    fn assemble(cfg: TrainConfig, spec: EnvSpec, policy: Policy<T>, adam: Adam, vec_env: VecEnv, reward_norm: Option<RewardNormalizer>) -> anyhow::Result<Self> {
-        let helper = if cfg.update_threads > 1 { Some(PairWorker::new().context("cannot start the update thread")?) } else { None };
+    fn assemble(
+        cfg: TrainConfig,
+        spec: EnvSpec,
+        policy: Policy<T>,
+        adam: Adam,
+        vec_env: VecEnv,
+        reward_norm: Option<RewardNormalizer>,
+    ) -> anyhow::Result<Self> {
+        let helper = if cfg.update_threads > 1 {
+            Some(PairWorker::new().context("cannot start the update thread")?)
+        } else {
+            None
+        };
         let n_actor = policy.actor.num_params();
         let n_critic = policy.critic.num_params();
         Ok(Self {
@@ -226,7 +301,11 @@ impl<T: Real> Trainer<T> {
         let (od, ad) = (self.spec.obs_dim, self.spec.action_dim);
         let w = self.policy.head.actor_outputs();
         let batch = n_envs * steps;
-        let lr = if cfg.anneal_lr { (1.0 - self.iteration as f64 / cfg.num_iterations() as f64) * cfg.learning_rate } else { cfg.learning_rate };
+        let lr = if cfg.anneal_lr {
+            (1.0 - self.iteration as f64 / cfg.num_iterations() as f64) * cfg.learning_rate
+        } else {
+            cfg.learning_rate
+        };
 
         // ---- rollout ----
         let r = &mut self.rollout;
@@ -250,7 +329,13 @@ impl<T: Real> Trainer<T> {
             self.rollout.obs.extend(self.current_obs.iter().map(|&x| T::from_f64(x)));
             for i in 0..n_envs {
                 let row = &out[i * w..(i + 1) * w];
-                let logp = self.policy.head.sample(row, &self.policy.log_std, &mut self.rng_action, &mut sample, &mut counts)?;
+                let logp = self.policy.head.sample(
+                    row,
+                    &self.policy.log_std,
+                    &mut self.rng_action,
+                    &mut sample,
+                    &mut counts,
+                )?;
                 self.policy.head.execute(&sample, &mut actions[i * ad..(i + 1) * ad], &mut counts);
                 self.rollout.samples.extend_from_slice(&sample);
                 self.rollout.logp.push(logp);
@@ -303,10 +388,25 @@ impl<T: Real> Trainer<T> {
         let r = &mut self.rollout;
         r.advantages.resize(batch, 0.0);
         r.returns.resize(batch, 0.0);
-        gae(&r.rewards, &r.values, &r.dones, &values, n_envs, cfg.gamma, cfg.gae_lambda, &mut r.advantages, &mut r.returns);
+        gae(
+            &r.rewards,
+            &r.values,
+            &r.dones,
+            &values,
+            n_envs,
+            cfg.gamma,
+            cfg.gae_lambda,
+            &mut r.advantages,
+            &mut r.returns,
+        );
 
         // ---- rollout geometry ----
-        let mut m = IterationMetrics { iteration: self.iteration + 1, global_step: self.global_step, learning_rate: lr, ..Default::default() };
+        let mut m = IterationMetrics {
+            iteration: self.iteration + 1,
+            global_step: self.global_step,
+            learning_rate: lr,
+            ..Default::default()
+        };
         m.episodes = ep_count;
         m.episode_return = if ep_count > 0 { ep_ret / ep_count as f64 } else { f64::NAN };
         m.episode_length = if ep_count > 0 { ep_len / ep_count as f64 } else { f64::NAN };
@@ -316,13 +416,20 @@ impl<T: Real> Trainer<T> {
         m.beta_edge_clamps = counts.beta_edge_clamps;
         if self.policy.head.is_gaussian() {
             m.mean_abs_mu = r.actor_out.iter().map(|x| x.abs()).sum::<f64>() / (batch * ad) as f64;
-            let cells = PolicyBatch::new(&r.actor_out, &self.policy.log_std, batch, ad).ok().and_then(|b| match self.policy.head.kind {
-                HeadKind::Clip => {
-                    let (lo, hi) = (self.spec.action_low[0], self.spec.action_high[0]);
-                    let uniform = self.spec.action_low.iter().all(|&l| l == lo) && self.spec.action_high.iter().all(|&h| h == hi);
-                    if uniform { FourCells::clip(&b, ActionBox { lo, hi }, AbsoluteMargin::new(0.05).ok()?).ok() } else { None }
+            let cells = PolicyBatch::new(&r.actor_out, &self.policy.log_std, batch, ad).ok().and_then(|b| {
+                match self.policy.head.kind {
+                    HeadKind::Clip => {
+                        let (lo, hi) = (self.spec.action_low[0], self.spec.action_high[0]);
+                        let uniform = self.spec.action_low.iter().all(|&l| l == lo)
+                            && self.spec.action_high.iter().all(|&h| h == hi);
+                        if uniform {
+                            FourCells::clip(&b, ActionBox { lo, hi }, AbsoluteMargin::new(0.05).ok()?).ok()
+                        } else {
+                            None
+                        }
+                    }
+                    _ => Some(FourCells::tanh(&b, RangeMargin::paper_default())),
                 }
-                _ => Some(FourCells::tanh(&b, RangeMargin::paper_default())),
             });
             let (p11, p10, p01) = cells.map(|c| (c.p11, c.p10, c.p01)).unwrap_or((f64::NAN, f64::NAN, f64::NAN));
             (m.p11, m.p10, m.p01) = (p11, p10, p01);
@@ -335,7 +442,11 @@ impl<T: Real> Trainer<T> {
             v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len() as f64
         };
         let var_y = var(&mut r.returns.iter().copied());
-        m.explained_variance = if var_y == 0.0 { f64::NAN } else { 1.0 - var(&mut r.returns.iter().zip(&r.values).map(|(a, b)| a - b)) / var_y };
+        m.explained_variance = if var_y == 0.0 {
+            f64::NAN
+        } else {
+            1.0 - var(&mut r.returns.iter().zip(&r.values).map(|(a, b)| a - b)) / var_y
+        };
 
         // ---- update ----
         let (stats, grad_norm, n_mb) = self.update(lr)?;
@@ -437,7 +548,13 @@ impl<T: Real> Trainer<T> {
                 };
                 let st = minibatch_loss(&self.policy.head, &settings, &mb, &mut grads, None)?;
                 if !st.total.is_finite() {
-                    bail!("non-finite loss {} at iteration {} (policy loss {}, value loss {})", st.total, self.iteration + 1, st.pg_loss, st.v_loss);
+                    bail!(
+                        "non-finite loss {} at iteration {} (policy loss {}, value loss {})",
+                        st.total,
+                        self.iteration + 1,
+                        st.pg_loss,
+                        st.v_loss
+                    );
                 }
                 add_stats(&mut sum, &st);
                 d_out_t.clear();
@@ -479,7 +596,8 @@ impl<T: Real> Trainer<T> {
                 let (g_first, g_second) = self.grad_actor.split_at(split);
                 let (m_first, m_second) = m_actor.split_at_mut(split);
                 let (v_first, v_second) = v_actor.split_at_mut(split);
-                let (p_critic, g_critic, p_log_std) = (&mut self.policy.critic.params, &self.grad_critic, &mut self.policy.log_std);
+                let (p_critic, g_critic, p_log_std) =
+                    (&mut self.policy.critic.params, &self.grad_critic, &mut self.policy.log_std);
                 join(
                     self.helper.as_ref(),
                     || adam_apply(p_first, g_first, m_first, v_first, coef, step, hyper),
@@ -513,7 +631,12 @@ impl<T: Real> Trainer<T> {
             adam: AdamMeta { t: self.adam.t, beta1: self.adam.beta1, beta2: self.adam.beta2, eps: self.adam.eps },
             rng_action: RngState::of(&self.rng_action),
             rng_update: RngState::of(&self.rng_update),
-            env: EnvMeta { base_seed: snap.base_seed, episode: snap.episode.clone(), episode_return: snap.episode_return.clone(), episode_length: snap.episode_length.clone() },
+            env: EnvMeta {
+                base_seed: snap.base_seed,
+                episode: snap.episode.clone(),
+                episode_return: snap.episode_return.clone(),
+                episode_length: snap.episode_length.clone(),
+            },
             metrics_rows,
             config: self.cfg.clone(),
         };
@@ -548,7 +671,9 @@ impl<T: Real> Trainer<T> {
         if adam.m.len() != policy.num_params() || adam.v.len() != policy.num_params() {
             bail!("optimiser state has {} moments for {} parameters", adam.m.len(), policy.num_params());
         }
-        let actions = (0..cfg.num_envs).map(|i| file.tensor::<f64>(&format!("env.actions.{i}"))).collect::<anyhow::Result<Vec<_>>>()?;
+        let actions = (0..cfg.num_envs)
+            .map(|i| file.tensor::<f64>(&format!("env.actions.{i}")))
+            .collect::<anyhow::Result<Vec<_>>>()?;
         vec_env.restore(&VecEnvState {
             base_seed: meta.env.base_seed,
             episode: meta.env.episode.clone(),
@@ -569,7 +694,15 @@ impl<T: Real> Trainer<T> {
 /// The Adam update of [`Adam::delta`] over slices (same arithmetic). On x86-64 with AVX2 the same
 /// code is compiled for 4-wide vectors; no FMA is enabled, so the results are bit-identical.
 #[inline]
-fn adam_apply<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64], v: &mut [f64], coef: f64, step: (f64, f64), hyper: (f64, f64, f64)) {
+fn adam_apply<T: Real>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [f64],
+    v: &mut [f64],
+    coef: f64,
+    step: (f64, f64),
+    hyper: (f64, f64, f64),
+) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") {
@@ -583,14 +716,30 @@ fn adam_apply<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64], v: &mut [f6
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn adam_apply_avx2<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64], v: &mut [f64], coef: f64, step: (f64, f64), hyper: (f64, f64, f64)) {
+unsafe fn adam_apply_avx2<T: Real>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [f64],
+    v: &mut [f64],
+    coef: f64,
+    step: (f64, f64),
+    hyper: (f64, f64, f64),
+) {
     adam_apply_portable(params, grads, m, v, coef, step, hyper)
 }
 
 /// Adam in the parameter precision `T`, as torch keeps `exp_avg`/`exp_avg_sq` in the parameter dtype
 /// (moments are stored as f64 but hold `T` values). For f64 this is exactly [`Adam::delta`].
 #[inline(always)]
-fn adam_apply_portable<T: Real>(params: &mut [T], grads: &[T], m: &mut [f64], v: &mut [f64], coef: f64, step: (f64, f64), (b1, b2, eps): (f64, f64, f64)) {
+fn adam_apply_portable<T: Real>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [f64],
+    v: &mut [f64],
+    coef: f64,
+    step: (f64, f64),
+    (b1, b2, eps): (f64, f64, f64),
+) {
     // 1 - beta is formed in f64, as torch takes it from a Python float.
     let (one_b1, one_b2) = (T::from_f64(1.0 - b1), T::from_f64(1.0 - b2));
     let (b1, b2, eps, coef) = (T::from_f64(b1), T::from_f64(b2), T::from_f64(eps), T::from_f64(coef));
@@ -668,12 +817,17 @@ pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<()> {
             bail!("output path {} exists and is not a directory", dir.display());
         }
         if std::fs::read_dir(dir)?.next().is_some() {
-            bail!("output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out", dir.display(), dir.display());
+            bail!(
+                "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
+                dir.display(),
+                dir.display()
+            );
         }
     }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
     // config.toml first: once it exists the directory is a resumable run.
-    write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes()).with_context(|| format!("output directory {} is not writable", dir.display()))?;
+    write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())
+        .with_context(|| format!("output directory {} is not writable", dir.display()))?;
     std::fs::create_dir_all(dir.join("checkpoints"))?;
     Ok(())
 }
@@ -681,7 +835,8 @@ pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<()> {
 /// Reads the resolved configuration of an existing run directory.
 pub fn read_run_config(dir: &Path) -> anyhow::Result<TrainConfig> {
     let p = dir.join(CONFIG_FILE);
-    let text = std::fs::read_to_string(&p).with_context(|| format!("{} is not a bppo run directory (no readable {CONFIG_FILE})", dir.display()))?;
+    let text = std::fs::read_to_string(&p)
+        .with_context(|| format!("{} is not a bppo run directory (no readable {CONFIG_FILE})", dir.display()))?;
     let cfg = TrainConfig::from_toml(&text).with_context(|| format!("parsing {}", p.display()))?;
     cfg.validate()?;
     Ok(cfg)
@@ -689,7 +844,13 @@ pub fn read_run_config(dir: &Path) -> anyhow::Result<TrainConfig> {
 
 /// Trains (or, with `resume`, continues) the run in `dir`; `cfg` must be the run's resolved config.
 /// `observer` sees every iteration's metrics.
-pub fn train(cfg: &TrainConfig, factory: &dyn EnvFactory, dir: &Path, resume: bool, observer: &mut dyn FnMut(&IterationMetrics)) -> anyhow::Result<RunSummary> {
+pub fn train(
+    cfg: &TrainConfig,
+    factory: &dyn EnvFactory,
+    dir: &Path,
+    resume: bool,
+    observer: &mut dyn FnMut(&IterationMetrics),
+) -> anyhow::Result<RunSummary> {
     match cfg.precision {
         Precision::F32 => train_typed::<f32>(cfg, factory, dir, resume, observer),
         Precision::F64 => train_typed::<f64>(cfg, factory, dir, resume, observer),
@@ -702,14 +863,24 @@ fn truncate_lines(path: &Path, keep_lines: usize) -> anyhow::Result<()> {
     write_atomic(path, kept.as_bytes())
 }
 
-fn train_typed<T: Real>(cfg: &TrainConfig, factory: &dyn EnvFactory, dir: &Path, resume: bool, observer: &mut dyn FnMut(&IterationMetrics)) -> anyhow::Result<RunSummary> {
+fn train_typed<T: Real>(
+    cfg: &TrainConfig,
+    factory: &dyn EnvFactory,
+    dir: &Path,
+    resume: bool,
+    observer: &mut dyn FnMut(&IterationMetrics),
+) -> anyhow::Result<RunSummary> {
     let metrics_path = dir.join(METRICS_FILE);
     let resume_path = dir.join(RESUME_FILE);
     std::fs::create_dir_all(dir.join("checkpoints"))?;
     let (mut trainer, mut metrics_rows, tb_bytes) = if resume && resume_path.exists() {
         let file = CheckpointFile::read(&resume_path)?;
         if file.meta.config != *cfg {
-            bail!("{} was written with a different configuration than {}", resume_path.display(), dir.join(CONFIG_FILE).display());
+            bail!(
+                "{} was written with a different configuration than {}",
+                resume_path.display(),
+                dir.join(CONFIG_FILE).display()
+            );
         }
         let t = Trainer::<T>::restore(&file, factory)?;
         let rows = file.meta.metrics_rows;
@@ -771,7 +942,13 @@ fn train_typed<T: Real>(cfg: &TrainConfig, factory: &dyn EnvFactory, dir: &Path,
         observer(&m);
         last = Some(m);
     }
-    Ok(RunSummary { run_dir: dir.to_path_buf(), iterations: trainer.iteration, global_step: trainer.global_step, final_checkpoint: final_path, last })
+    Ok(RunSummary {
+        run_dir: dir.to_path_buf(),
+        iterations: trainer.iteration,
+        global_step: trainer.global_step,
+        final_checkpoint: final_path,
+        last,
+    })
 }
 
 /// The TensorBoard file length is stored in the safetensors metadata under `"bppo_tb_bytes"`, so that

@@ -8,7 +8,8 @@ use ppo::head::HeadKind;
 use ppo::trainer::{Trainer, create_run_dir, train};
 
 fn small(condition: Condition, head: HeadKind) -> TrainConfig {
-    let mut c = resolve("quick", None, &["task.options.action-dim=4".into(), "task.options.max-steps=20".into()]).unwrap();
+    let mut c =
+        resolve("quick", None, &["task.options.action-dim=4".into(), "task.options.max-steps=20".into()]).unwrap();
     c.num_envs = 3;
     c.num_steps = 32;
     c.minibatch_size = 32;
@@ -154,7 +155,18 @@ impl Env for Timeout {
 struct TimeoutFactory;
 impl EnvFactory for TimeoutFactory {
     fn make(&self, _t: &TaskSpec) -> anyhow::Result<Box<dyn Env>> {
-        Ok(Box::new(Timeout { spec: EnvSpec { name: "timeout".into(), obs_dim: 1, action_dim: 1, action_low: vec![-1.0], action_high: vec![1.0], control_dt: 0.1, max_episode_steps: 3 }, t: 0 }))
+        Ok(Box::new(Timeout {
+            spec: EnvSpec {
+                name: "timeout".into(),
+                obs_dim: 1,
+                action_dim: 1,
+                action_low: vec![-1.0],
+                action_high: vec![1.0],
+                control_dt: 0.1,
+                max_episode_steps: 3,
+            },
+            t: 0,
+        }))
     }
 }
 

@@ -66,7 +66,10 @@ impl StudyDir {
     pub fn open(root: &Path) -> Result<Self> {
         let spec_path = root.join("study.toml");
         if !spec_path.exists() {
-            bail!("{} is not a study directory (no study.toml); create one with `bppo study run SPEC --dir DIR`", root.display());
+            bail!(
+                "{} is not a study directory (no study.toml); create one with `bppo study run SPEC --dir DIR`",
+                root.display()
+            );
         }
         let text = std::fs::read_to_string(&spec_path).with_context(|| format!("reading {}", spec_path.display()))?;
         let spec = StudySpec::parse(&text, &spec_path.display().to_string())?;
@@ -88,7 +91,9 @@ impl StudyDir {
             }
             return Ok(existing);
         }
-        if root.exists() && std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))?.next().is_some() {
+        if root.exists()
+            && std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))?.next().is_some()
+        {
             bail!("{} exists, is not empty and is not a study directory; choose an empty or new --dir", root.display());
         }
         std::fs::create_dir_all(root).with_context(|| format!("creating study directory {}", root.display()))?;
@@ -139,7 +144,8 @@ impl StudyDir {
             return Ok(None);
         }
         let text = std::fs::read_to_string(&path)?;
-        let rec = serde_json::from_str(&text).with_context(|| format!("done record {} is unreadable", path.display()))?;
+        let rec =
+            serde_json::from_str(&text).with_context(|| format!("done record {} is unreadable", path.display()))?;
         Ok(Some(rec))
     }
 
@@ -202,13 +208,19 @@ impl StudyDir {
                 outputs.insert(full.clone(), sha256_file(&self.root.join(&full))?);
             }
         } else {
-            outputs.insert(job.output.clone(), sha256_file(&out).with_context(|| format!("job {} exited 0 but wrote no {}", job.id, job.output))?);
+            outputs.insert(
+                job.output.clone(),
+                sha256_file(&out).with_context(|| format!("job {} exited 0 but wrote no {}", job.id, job.output))?,
+            );
         }
         let rec = DoneRecord {
             id: job.id.clone(),
             kind: job.kind,
             command: std::iter::once("bppo".to_string()).chain(args).collect(),
-            finished_unix: std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0),
+            finished_unix: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0),
             outputs,
         };
         atomic_write(&self.done_path(&job.id), serde_json::to_string_pretty(&rec)?.as_bytes())
@@ -220,7 +232,10 @@ impl StudyDir {
         let jobs = jobs.max(1);
         let states = self.states()?;
         if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
-            bail!("job {id} is recorded done but its outputs changed: {}; run `bppo study status` and remove the damaged run or result deliberately", bad.join(", "));
+            bail!(
+                "job {id} is recorded done but its outputs changed: {}; run `bppo study status` and remove the damaged run or result deliberately",
+                bad.join(", ")
+            );
         }
         let mut done: BTreeSet<String> =
             states.iter().filter(|(_, s)| **s == JobState::Done).map(|(id, _)| id.clone()).collect();
@@ -231,7 +246,10 @@ impl StudyDir {
             loop {
                 // Propagate failures to dependents (transitively, in plan order) so the loop terminates.
                 for job in &self.plan.jobs {
-                    if !done.contains(&job.id) && !failed.contains_key(&job.id) && job.deps.iter().any(|d| failed.contains_key(d)) {
+                    if !done.contains(&job.id)
+                        && !failed.contains_key(&job.id)
+                        && job.deps.iter().any(|d| failed.contains_key(d))
+                    {
                         failed.insert(job.id.clone(), "skipped: a dependency failed".into());
                     }
                 }

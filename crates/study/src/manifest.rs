@@ -41,7 +41,9 @@ fn os_release() -> String {
 
 fn cpu() -> Value {
     let info = read_trim("/proc/cpuinfo").unwrap_or_default();
-    let model = info.lines().find_map(|l| l.strip_prefix("model name").map(|v| v.trim_start_matches([' ', '\t', ':']).to_string()));
+    let model = info
+        .lines()
+        .find_map(|l| l.strip_prefix("model name").map(|v| v.trim_start_matches([' ', '\t', ':']).to_string()));
     json!({
         "model": model,
         "logical_cpus": std::thread::available_parallelism().map(|n| n.get()).ok(),
@@ -116,7 +118,11 @@ pub fn write_manifest(dir: &StudyDir, report: &Report) -> Result<std::path::Path
             let cfg = ["config.json", "config.toml"].iter().find_map(|f| {
                 let p = dir.root.join(&run).join(f);
                 let text = std::fs::read_to_string(&p).ok()?;
-                Some(if f.ends_with(".json") { serde_json::from_str(&text).unwrap_or(Value::String(text)) } else { Value::String(text) })
+                Some(if f.ends_with(".json") {
+                    serde_json::from_str(&text).unwrap_or(Value::String(text))
+                } else {
+                    Value::String(text)
+                })
             });
             configs.insert(run, cfg.unwrap_or(Value::Null));
         }

@@ -92,8 +92,7 @@ impl Plan {
                     };
                     per_run(JobKind::Eval, spec.analyses.eval);
                     per_run(JobKind::Margins, spec.analyses.margins);
-                    let grad_seed =
-                        spec.analyses.gradient_seeds.as_ref().is_none_or(|s| s.contains(&seed));
+                    let grad_seed = spec.analyses.gradient_seeds.as_ref().is_none_or(|s| s.contains(&seed));
                     per_run(JobKind::Gradients, spec.analyses.gradient_buffers > 0 && grad_seed);
                 }
             }
@@ -166,7 +165,10 @@ impl Plan {
                     "--steps".into(),
                     c.steps.to_string(),
                     "--set".into(),
-                    format!("checkpoint_steps=[{}]", c.checkpoints.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")),
+                    format!(
+                        "checkpoint_steps=[{}]",
+                        c.checkpoints.iter().map(|s| s.to_string()).collect::<Vec<_>>().join(", ")
+                    ),
                 ]);
                 for (k, v) in &c.overrides {
                     args.extend(["--set".into(), format!("{k}={v}")]);
@@ -203,7 +205,11 @@ impl Plan {
             JobKind::CommonStates => {
                 args.extend(["audit".into(), "common-states".into()]);
                 args.extend(job.runs.iter().map(|r| p(r)));
-                let labels: Vec<&str> = job.runs.iter().map(|r| r.trim_start_matches("runs/").rsplit_once("-s").map_or(r.as_str(), |x| x.0)).collect();
+                let labels: Vec<&str> = job
+                    .runs
+                    .iter()
+                    .map(|r| r.trim_start_matches("runs/").rsplit_once("-s").map_or(r.as_str(), |x| x.0))
+                    .collect();
                 args.extend(["--labels".into(), labels.join(",")]);
                 args.extend(["--checkpoint".into(), step.unwrap()]);
                 args.extend(["--episodes".into(), spec.analyses.common_state_episodes.to_string()]);
@@ -217,7 +223,6 @@ impl Plan {
         dir.join(&job.output)
     }
 }
-
 
 #[cfg(test)]
 mod tests {

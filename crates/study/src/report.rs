@@ -63,7 +63,10 @@ pub fn load_inputs(dir: &StudyDir) -> Result<Inputs> {
         let path = dir.root.join(&job.output);
         if *state != JobState::Done {
             if path.exists() {
-                inputs.problems.push(format!("{}: present but job {} is not recorded done (incomplete attempt); not used", job.output, job.id));
+                inputs.problems.push(format!(
+                    "{}: present but job {} is not recorded done (incomplete attempt); not used",
+                    job.output, job.id
+                ));
             }
             continue;
         }
@@ -89,7 +92,8 @@ fn read_curve(path: &Path) -> Result<Vec<(f64, f64)>> {
     let header: Vec<&str> = lines.next().ok_or_else(|| anyhow!("empty metrics file"))?.split(',').collect();
     let col = |names: &[&str]| header.iter().position(|h| names.contains(&h.trim()));
     let xs = col(&["global_step", "step", "env_steps"]).ok_or_else(|| anyhow!("no step column in {header:?}"))?;
-    let ys = col(&["mean_log_std", "mean_log_sigma", "log_std_mean"]).ok_or_else(|| anyhow!("no mean_log_std column in {header:?}"))?;
+    let ys = col(&["mean_log_std", "mean_log_sigma", "log_std_mean"])
+        .ok_or_else(|| anyhow!("no mean_log_std column in {header:?}"))?;
     let mut out = Vec::new();
     for line in lines {
         let f: Vec<&str> = line.split(',').collect();
@@ -138,7 +142,13 @@ struct Column {
     decimals: usize,
 }
 
-const fn col(title: &'static str, latex: &'static str, paths: &'static [&'static str], scale: f64, decimals: usize) -> Column {
+const fn col(
+    title: &'static str,
+    latex: &'static str,
+    paths: &'static [&'static str],
+    scale: f64,
+    decimals: usize,
+) -> Column {
     Column { title, latex, paths, scale, decimals }
 }
 
@@ -219,10 +229,22 @@ pub fn build_report(dir: &StudyDir) -> Result<Report> {
         tables.push(Table {
             key: "isolation",
             caption: "MyoLeg mechanism-isolation configurations (tab:isolation)",
-            rows: &[("motor", "Motor, 14D"), ("override", "Override, 80D"), ("filter", "Filter, 80D"), ("symmetric-tau", "Symmetric tau, 80D"), ("beta", "Beta, 80D")],
+            rows: &[
+                ("motor", "Motor, 14D"),
+                ("override", "Override, 80D"),
+                ("filter", "Filter, 80D"),
+                ("symmetric-tau", "Symmetric tau, 80D"),
+                ("beta", "Beta, 80D"),
+            ],
             columns: vec![
                 col("R_stoch", "$R_{\\mathrm{stoch}}$", &["stochastic.return_mean"], 1.0, 0),
-                col("Near bound (%)", "Near bound (\\%)", &["geometry.p11", "stochastic.near_boundary_realized"], 100.0, 2),
+                col(
+                    "Near bound (%)",
+                    "Near bound (\\%)",
+                    &["geometry.p11", "stochastic.near_boundary_realized"],
+                    100.0,
+                    2,
+                ),
                 col("log disp.", "log disp.", &["beta_log_dispersion", "geometry.mean_log_std"], 1.0, 3),
             ],
         });
@@ -244,8 +266,18 @@ pub fn build_report(dir: &StudyDir) -> Result<Report> {
     } else {
         tables.push(Table {
             key: "dog-five-condition",
-            caption: if dog { "Dog-Stand canonical comparison (tab:dog5)" } else { "Five-condition comparison (layout of tab:dog5)" },
-            rows: &[("latent", "H(u)"), ("none", "No entropy"), ("tanh2-penalty", "Tanh² mean penalty"), ("l2-penalty", "Pre-tanh L2"), ("executed", "H(a)")],
+            caption: if dog {
+                "Dog-Stand canonical comparison (tab:dog5)"
+            } else {
+                "Five-condition comparison (layout of tab:dog5)"
+            },
+            rows: &[
+                ("latent", "H(u)"),
+                ("none", "No entropy"),
+                ("tanh2-penalty", "Tanh² mean penalty"),
+                ("l2-penalty", "Pre-tanh L2"),
+                ("executed", "H(a)"),
+            ],
             columns: vec![
                 col("mean log σ", "$\\overline{\\log\\sigma}$", &["geometry.mean_log_std"], 1.0, 3),
                 col("R_stoch", "$R_{\\mathrm{stoch}}$", &["stochastic.return_mean"], 1.0, 1),
@@ -309,7 +341,11 @@ pub fn build_report(dir: &StudyDir) -> Result<Report> {
         atomic_write(&dir.root.join(&png_rel), &fig.png)?;
         writeln!(md, "### {}\n\n![{}](figures/{}.png)\n", fig.caption, fig.key, fig.key)?;
         writeln!(html_body, "<figure>{}<figcaption>{}</figcaption></figure>", fig.svg, html_escape(&fig.caption))?;
-        artifacts.push(Artifact { name: format!("figure:{}", fig.key), files: vec![svg_rel, png_rel], sources: fig.sources });
+        artifacts.push(Artifact {
+            name: format!("figure:{}", fig.key),
+            files: vec![svg_rel, png_rel],
+            sources: fig.sources,
+        });
     }
 
     if !inputs.problems.is_empty() {
@@ -355,8 +391,17 @@ fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (String, String, 
     let _ = writeln!(md, "| Condition | {} |", t.columns.iter().map(|c| c.title).collect::<Vec<_>>().join(" | "));
     let _ = writeln!(md, "|---|{}", "---:|".repeat(t.columns.len()));
     let _ = writeln!(tex, "% {}\n\\begin{{tabular}}{{l{}}}\n\\toprule", t.caption, "r".repeat(t.columns.len()));
-    let _ = writeln!(tex, "Condition & {} \\\\\n\\midrule", t.columns.iter().map(|c| c.latex).collect::<Vec<_>>().join(" & "));
-    let _ = writeln!(html, "<h2>{}</h2><table><tr><th>Condition</th>{}</tr>", html_escape(t.caption), t.columns.iter().map(|c| format!("<th>{}</th>", html_escape(c.title))).collect::<String>());
+    let _ = writeln!(
+        tex,
+        "Condition & {} \\\\\n\\midrule",
+        t.columns.iter().map(|c| c.latex).collect::<Vec<_>>().join(" & ")
+    );
+    let _ = writeln!(
+        html,
+        "<h2>{}</h2><table><tr><th>Condition</th>{}</tr>",
+        html_escape(t.caption),
+        t.columns.iter().map(|c| format!("<th>{}</th>", html_escape(c.title))).collect::<String>()
+    );
     for (label, name) in t.rows {
         let results = final_results(dir, inputs, JobKind::Eval, label);
         sources.extend(results.iter().map(|r| r.rel.clone()));
@@ -371,8 +416,17 @@ fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (String, String, 
                 stat(&xs)
             })
             .collect();
-        let _ = writeln!(md, "| {name} | {} |", cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat(*s, c.decimals)).collect::<Vec<_>>().join(" | "));
-        let _ = writeln!(tex, "{} & {} \\\\", name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$"), cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat_tex(*s, c.decimals)).collect::<Vec<_>>().join(" & "));
+        let _ = writeln!(
+            md,
+            "| {name} | {} |",
+            cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat(*s, c.decimals)).collect::<Vec<_>>().join(" | ")
+        );
+        let _ = writeln!(
+            tex,
+            "{} & {} \\\\",
+            name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$"),
+            cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat_tex(*s, c.decimals)).collect::<Vec<_>>().join(" & ")
+        );
         let _ = write!(html, "<tr><td>{}</td>", html_escape(name));
         for (s, c) in cells.iter().zip(&t.columns) {
             let class = if s.is_none() { " class=\"missing\"" } else { "" };
@@ -390,9 +444,17 @@ const MARGIN_ROWS: &[(f64, &str)] = &[(0.01, "1%"), (0.025, "2.5%"), (0.05, "5%"
 const PRIMARY: &[(&str, &str)] = &[("latent", "H(u)"), ("none", "No entropy"), ("executed", "H(a)")];
 
 fn margins_table(dir: &StudyDir, inputs: &Inputs, task: &str) -> (String, String, String, Vec<String>) {
-    let mut md = format!("## Boundary-margin sensitivity, P11 / P10 in percent, seed mean (tab:margins)\n\n| Task | Margin | {} |\n|---|---|---:|---:|---:|\n", PRIMARY.iter().map(|p| p.1).collect::<Vec<_>>().join(" | "));
-    let mut tex = String::from("% Boundary-margin sensitivity (tab:margins)\n\\begin{tabular}{llccc}\n\\toprule\nTask & Margin & $H(u)$ & No entropy & $H(a)$ \\\\\n\\midrule\n");
-    let mut html = format!("<h2>Boundary-margin sensitivity, P11 / P10 (%), seed mean</h2><table><tr><th>Task</th><th>Margin</th>{}</tr>", PRIMARY.iter().map(|p| format!("<th>{}</th>", p.1)).collect::<String>());
+    let mut md = format!(
+        "## Boundary-margin sensitivity, P11 / P10 in percent, seed mean (tab:margins)\n\n| Task | Margin | {} |\n|---|---|---:|---:|---:|\n",
+        PRIMARY.iter().map(|p| p.1).collect::<Vec<_>>().join(" | ")
+    );
+    let mut tex = String::from(
+        "% Boundary-margin sensitivity (tab:margins)\n\\begin{tabular}{llccc}\n\\toprule\nTask & Margin & $H(u)$ & No entropy & $H(a)$ \\\\\n\\midrule\n",
+    );
+    let mut html = format!(
+        "<h2>Boundary-margin sensitivity, P11 / P10 (%), seed mean</h2><table><tr><th>Task</th><th>Margin</th>{}</tr>",
+        PRIMARY.iter().map(|p| format!("<th>{}</th>", p.1)).collect::<String>()
+    );
     let mut sources = Vec::new();
     let mut regression_failures = Vec::new();
     for (m, mname) in MARGIN_ROWS {
@@ -405,7 +467,9 @@ fn margins_table(dir: &StudyDir, inputs: &Inputs, task: &str) -> (String, String
                 if !sources.contains(&r.rel) {
                     sources.push(r.rel.clone());
                 }
-                if r.json.pointer("/regression/ok").and_then(Value::as_bool) == Some(false) && !regression_failures.contains(&r.rel) {
+                if r.json.pointer("/regression/ok").and_then(Value::as_bool) == Some(false)
+                    && !regression_failures.contains(&r.rel)
+                {
                     regression_failures.push(r.rel.clone());
                 }
                 if let Some(rows) = r.json.get("rows").and_then(Value::as_array) {
@@ -428,15 +492,30 @@ fn margins_table(dir: &StudyDir, inputs: &Inputs, task: &str) -> (String, String
         }
         let _ = writeln!(md, "| {task} | {mname} | {} |", cells.join(" | "));
         let _ = writeln!(tex, "{task} & {}\\% & {} \\\\", mname.trim_end_matches('%'), cells.join(" & "));
-        let _ = writeln!(html, "<tr><td>{task}</td><td>{mname}</td>{}</tr>", cells.iter().map(|c| format!("<td{}>{c}</td>", if c == "missing" { " class=\"missing\"" } else { "" })).collect::<String>());
+        let _ = writeln!(
+            html,
+            "<tr><td>{task}</td><td>{mname}</td>{}</tr>",
+            cells
+                .iter()
+                .map(|c| format!("<td{}>{c}</td>", if c == "missing" { " class=\"missing\"" } else { "" }))
+                .collect::<String>()
+        );
     }
     tex.push_str("\\bottomrule\n\\end{tabular}\n");
     html.push_str("</table>\n");
     if regression_failures.is_empty() {
         md.push_str("\nThe 5% row of every margins audit reproduced its canonical evaluation within 0.05 pp.\n\n");
     } else {
-        let _ = writeln!(md, "\n**Regression check FAILED** (5% row differs from eval by more than 0.05 pp): {}\n", regression_failures.join(", "));
-        let _ = writeln!(html, "<p><strong>Regression check FAILED</strong>: {}</p>", html_escape(&regression_failures.join(", ")));
+        let _ = writeln!(
+            md,
+            "\n**Regression check FAILED** (5% row differs from eval by more than 0.05 pp): {}\n",
+            regression_failures.join(", ")
+        );
+        let _ = writeln!(
+            html,
+            "<p><strong>Regression check FAILED</strong>: {}</p>",
+            html_escape(&regression_failures.join(", "))
+        );
     }
     (md, tex, html, sources)
 }
@@ -451,7 +530,13 @@ fn common_states_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, Stri
     let mut sources = Vec::new();
     for r in results.iter().filter(|r| r.step == last) {
         sources.push(r.rel.clone());
-        let strs = |k: &str| -> Vec<String> { r.json.get(k).and_then(Value::as_array).map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect()).unwrap_or_default() };
+        let strs = |k: &str| -> Vec<String> {
+            r.json
+                .get(k)
+                .and_then(Value::as_array)
+                .map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
+                .unwrap_or_default()
+        };
         let (donors, policies) = (strs("donors"), strs("policies"));
         for d in &donors {
             if !donors_order.contains(d) {
@@ -478,18 +563,38 @@ fn common_states_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, Stri
         donors_order = policies_order.clone();
         donors_order.push("pool".into());
     }
-    let mut md = format!("## Common-state P10 (%), donor rows x evaluated policy columns, seed mean (tab:common)\n\n| Donor | {} |\n|---|{}\n", policies_order.join(" | "), "---:|".repeat(policies_order.len()));
-    let mut tex = format!("% Common-state P10 (tab:common)\n\\begin{{tabular}}{{l{}}}\n\\toprule\nDonor & {} \\\\\n\\midrule\n", "r".repeat(policies_order.len()), policies_order.join(" & "));
-    let mut html = format!("<h2>Common-state P10 (%), seed mean</h2><table><tr><th>Donor</th>{}</tr>", policies_order.iter().map(|p| format!("<th>{p}</th>")).collect::<String>());
+    let mut md = format!(
+        "## Common-state P10 (%), donor rows x evaluated policy columns, seed mean (tab:common)\n\n| Donor | {} |\n|---|{}\n",
+        policies_order.join(" | "),
+        "---:|".repeat(policies_order.len())
+    );
+    let mut tex = format!(
+        "% Common-state P10 (tab:common)\n\\begin{{tabular}}{{l{}}}\n\\toprule\nDonor & {} \\\\\n\\midrule\n",
+        "r".repeat(policies_order.len()),
+        policies_order.join(" & ")
+    );
+    let mut html = format!(
+        "<h2>Common-state P10 (%), seed mean</h2><table><tr><th>Donor</th>{}</tr>",
+        policies_order.iter().map(|p| format!("<th>{p}</th>")).collect::<String>()
+    );
     for d in &donors_order {
         let cells: Vec<String> = policies_order
             .iter()
-            .map(|p| acc.get(&(d.clone(), p.clone())).and_then(|v| stat(v)).map(|s| format!("{:.2}", s.mean)).unwrap_or_else(|| "missing".into()))
+            .map(|p| {
+                acc.get(&(d.clone(), p.clone()))
+                    .and_then(|v| stat(v))
+                    .map(|s| format!("{:.2}", s.mean))
+                    .unwrap_or_else(|| "missing".into())
+            })
             .collect();
         let name = if d == "pool" { "Equal-mixture pool" } else { d.as_str() };
         let _ = writeln!(md, "| {name} | {} |", cells.join(" | "));
         let _ = writeln!(tex, "{name} & {} \\\\", cells.join(" & "));
-        let _ = writeln!(html, "<tr><td>{name}</td>{}</tr>", cells.iter().map(|c| format!("<td>{c}</td>")).collect::<String>());
+        let _ = writeln!(
+            html,
+            "<tr><td>{name}</td>{}</tr>",
+            cells.iter().map(|c| format!("<td>{c}</td>")).collect::<String>()
+        );
     }
     tex.push_str("\\bottomrule\n\\end{tabular}\n");
     html.push_str("</table>\n");
@@ -503,7 +608,11 @@ fn fmt_ci(v: Option<&Value>) -> String {
         return "undefined".into();
     }
     match (get(v, "mean"), v.get("ci95").and_then(Value::as_array)) {
-        (Some(m), Some(ci)) if ci.len() == 2 => format!("{m:+.3e} [{:+.3e}, {:+.3e}]", ci[0].as_f64().unwrap_or(f64::NAN), ci[1].as_f64().unwrap_or(f64::NAN)),
+        (Some(m), Some(ci)) if ci.len() == 2 => format!(
+            "{m:+.3e} [{:+.3e}, {:+.3e}]",
+            ci[0].as_f64().unwrap_or(f64::NAN),
+            ci[1].as_f64().unwrap_or(f64::NAN)
+        ),
         (Some(m), _) => format!("{m:+.3e}"),
         _ => "missing".into(),
     }
@@ -518,9 +627,18 @@ fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, String, 
         ("log σ: surrogate", "/log_std/surrogate"),
         ("log σ: net", "/log_std/net"),
     ];
-    let mut md = format!("## Frozen-buffer gradient decomposition, per seed (95% t-intervals over buffers; positive log σ loss gradient lowers σ) (tab:grad-detail)\n\n| Condition | Seed | {} |\n|---|---|{}\n", cols.iter().map(|c| c.0).collect::<Vec<_>>().join(" | "), "---:|".repeat(cols.len()));
-    let mut tex = String::from("% Frozen-buffer gradient decomposition (tab:grad-detail)\n\\begin{tabular}{llllllll}\n\\toprule\nCondition & Seed & $\\langle g_{\\mu,\\mathrm{ent}},\\mu\\rangle$ & cosine & $\\langle g_{\\mu,\\mathrm{surr}},\\mu\\rangle$ & ent. & surr. & net \\\\\n\\midrule\n");
-    let mut html = format!("<h2>Frozen-buffer gradient decomposition</h2><table><tr><th>Condition</th><th>Seed</th>{}</tr>", cols.iter().map(|c| format!("<th>{}</th>", c.0)).collect::<String>());
+    let mut md = format!(
+        "## Frozen-buffer gradient decomposition, per seed (95% t-intervals over buffers; positive log σ loss gradient lowers σ) (tab:grad-detail)\n\n| Condition | Seed | {} |\n|---|---|{}\n",
+        cols.iter().map(|c| c.0).collect::<Vec<_>>().join(" | "),
+        "---:|".repeat(cols.len())
+    );
+    let mut tex = String::from(
+        "% Frozen-buffer gradient decomposition (tab:grad-detail)\n\\begin{tabular}{llllllll}\n\\toprule\nCondition & Seed & $\\langle g_{\\mu,\\mathrm{ent}},\\mu\\rangle$ & cosine & $\\langle g_{\\mu,\\mathrm{surr}},\\mu\\rangle$ & ent. & surr. & net \\\\\n\\midrule\n",
+    );
+    let mut html = format!(
+        "<h2>Frozen-buffer gradient decomposition</h2><table><tr><th>Condition</th><th>Seed</th>{}</tr>",
+        cols.iter().map(|c| format!("<th>{}</th>", c.0)).collect::<String>()
+    );
     let mut sources = Vec::new();
     for c in &dir.plan.conditions {
         let rs = final_results(dir, inputs, JobKind::Gradients, &c.label);
@@ -534,7 +652,12 @@ fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, String, 
             let seed = r.seed.map(|s| s.to_string()).unwrap_or_default();
             let _ = writeln!(md, "| {} | {seed} | {} |", c.label, cells.join(" | "));
             let _ = writeln!(tex, "{} & {seed} & {} \\\\", c.label, cells.join(" & "));
-            let _ = writeln!(html, "<tr><td>{}</td><td>{seed}</td>{}</tr>", c.label, cells.iter().map(|x| format!("<td>{x}</td>")).collect::<String>());
+            let _ = writeln!(
+                html,
+                "<tr><td>{}</td><td>{seed}</td>{}</tr>",
+                c.label,
+                cells.iter().map(|x| format!("<td>{x}</td>")).collect::<String>()
+            );
         }
     }
     tex.push_str("\\bottomrule\n\\end{tabular}\n");
@@ -587,19 +710,29 @@ pub mod figures {
                 if let Ok(bytes) = std::fs::read(c) {
                     let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
                     for style in [FontStyle::Normal, FontStyle::Bold] {
-                        plotters::style::register_font("sans-serif", style, bytes).map_err(|_| format!("{c} is not a usable TrueType font"))?;
+                        plotters::style::register_font("sans-serif", style, bytes)
+                            .map_err(|_| format!("{c} is not a usable TrueType font"))?;
                     }
                     return Ok(());
                 }
             }
-            Err(format!("no TrueType font for PNG figures (looked for {}); install Debian's fonts-dejavu-core", candidates.join(", ")))
+            Err(format!(
+                "no TrueType font for PNG figures (looked for {}); install Debian's fonts-dejavu-core",
+                candidates.join(", ")
+            ))
         })
         .clone()
         .map_err(|e| anyhow!(e))
     }
 
     /// Draws `draw` into an SVG string and a PNG byte buffer.
-    fn render(key: &str, caption: &str, sources: Vec<String>, draw: impl Fn(&DrawingArea<SVGBackend, Shift>) -> Result<()>, draw_png: impl Fn(&DrawingArea<BitMapBackend, Shift>) -> Result<()>) -> Result<Figure> {
+    fn render(
+        key: &str,
+        caption: &str,
+        sources: Vec<String>,
+        draw: impl Fn(&DrawingArea<SVGBackend, Shift>) -> Result<()>,
+        draw_png: impl Fn(&DrawingArea<BitMapBackend, Shift>) -> Result<()>,
+    ) -> Result<Figure> {
         ensure_font()?;
         let mut svg = String::new();
         {
@@ -634,8 +767,14 @@ pub mod figures {
 
         // A: mean log sigma over training, seed mean and min-max envelope.
         let curves = &inputs.curves;
-        let train_sources: Vec<String> = curves.keys().map(|(l, s)| format!("{}/metrics.csv", run_dir_name(l, *s))).collect();
-        figs.push(both!("log-std-training", "Mean log σ during training: seed mean (thick), min–max envelope (shaded), individual seeds (thin).", train_sources, |root: &DrawingArea<_, Shift>| draw_log_std(root, &labels, curves))?);
+        let train_sources: Vec<String> =
+            curves.keys().map(|(l, s)| format!("{}/metrics.csv", run_dir_name(l, *s))).collect();
+        figs.push(both!(
+            "log-std-training",
+            "Mean log σ during training: seed mean (thick), min–max envelope (shaded), individual seeds (thin).",
+            train_sources,
+            |root: &DrawingArea<_, Shift>| draw_log_std(root, &labels, curves)
+        )?);
 
         // B: four-cell bars at the final checkpoint.
         let mut cells: Vec<(String, [f64; 4])> = Vec::new();
@@ -643,7 +782,10 @@ pub mod figures {
         for l in &labels {
             let rs = final_results(dir, inputs, JobKind::Eval, l);
             src.extend(rs.iter().map(|r| r.rel.clone()));
-            let m = |k: &str| stat(&rs.iter().filter_map(|r| get(&r.json, &format!("geometry.{k}"))).collect::<Vec<_>>()).map(|s| 100.0 * s.mean);
+            let m = |k: &str| {
+                stat(&rs.iter().filter_map(|r| get(&r.json, &format!("geometry.{k}"))).collect::<Vec<_>>())
+                    .map(|s| 100.0 * s.mean)
+            };
             if let (Some(a), Some(b), Some(c), Some(d)) = (m("p11"), m("p10"), m("p01"), m("p00")) {
                 cells.push((l.clone(), [a, b, c, d]));
             }
@@ -662,7 +804,12 @@ pub mod figures {
         for v in series.values_mut() {
             v.sort_by(|a, b| a.0.total_cmp(&b.0));
         }
-        figs.push(both!("p11-checkpoints", "P11 at every evaluated checkpoint, one line per training seed.", src, |root: &DrawingArea<_, Shift>| draw_lines(root, "environment steps", "P11 (%)", &labels, &series))?);
+        figs.push(both!(
+            "p11-checkpoints",
+            "P11 at every evaluated checkpoint, one line per training seed.",
+            src,
+            |root: &DrawingArea<_, Shift>| draw_lines(root, "environment steps", "P11 (%)", &labels, &series)
+        )?);
 
         // D: entropy mean-force cosine.
         let mut cos: Vec<(String, Option<f64>)> = Vec::new();
@@ -673,7 +820,8 @@ pub mod figures {
                 continue;
             }
             src.extend(rs.iter().map(|r| r.rel.clone()));
-            let vals: Vec<f64> = rs.iter().filter_map(|r| r.json.pointer("/mu/entropy/cosine/mean").and_then(Value::as_f64)).collect();
+            let vals: Vec<f64> =
+                rs.iter().filter_map(|r| r.json.pointer("/mu/entropy/cosine/mean").and_then(Value::as_f64)).collect();
             cos.push((l.clone(), stat(&vals).map(|s| s.mean)));
         }
         if !cos.is_empty() {
@@ -700,7 +848,12 @@ pub mod figures {
             let rs = final_results(dir, inputs, JobKind::Eval, l);
             src.extend(rs.iter().map(|r| r.rel.clone()));
             let m = |p: &str| stat(&rs.iter().filter_map(|r| get(&r.json, p)).collect::<Vec<_>>()).map(|s| s.mean);
-            if let (Some(a), Some(b), Some(c), Some(d)) = (m("stochastic.temporal.flip_rate_hz"), m("deterministic.temporal.flip_rate_hz"), m("stochastic.temporal.mean_dwell_s"), m("deterministic.temporal.mean_abs_diff")) {
+            if let (Some(a), Some(b), Some(c), Some(d)) = (
+                m("stochastic.temporal.flip_rate_hz"),
+                m("deterministic.temporal.flip_rate_hz"),
+                m("stochastic.temporal.mean_dwell_s"),
+                m("deterministic.temporal.mean_abs_diff"),
+            ) {
                 temporal.push((l.clone(), [a, b, c, d]));
             }
         }
@@ -713,7 +866,12 @@ pub mod figures {
     }
 
     fn empty<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, what: &str) -> Result<()> {
-        root.draw(&Text::new(format!("no verified results yet for {what}"), (40, (H / 2) as i32), ("sans-serif", 20).into_font().color(&RED))).map_err(pe)?;
+        root.draw(&Text::new(
+            format!("no verified results yet for {what}"),
+            (40, (H / 2) as i32),
+            ("sans-serif", 20).into_font().color(&RED),
+        ))
+        .map_err(pe)?;
         Ok(())
     }
 
@@ -730,14 +888,29 @@ pub mod figures {
         (lo - pad, hi + pad)
     }
 
-    fn draw_log_std<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, labels: &[String], curves: &BTreeMap<(String, u64), Vec<(f64, f64)>>) -> Result<()> {
+    fn draw_log_std<DB: DrawingBackend>(
+        root: &DrawingArea<DB, Shift>,
+        labels: &[String],
+        curves: &BTreeMap<(String, u64), Vec<(f64, f64)>>,
+    ) -> Result<()> {
         if curves.is_empty() {
             return empty(root, "training curves");
         }
         let (x0, x1) = bounds(curves.values().flatten().map(|p| p.0));
         let (y0, y1) = bounds(curves.values().flatten().map(|p| p.1));
-        let mut chart = ChartBuilder::on(root).margin(15).x_label_area_size(45).y_label_area_size(60).build_cartesian_2d(x0.max(0.0)..x1, y0..y1).map_err(pe)?;
-        chart.configure_mesh().x_desc("environment steps").y_desc("mean log σ").label_style(("sans-serif", 14)).draw().map_err(pe)?;
+        let mut chart = ChartBuilder::on(root)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0.max(0.0)..x1, y0..y1)
+            .map_err(pe)?;
+        chart
+            .configure_mesh()
+            .x_desc("environment steps")
+            .y_desc("mean log σ")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(pe)?;
         for l in labels {
             let seeds: Vec<&Vec<(f64, f64)>> = curves.iter().filter(|((cl, _), _)| cl == l).map(|(_, v)| v).collect();
             if seeds.is_empty() {
@@ -767,23 +940,41 @@ pub mod figures {
                 .label(l.as_str())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(3)));
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 14)).draw().map_err(pe)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(pe)?;
         Ok(())
     }
 
-    fn draw_grouped_bars<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, ydesc: &str, series: &[&str], groups: &[(String, [f64; 4])]) -> Result<()> {
+    fn draw_grouped_bars<DB: DrawingBackend>(
+        root: &DrawingArea<DB, Shift>,
+        ydesc: &str,
+        series: &[&str],
+        groups: &[(String, [f64; 4])],
+    ) -> Result<()> {
         if groups.is_empty() {
             return empty(root, "the four cells");
         }
         let ymax = groups.iter().flat_map(|g| g.1).fold(1.0f64, f64::max) * 1.12;
         let n = groups.len();
         let names: Vec<String> = groups.iter().map(|g| g.0.clone()).collect();
-        let mut chart = ChartBuilder::on(root).margin(15).x_label_area_size(45).y_label_area_size(60).build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..ymax).map_err(pe)?;
+        let mut chart = ChartBuilder::on(root)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..ymax)
+            .map_err(pe)?;
         chart
             .configure_mesh()
             .disable_x_mesh()
             .x_labels(n)
-            .x_label_formatter(&|x| names.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).cloned().unwrap_or_default())
+            .x_label_formatter(&|x| {
+                names.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).cloned().unwrap_or_default()
+            })
             .y_desc(ydesc)
             .label_style(("sans-serif", 14))
             .draw()
@@ -801,39 +992,71 @@ pub mod figures {
                 .label(*sname)
                 .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 14)).draw().map_err(pe)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(pe)?;
         Ok(())
     }
 
-    fn draw_lines<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, xdesc: &str, ydesc: &str, labels: &[String], series: &BTreeMap<(String, u64), Vec<(f64, f64)>>) -> Result<()> {
+    fn draw_lines<DB: DrawingBackend>(
+        root: &DrawingArea<DB, Shift>,
+        xdesc: &str,
+        ydesc: &str,
+        labels: &[String],
+        series: &BTreeMap<(String, u64), Vec<(f64, f64)>>,
+    ) -> Result<()> {
         if series.is_empty() {
             return empty(root, "checkpoint evaluations");
         }
         let (x0, x1) = bounds(series.values().flatten().map(|p| p.0));
         let (y0, y1) = bounds(series.values().flatten().map(|p| p.1));
-        let mut chart = ChartBuilder::on(root).margin(15).x_label_area_size(45).y_label_area_size(60).build_cartesian_2d(x0..x1, y0.max(0.0)..y1).map_err(pe)?;
+        let mut chart = ChartBuilder::on(root)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0..x1, y0.max(0.0)..y1)
+            .map_err(pe)?;
         chart.configure_mesh().x_desc(xdesc).y_desc(ydesc).label_style(("sans-serif", 14)).draw().map_err(pe)?;
         let mut labelled = std::collections::BTreeSet::new();
         for ((l, _), pts) in series {
             let c = color_of(labels, l);
-            let s = chart.draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)).point_size(4)).map_err(pe)?;
+            let s =
+                chart.draw_series(LineSeries::new(pts.iter().copied(), c.stroke_width(2)).point_size(4)).map_err(pe)?;
             if labelled.insert(l.clone()) {
-                s.label(l.as_str()).legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
+                s.label(l.as_str())
+                    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
             }
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 14)).draw().map_err(pe)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(pe)?;
         Ok(())
     }
 
     fn draw_cosine<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, cos: &[(String, Option<f64>)]) -> Result<()> {
         let n = cos.len();
         let names: Vec<String> = cos.iter().map(|c| c.0.clone()).collect();
-        let mut chart = ChartBuilder::on(root).margin(15).x_label_area_size(45).y_label_area_size(60).build_cartesian_2d(-0.5f64..(n as f64 - 0.5), -1.05f64..1.05).map_err(pe)?;
+        let mut chart = ChartBuilder::on(root)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), -1.05f64..1.05)
+            .map_err(pe)?;
         chart
             .configure_mesh()
             .disable_x_mesh()
             .x_labels(n)
-            .x_label_formatter(&|x| names.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).cloned().unwrap_or_default())
+            .x_label_formatter(&|x| {
+                names.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).cloned().unwrap_or_default()
+            })
             .y_desc("cos(g_μ,ent, μ)")
             .label_style(("sans-serif", 14))
             .draw()
@@ -842,7 +1065,12 @@ pub mod figures {
             let x = i as f64;
             match v {
                 Some(v) => {
-                    chart.draw_series(std::iter::once(Rectangle::new([(x - 0.3, 0.0), (x + 0.3, *v)], PALETTE[1].filled()))).map_err(pe)?;
+                    chart
+                        .draw_series(std::iter::once(Rectangle::new(
+                            [(x - 0.3, 0.0), (x + 0.3, *v)],
+                            PALETTE[1].filled(),
+                        )))
+                        .map_err(pe)?;
                 }
                 None => {
                     chart.draw_series(std::iter::once(Cross::new((x, 0.0), 10, BLACK.stroke_width(3)))).map_err(pe)?;
@@ -852,14 +1080,29 @@ pub mod figures {
         Ok(())
     }
 
-    fn draw_regime<DB: DrawingBackend>(root: &DrawingArea<DB, Shift>, labels: &[String], pts: &[(String, f64, f64, Option<f64>)]) -> Result<()> {
+    fn draw_regime<DB: DrawingBackend>(
+        root: &DrawingArea<DB, Shift>,
+        labels: &[String],
+        pts: &[(String, f64, f64, Option<f64>)],
+    ) -> Result<()> {
         if pts.is_empty() {
             return empty(root, "the operating regimes");
         }
         let (x0, x1) = bounds(pts.iter().map(|p| p.1));
         let (y0, y1) = bounds(pts.iter().map(|p| p.2));
-        let mut chart = ChartBuilder::on(root).margin(15).x_label_area_size(45).y_label_area_size(60).build_cartesian_2d(x0.min(0.0)..x1 * 1.1, y0..y1).map_err(pe)?;
-        chart.configure_mesh().x_desc("P10 (%)").y_desc("mean log σ").label_style(("sans-serif", 14)).draw().map_err(pe)?;
+        let mut chart = ChartBuilder::on(root)
+            .margin(15)
+            .x_label_area_size(45)
+            .y_label_area_size(60)
+            .build_cartesian_2d(x0.min(0.0)..x1 * 1.1, y0..y1)
+            .map_err(pe)?;
+        chart
+            .configure_mesh()
+            .x_desc("P10 (%)")
+            .y_desc("mean log σ")
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(pe)?;
         for l in labels {
             let mine: Vec<_> = pts.iter().filter(|p| &p.0 == l).collect();
             if mine.is_empty() {
@@ -876,9 +1119,17 @@ pub mod figures {
                 .map_err(pe)?
                 .label(l.as_str())
                 .legend(move |(x, y)| Circle::new((x + 8, y), 5, c.filled()));
-            chart.draw_series(std::iter::once(Text::new(format!("{l}{ret}"), (mx, my), ("sans-serif", 14).into_font()))).map_err(pe)?;
+            chart
+                .draw_series(std::iter::once(Text::new(format!("{l}{ret}"), (mx, my), ("sans-serif", 14).into_font())))
+                .map_err(pe)?;
         }
-        chart.configure_series_labels().background_style(WHITE.mix(0.85)).border_style(BLACK).label_font(("sans-serif", 14)).draw().map_err(pe)?;
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 14))
+            .draw()
+            .map_err(pe)?;
         Ok(())
     }
 
@@ -891,17 +1142,36 @@ pub mod figures {
         for (pi, panel) in panels.iter().enumerate() {
             let vals: Vec<(String, Vec<f64>)> = rows
                 .iter()
-                .map(|(l, v)| (l.clone(), if pi == 0 { vec![v[0], v[1]] } else if pi == 1 { vec![v[2]] } else { vec![v[3]] }))
+                .map(|(l, v)| {
+                    (
+                        l.clone(),
+                        if pi == 0 {
+                            vec![v[0], v[1]]
+                        } else if pi == 1 {
+                            vec![v[2]]
+                        } else {
+                            vec![v[3]]
+                        },
+                    )
+                })
                 .collect();
             let ymax = vals.iter().flat_map(|v| v.1.clone()).fold(1e-6f64, f64::max) * 1.15;
             let n = vals.len();
             let names: Vec<String> = vals.iter().map(|v| v.0.clone()).collect();
-            let mut chart = ChartBuilder::on(panel).margin(10).caption(titles[pi], ("sans-serif", 15)).x_label_area_size(40).y_label_area_size(50).build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..ymax).map_err(pe)?;
+            let mut chart = ChartBuilder::on(panel)
+                .margin(10)
+                .caption(titles[pi], ("sans-serif", 15))
+                .x_label_area_size(40)
+                .y_label_area_size(50)
+                .build_cartesian_2d(-0.5f64..(n as f64 - 0.5), 0f64..ymax)
+                .map_err(pe)?;
             chart
                 .configure_mesh()
                 .disable_x_mesh()
                 .x_labels(n)
-                .x_label_formatter(&|x| names.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).cloned().unwrap_or_default())
+                .x_label_formatter(&|x| {
+                    names.get(x.round() as usize).filter(|_| (x - x.round()).abs() < 1e-6).cloned().unwrap_or_default()
+                })
                 .label_style(("sans-serif", 12))
                 .draw()
                 .map_err(pe)?;
@@ -910,7 +1180,12 @@ pub mod figures {
                 let w = 0.7 / k;
                 for (si, y) in v.iter().enumerate() {
                     let x0 = gi as f64 - 0.35 + si as f64 * w;
-                    chart.draw_series(std::iter::once(Rectangle::new([(x0, 0.0), (x0 + w * 0.9, *y)], PALETTE[si + 1].filled()))).map_err(pe)?;
+                    chart
+                        .draw_series(std::iter::once(Rectangle::new(
+                            [(x0, 0.0), (x0 + w * 0.9, *y)],
+                            PALETTE[si + 1].filled(),
+                        )))
+                        .map_err(pe)?;
                 }
             }
         }

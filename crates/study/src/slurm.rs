@@ -58,7 +58,12 @@ fn sbatch(script: &Path, dependency: Option<String>) -> Result<String> {
 
 fn script(dir: &StudyDir, name: &str, body: &str, array: Option<usize>, opts: &SlurmOptions) -> String {
     let log = dir.root.join("logs").join(format!("slurm-{name}-%A_%a.out"));
-    let mut s = format!("#!/bin/bash\n#SBATCH --job-name=bppo-{}-{name}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n", dir.spec.name, log.display(), opts.cpus_per_task);
+    let mut s = format!(
+        "#!/bin/bash\n#SBATCH --job-name=bppo-{}-{name}\n#SBATCH --output={}\n#SBATCH --cpus-per-task={}\n",
+        dir.spec.name,
+        log.display(),
+        opts.cpus_per_task
+    );
     if let Some(n) = array {
         s.push_str(&format!("#SBATCH --array=0-{}\n", n - 1));
     }
@@ -78,7 +83,12 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         bail!("job {id} is recorded done but its outputs changed: {}", bad.join(", "));
     }
     let pending = |kinds: &[JobKind]| -> Vec<String> {
-        dir.plan.jobs.iter().filter(|j| kinds.contains(&j.kind) && states[&j.id] != JobState::Done).map(|j| j.id.clone()).collect()
+        dir.plan
+            .jobs
+            .iter()
+            .filter(|j| kinds.contains(&j.kind) && states[&j.id] != JobState::Done)
+            .map(|j| j.id.clone())
+            .collect()
     };
     let train = pending(&[JobKind::Train]);
     // Analyses grouped by dependency depth (train = 0): one array per level, each after the last.
@@ -104,7 +114,12 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
     let mut last: Option<String> = None;
     if !train.is_empty() {
         let list = write_list("train", &train)?;
-        let body = format!("exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"", exe.display(), root.display(), list.display());
+        let body = format!(
+            "exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"",
+            exe.display(),
+            root.display(),
+            list.display()
+        );
         let path = sdir.join("train.sbatch");
         atomic_write(&path, script(dir, "train", &body, Some(train.len()), opts).as_bytes())?;
         let id = sbatch(&path, None)?;
@@ -114,7 +129,12 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
     for (level, ids) in &levels {
         let name = format!("analysis{level}");
         let list = write_list(&name, ids)?;
-        let body = format!("exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"", exe.display(), root.display(), list.display());
+        let body = format!(
+            "exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"",
+            exe.display(),
+            root.display(),
+            list.display()
+        );
         let path = sdir.join(format!("{name}.sbatch"));
         atomic_write(&path, script(dir, &name, &body, Some(ids.len()), opts).as_bytes())?;
         let id = sbatch(&path, last.as_ref().map(|t| format!("afterok:{t}")))?;
@@ -146,7 +166,10 @@ pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
     }
     // Clusters without slurmdbd have no accounting storage; the job-completion log still answers.
     let sacct = |extra: &[&str]| {
-        Command::new("sacct").args(extra).args(["-n", "-P", "-X", "-j", &joined, "-o", "JobID,JobName,State,ExitCode"]).output()
+        Command::new("sacct")
+            .args(extra)
+            .args(["-n", "-P", "-X", "-j", &joined, "-o", "JobID,JobName,State,ExitCode"])
+            .output()
     };
     match sacct(&[]) {
         Ok(o) if o.status.success() && !String::from_utf8_lossy(&o.stderr).contains("disabled") => {
@@ -165,8 +188,11 @@ pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
 pub fn run_listed(dir: &StudyDir, list: &Path, index: usize, bppo: &Path) -> Result<()> {
     let text = std::fs::read_to_string(list).with_context(|| format!("reading job list {}", list.display()))?;
     let ids: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-    let id = ids.get(index).with_context(|| format!("index {index} is outside job list {} ({} jobs)", list.display(), ids.len()))?;
-    let job = dir.plan.job(id).with_context(|| format!("job {id:?} from {} is not in the study plan", list.display()))?;
+    let id = ids
+        .get(index)
+        .with_context(|| format!("index {index} is outside job list {} ({} jobs)", list.display(), ids.len()))?;
+    let job =
+        dir.plan.job(id).with_context(|| format!("job {id:?} from {} is not in the study plan", list.display()))?;
     if dir.states()?.get(*id) == Some(&JobState::Done) {
         return Ok(());
     }

@@ -169,7 +169,12 @@ impl StudySpec {
                 bail!("condition label {:?} must use only letters, digits, '-' and '_'", c.label);
             }
             if !CONDITIONS.contains(&c.condition.as_str()) {
-                bail!("condition {:?} of {:?} is unknown; expected one of {}", c.condition, c.label, CONDITIONS.join(", "));
+                bail!(
+                    "condition {:?} of {:?} is unknown; expected one of {}",
+                    c.condition,
+                    c.label,
+                    CONDITIONS.join(", ")
+                );
             }
             if !HEADS.contains(&c.head.as_str()) {
                 bail!("head {:?} of {:?} is unknown; expected one of {}", c.head, c.label, HEADS.join(", "));
@@ -184,11 +189,7 @@ impl StudySpec {
             }
             for &e in &c.evaluate_at {
                 if !c.checkpoints.contains(&e) {
-                    bail!(
-                        "evaluate_at step {e} of {:?} is not one of its checkpoints {:?}",
-                        c.label,
-                        c.checkpoints
-                    );
+                    bail!("evaluate_at step {e} of {:?} is not one of its checkpoints {:?}", c.label, c.checkpoints);
                 }
             }
         }

@@ -57,14 +57,25 @@ pub fn status(dir: &StudyDir) -> Result<StatusReport> {
             }
             JobState::Corrupt(bad) => {
                 for b in bad {
-                    rep.problems.push(format!("{}: CORRUPT output of job {}: {b}", dir.root.join(b.split(' ').next().unwrap_or("")).display(), job.id));
+                    rep.problems.push(format!(
+                        "{}: CORRUPT output of job {}: {b}",
+                        dir.root.join(b.split(' ').next().unwrap_or("")).display(),
+                        job.id
+                    ));
                 }
                 "CORRUPT".to_string()
             }
         };
         writeln!(table, "{:<44} {:<14} {text}", job.id, job.kind.as_str())?;
     }
-    writeln!(table, "\n{} done, {} ready, {} waiting, {} problem(s)", rep.done, rep.ready, rep.blocked, rep.problems.len())?;
+    writeln!(
+        table,
+        "\n{} done, {} ready, {} waiting, {} problem(s)",
+        rep.done,
+        rep.ready,
+        rep.blocked,
+        rep.problems.len()
+    )?;
     for p in &rep.problems {
         writeln!(table, "  problem: {p}")?;
     }

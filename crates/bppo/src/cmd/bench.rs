@@ -60,7 +60,10 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
     };
     let condition: Condition = a.condition.parse()?;
     if !a.json {
-        println!("{:<7} {:<4} {:>7} {:>12} {:>10} {:>14}", "size", "prec", "threads", "minibatches", "median_s", "ms/minibatch");
+        println!(
+            "{:<7} {:<4} {:>7} {:>12} {:>10} {:>14}",
+            "size", "prec", "threads", "minibatches", "median_s", "ms/minibatch"
+        );
     }
     for size in sizes {
         let threads: &[usize] = if size == "myoleg" { &[1, 2] } else { &[1] };
@@ -70,13 +73,24 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
                 if a.json {
                     println!("{}", serde_json::to_string(&t)?);
                 } else {
-                    println!("{:<7} {:<4} {:>7} {:>8} x{:<3} {:>10.4} {:>14.3}", t.size, t.precision, t.update_threads, t.minibatches, t.minibatch_size, t.median_seconds, t.ms_per_minibatch);
+                    println!(
+                        "{:<7} {:<4} {:>7} {:>8} x{:<3} {:>10.4} {:>14.3}",
+                        t.size,
+                        t.precision,
+                        t.update_threads,
+                        t.minibatches,
+                        t.minibatch_size,
+                        t.median_seconds,
+                        t.ms_per_minibatch
+                    );
                 }
             }
         }
     }
     if !a.json {
-        println!("PyTorch is not installed here; reference numbers for CleanRL (0.7-0.8 s Dog-size) and SB3 (1.1-1.3 s MyoLeg-size) are in BENCHMARKS.md.");
+        println!(
+            "PyTorch is not installed here; reference numbers for CleanRL (0.7-0.8 s Dog-size) and SB3 (1.1-1.3 s MyoLeg-size) are in BENCHMARKS.md."
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -125,7 +125,11 @@ fn take_flag(rest: &mut Vec<String>, key: &str) -> anyhow::Result<Option<String>
 }
 
 /// A subcommand flag given either where clap parsed it or among the trailing arguments.
-fn flag_or_trailing<T: std::str::FromStr>(parsed: Option<T>, rest: &mut Vec<String>, key: &str) -> anyhow::Result<Option<T>>
+fn flag_or_trailing<T: std::str::FromStr>(
+    parsed: Option<T>,
+    rest: &mut Vec<String>,
+    key: &str,
+) -> anyhow::Result<Option<T>>
 where
     T::Err: std::fmt::Display,
 {
@@ -182,7 +186,11 @@ fn info(a: InfoArgs) -> anyhow::Result<ExitCode> {
     if s.name == DogStand::NAME {
         let dog = DogStand::from_options(&spec.options)?;
         let m = dog.model().ffi();
-        println!("physics timestep   {} s ({} substeps, dm_control legacy step order)", m.opt.timestep, DogStand::SUBSTEPS);
+        println!(
+            "physics timestep   {} s ({} substeps, dm_control legacy step order)",
+            m.opt.timestep,
+            DogStand::SUBSTEPS
+        );
         println!(
             "model              nq {} nv {} nu {} na {} nbody {} njnt {} ngeom {} nsensor {}",
             m.nq, m.nv, m.nu, m.na, m.nbody, m.njnt, m.ngeom, m.nsensor
@@ -203,9 +211,12 @@ fn read_actions(path: &Path, action_dim: usize) -> anyhow::Result<Array2<f64>> {
     let open = || std::fs::File::open(path).with_context(|| format!("cannot open actions file {}", path.display()));
     let actions = match Array2::<f64>::read_npy(open()?) {
         Ok(a) => a,
-        Err(_) => Array2::<f32>::read_npy(open()?)
-            .map(|a| a.mapv(f64::from))
-            .map_err(|e| anyhow::anyhow!("{}: expected a 2-D float64 or float32 .npy of shape [T, {action_dim}] ({e})", path.display()))?,
+        Err(_) => Array2::<f32>::read_npy(open()?).map(|a| a.mapv(f64::from)).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: expected a 2-D float64 or float32 .npy of shape [T, {action_dim}] ({e})",
+                path.display()
+            )
+        })?,
     };
     if actions.ncols() != action_dim || actions.nrows() == 0 {
         bail!("{}: actions have shape {:?}, expected [T >= 1, {action_dim}]", path.display(), actions.shape());
@@ -224,10 +235,13 @@ fn read_init_state(path: &Path) -> anyhow::Result<[Vec<f64>; 3]> {
         let entry = names
             .iter()
             .find(|n| n.as_str() == name || n.as_str() == format!("{name}.npy"))
-            .with_context(|| format!("{}: no array {name:?} (has {names:?}); expected qpos, qvel, act", path.display()))?
+            .with_context(|| {
+                format!("{}: no array {name:?} (has {names:?}); expected qpos, qvel, act", path.display())
+            })?
             .clone();
-        let a: Array1<f64> =
-            npz.by_name(&entry).map_err(|e| anyhow::anyhow!("{}: array {name:?} is not a 1-D float64 array ({e})", path.display()))?;
+        let a: Array1<f64> = npz
+            .by_name(&entry)
+            .map_err(|e| anyhow::anyhow!("{}: array {name:?} is not a 1-D float64 array ({e})", path.display()))?;
         Ok(a.to_vec())
     };
     Ok([get("qpos")?, get("qvel")?, get("act")?])
@@ -331,7 +345,12 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
             Ok(ExitCode::from(1))
         }
         None => {
-            println!("replayed {} steps of {} (return {total:.6}) into {}", rewards.len(), spec.name, out_dir.display());
+            println!(
+                "replayed {} steps of {} (return {total:.6}) into {}",
+                rewards.len(),
+                spec.name,
+                out_dir.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
     }
@@ -386,7 +405,12 @@ fn myoleg_info(spec: &TaskSpec) -> anyhow::Result<()> {
     println!("actuation          {:?}; muscle dynamics {:?}", o.actuation, o.muscle_dynamics);
     let dynprm = env.model().actuator_dynprm()[0];
     println!("muscle dynprm      tau_act {} s, tau_deact {} s (muscle 0; all 80 equal)", dynprm[0], dynprm[1]);
-    println!("motors             {} on {} (gear {} N m)", myoleg::NUM_MOTORS, myoleg::TRACKED_JOINTS.join(", "), myoleg::MOTOR_GEAR);
+    println!(
+        "motors             {} on {} (gear {} N m)",
+        myoleg::NUM_MOTORS,
+        myoleg::TRACKED_JOINTS.join(", "),
+        myoleg::MOTOR_GEAR
+    );
     println!(
         "reference          {} rows of sample_gait_cycle.csv, cycle period {} s; reset {:?}",
         env.reference().rows(),
@@ -439,7 +463,10 @@ fn replay_myoleg(
     }
     let (lo, hi) = (env.spec().action_low[0], env.spec().action_high[0]);
     if let Some(v) = actions.iter().find(|v| !(lo..=hi).contains(*v)) {
-        bail!("{}: action value {v} is outside the executed action box [{lo}, {hi}] of this actuation", actions_path.display());
+        bail!(
+            "{}: action value {v} is outside the executed action box [{lo}, {hi}] of this actuation",
+            actions_path.display()
+        );
     }
     prepare_out_dir(out_dir)?;
     let mut obs = vec![0.0; obs_dim];
@@ -483,7 +510,12 @@ fn replay_myoleg(
             Ok(ExitCode::SUCCESS)
         }
         None => {
-            println!("replayed {} steps of {} (return {total:.6}) into {}", rewards.len(), spec.name, out_dir.display());
+            println!(
+                "replayed {} steps of {} (return {total:.6}) into {}",
+                rewards.len(),
+                spec.name,
+                out_dir.display()
+            );
             Ok(ExitCode::SUCCESS)
         }
     }

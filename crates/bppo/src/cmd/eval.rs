@@ -158,7 +158,10 @@ pub fn run_audit(a: AuditArgs) -> Result<ExitCode> {
             print!("{}", eval::margins::summary(&v));
             write_out(&out, &v)?;
             if v.pointer("/regression/ok") == Some(&Value::Bool(false)) {
-                eprintln!("REGRESSION: the 5% row differs from the canonical evaluation by more than 0.05 pp: {}", v["regression"]["cells"]);
+                eprintln!(
+                    "REGRESSION: the 5% row differs from the canonical evaluation by more than 0.05 pp: {}",
+                    v["regression"]["cells"]
+                );
                 return Ok(ExitCode::from(1));
             }
             Ok(ExitCode::SUCCESS)
@@ -166,9 +169,17 @@ pub fn run_audit(a: AuditArgs) -> Result<ExitCode> {
         AuditCommand::CommonStates { run_dirs, at, labels, episodes, margin, out } => {
             check_out(&out)?;
             check_episodes(episodes)?;
-            let runs: Vec<FrozenRun> = run_dirs.iter().map(|d| FrozenRun::open(d, at.checkpoint)).collect::<Result<_>>()?;
+            let runs: Vec<FrozenRun> =
+                run_dirs.iter().map(|d| FrozenRun::open(d, at.checkpoint)).collect::<Result<_>>()?;
             let labels = if labels.is_empty() {
-                run_dirs.iter().map(|d| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| d.display().to_string())).collect()
+                run_dirs
+                    .iter()
+                    .map(|d| {
+                        d.file_name()
+                            .map(|n| n.to_string_lossy().into_owned())
+                            .unwrap_or_else(|| d.display().to_string())
+                    })
+                    .collect()
             } else {
                 labels
             };

@@ -127,7 +127,11 @@ fn load_policy(mu_path: &Path, ls_path: &Path) -> Result<(Vec<f64>, Vec<f64>, us
     }
     let (n, d) = (mu.shape[0], mu.shape[1]);
     if n == 0 || d == 0 {
-        bail!("MU {} has shape {}, expected N >= 1 states and d >= 1 dimensions", mu_path.display(), shape_str(&mu.shape));
+        bail!(
+            "MU {} has shape {}, expected N >= 1 states and d >= 1 dimensions",
+            mu_path.display(),
+            shape_str(&mu.shape)
+        );
     }
     if !(ls.shape == [d] || ls.shape == [n, d]) {
         bail!(
@@ -210,7 +214,13 @@ pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
         (MarginSpec::Range(ms), Some(_)) => {
             for m in ms {
                 let c = FourCells::tanh(&batch, *m);
-                push(format!("margin {}", m.fraction()), "margin", m.fraction(), c, vec![("latent_threshold", json!(m.latent_threshold()))]);
+                push(
+                    format!("margin {}", m.fraction()),
+                    "margin",
+                    m.fraction(),
+                    c,
+                    vec![("latent_threshold", json!(m.latent_threshold()))],
+                );
             }
         }
         (MarginSpec::Absolute(a), Some(_)) => {
@@ -230,18 +240,36 @@ pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
                 let a = m.to_absolute(&bx);
                 let c = FourCells::clip(&batch, bx, a)?;
                 let (lo, hi) = a.thresholds(&bx);
-                push(format!("margin {}", m.fraction()), "margin", m.fraction(), c, vec![("thresholds", json!([lo, hi]))]);
+                push(
+                    format!("margin {}", m.fraction()),
+                    "margin",
+                    m.fraction(),
+                    c,
+                    vec![("thresholds", json!([lo, hi]))],
+                );
             }
         }
         (MarginSpec::Absolute(a), None) => {
             let c = FourCells::clip(&batch, bx, *a)?;
             let (lo, hi) = a.thresholds(&bx);
-            push(format!("absolute {}", a.distance()), "absolute_margin", a.distance(), c, vec![("thresholds", json!([lo, hi]))]);
+            push(
+                format!("absolute {}", a.distance()),
+                "absolute_margin",
+                a.distance(),
+                c,
+                vec![("thresholds", json!([lo, hi]))],
+            );
         }
     }
     let atoms = map.is_clip().then(|| FourCells::clip_atoms(&batch, bx));
     let stats = MeanStatistics::compute(&batch, outside_box(map));
-    let ls_shape = if ls.len() == d && n != 1 { "[d]" } else if ls.len() == d { "[d] (N = 1)" } else { "[N, d]" };
+    let ls_shape = if ls.len() == d && n != 1 {
+        "[d]"
+    } else if ls.len() == d {
+        "[d] (N = 1)"
+    } else {
+        "[N, d]"
+    };
 
     if args.json {
         let mut out = serde_json::Map::new();
@@ -251,7 +279,10 @@ pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
         out.insert("log_std_shape".into(), json!(if ls.len() == d { vec![d] } else { vec![n, d] }));
         out.insert("margins".into(), Value::Array(rows.iter().map(|r| Value::Object(r.2.clone())).collect()));
         if let Some(a) = &atoms {
-            out.insert("atoms".into(), json!({"p11": a.p11, "p10": a.p10, "p01": a.p01, "p00": a.p00, "interaction": a.interaction}));
+            out.insert(
+                "atoms".into(),
+                json!({"p11": a.p11, "p10": a.p10, "p01": a.p01, "p00": a.p00, "interaction": a.interaction}),
+            );
         }
         out.insert("mean_abs_mu".into(), json!(stats.mean_abs_mu));
         out.insert(
@@ -270,7 +301,10 @@ pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
         println!("{label:<18} {:>9.5} {:>9.5} {:>9.5} {:>9.5} {:>10.5}", c.p11, c.p10, c.p01, c.p00, c.interaction);
     }
     if let Some(a) = &atoms {
-        println!("{:<18} {:>9.5} {:>9.5} {:>9.5} {:>9.5} {:>10.5}", "atoms (at bounds)", a.p11, a.p10, a.p01, a.p00, a.interaction);
+        println!(
+            "{:<18} {:>9.5} {:>9.5} {:>9.5} {:>9.5} {:>10.5}",
+            "atoms (at bounds)", a.p11, a.p10, a.p01, a.p00, a.interaction
+        );
     }
     println!(
         "E|mu| {:.5}   |mu| p90 {:.5}  p95 {:.5}  p99 {:.5}   frac mu outside [{}, {}] {:.5}   mean log sigma {:.5}",
@@ -396,7 +430,10 @@ fn render_check(r: &EntropyCheckReport) -> String {
     let mut s = String::new();
     let _ = writeln!(s, "bppo entropy check: map {}, {} repeats per cell, seed {}", r.map.name(), r.repeats, r.seed);
     let _ = writeln!(s);
-    let _ = writeln!(s, "K = 1 is one plain draw; K >= 2 is K/2 antithetic pairs. z = (mean - quad) / SE; ratio = std_K sqrt(K/2) / std_2 (tol: 5 SE of the ratio).");
+    let _ = writeln!(
+        s,
+        "K = 1 is one plain draw; K >= 2 is K/2 antithetic pairs. z = (mean - quad) / SE; ratio = std_K sqrt(K/2) / std_2 (tol: 5 SE of the ratio)."
+    );
     let _ = writeln!(s);
     let _ = writeln!(
         s,
@@ -427,7 +464,11 @@ fn render_check(r: &EntropyCheckReport) -> String {
         );
     }
     let _ = writeln!(s);
-    let _ = writeln!(s, "quadrature: max |adaptive G7K15 - trapezoid| = {:.3e} (all sigma)", r.adaptive_vs_trapezoid_max_abs_diff);
+    let _ = writeln!(
+        s,
+        "quadrature: max |adaptive G7K15 - trapezoid| = {:.3e} (all sigma)",
+        r.adaptive_vs_trapezoid_max_abs_diff
+    );
     let _ = writeln!(
         s,
         "quadrature: max |adaptive G7K15 - 150-node Gauss-Hermite| = {:.3e} (sigma <= 1), {:.3e} (all sigma, informational)",
@@ -442,7 +483,8 @@ fn render_check(r: &EntropyCheckReport) -> String {
     }
     let _ = writeln!(s);
     if r.passed {
-        let _ = writeln!(s, "PASS: no drift with K, std shrinks like 1/sqrt(K), quadratures agree, stable Jacobian finite");
+        let _ =
+            writeln!(s, "PASS: no drift with K, std shrinks like 1/sqrt(K), quadratures agree, stable Jacobian finite");
     } else {
         let _ = writeln!(s, "FAIL: {} criteria", r.failures.len());
         for f in &r.failures {

@@ -66,11 +66,18 @@ pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
             let _lock = study.lock()?;
             match executor {
                 Executor::Local => {
-                    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
+                    let jobs =
+                        jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
                     if jobs == 0 {
                         bail!("--jobs 0: expected at least one concurrent job");
                     }
-                    eprintln!("study {} in {} ({} jobs, {} at a time)", spec.name, dir.display(), study.plan.jobs.len(), jobs);
+                    eprintln!(
+                        "study {} in {} ({} jobs, {} at a time)",
+                        spec.name,
+                        dir.display(),
+                        study.plan.jobs.len(),
+                        jobs
+                    );
                     let result = study.run_local(&bppo_exe()?, jobs, |msg| eprintln!("  {msg}"));
                     // Report whatever is verified even when some jobs failed, then surface the failure.
                     let report = write_report(&study)?;

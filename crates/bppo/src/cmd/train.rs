@@ -63,7 +63,9 @@ pub struct TrainArgs {
 
 fn resolved_config(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
     let file = match &a.config {
-        Some(p) => Some(std::fs::read_to_string(p).with_context(|| format!("cannot read config file {}", p.display()))?),
+        Some(p) => {
+            Some(std::fs::read_to_string(p).with_context(|| format!("cannot read config file {}", p.display()))?)
+        }
         None => None,
     };
     let mut sets = a.set.clone();
@@ -130,7 +132,12 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         ProgressBar::hidden()
     } else {
         let b = ProgressBar::new(iterations * batch);
-        b.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}").unwrap());
+        b.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps  {per_sec}  ETA {eta}  {msg}",
+            )
+            .unwrap(),
+        );
         b
     };
     let quiet = a.quiet;

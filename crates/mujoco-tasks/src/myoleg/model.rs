@@ -40,11 +40,7 @@ impl MyoSuiteAssets {
 
     pub fn from_site_packages(site: &Path) -> Result<Self> {
         let myo_sim_models = site.join("myo_sim").join("models");
-        let myosuite_assets = site
-            .join("myosuite")
-            .join("envs")
-            .join("myo")
-            .join("assets");
+        let myosuite_assets = site.join("myosuite").join("envs").join("myo").join("assets");
         for p in [&myo_sim_models, &myosuite_assets] {
             if !p.is_dir() {
                 bail!(
@@ -54,34 +50,23 @@ impl MyoSuiteAssets {
                 );
             }
         }
-        Ok(Self {
-            myo_sim_models,
-            myosuite_assets,
-        })
+        Ok(Self { myo_sim_models, myosuite_assets })
     }
 
     /// The host model file.
     pub fn host_xml(&self) -> PathBuf {
-        self.myosuite_assets
-            .join("leg")
-            .join("myolegs_with_torso.xml")
+        self.myosuite_assets.join("leg").join("myolegs_with_torso.xml")
     }
 
     /// MyoSuite's shipped reference gait cycle.
     pub fn gait_cycle_csv(&self) -> PathBuf {
-        self.myosuite_assets
-            .join("leg")
-            .join("sample_gait_cycle.csv")
+        self.myosuite_assets.join("leg").join("sample_gait_cycle.csv")
     }
 
     /// Resolution rule 1 of the module docs for the tail after `../myo_sim/`.
     fn resolve_myo_sim(&self, tail: &str) -> Result<PathBuf> {
         // Rule 2: leg hosts use the pedestal-free scene variant.
-        let tail = if tail == "scene/myosuite_scene.xml" {
-            "scene/myosuite_scene_noPedestal.xml"
-        } else {
-            tail
-        };
+        let tail = if tail == "scene/myosuite_scene.xml" { "scene/myosuite_scene_noPedestal.xml" } else { tail };
         let pip = self.myo_sim_models.join(tail);
         if pip.is_file() {
             return Ok(pip);
@@ -90,19 +75,14 @@ impl MyoSuiteAssets {
         if bundled.is_file() {
             return Ok(bundled);
         }
-        bail!(
-            "../myo_sim/{tail} resolves neither to {} nor to {}",
-            pip.display(),
-            bundled.display()
-        )
+        bail!("../myo_sim/{tail} resolves neither to {} nor to {}", pip.display(), bundled.display())
     }
 
     /// The host XML with every `../myo_sim/` path made absolute (rules 1 and 2), plus the
     /// directories of bundled fragments, where their relative mesh files live (rule 3).
     fn rewritten_host(&self) -> Result<(String, Vec<PathBuf>)> {
         let host = self.host_xml();
-        let text = std::fs::read_to_string(&host)
-            .with_context(|| format!("reading {}", host.display()))?;
+        let text = std::fs::read_to_string(&host).with_context(|| format!("reading {}", host.display()))?;
         let mut out = String::with_capacity(text.len() + 4096);
         let mut bundled_dirs = Vec::new();
         let mut rest = text.as_str();
@@ -115,9 +95,7 @@ impl MyoSuiteAssets {
             let quote = quote.unwrap();
             out.push_str(&rest[..pos]);
             let after = &rest[pos + "../myo_sim/".len()..];
-            let end = after
-                .find(quote)
-                .with_context(|| format!("{}: unterminated attribute", host.display()))?;
+            let end = after.find(quote).with_context(|| format!("{}: unterminated attribute", host.display()))?;
             let tail = &after[..end];
             let resolved = if tail.is_empty() {
                 // compiler meshdir / texturedir = '../myo_sim/' -> the myo_sim models root.
@@ -129,9 +107,7 @@ impl MyoSuiteAssets {
                 }
                 p
             };
-            let s = resolved
-                .to_str()
-                .with_context(|| format!("non-UTF-8 path {}", resolved.display()))?;
+            let s = resolved.to_str().with_context(|| format!("non-UTF-8 path {}", resolved.display()))?;
             if s.contains(quote) {
                 bail!("path {s} contains a quote character");
             }
@@ -145,15 +121,11 @@ impl MyoSuiteAssets {
     /// The spec myosuite compiles, before any bppo edit.
     pub fn myosuite_spec(&self) -> Result<MjSpec> {
         let (xml, bundled_dirs) = self.rewritten_host()?;
-        let mut spec = MjSpec::from_xml_string(&xml).map_err(|e| {
-            anyhow::anyhow!("parsing {} (rewritten): {e}", self.host_xml().display())
-        })?;
+        let mut spec = MjSpec::from_xml_string(&xml)
+            .map_err(|e| anyhow::anyhow!("parsing {} (rewritten): {e}", self.host_xml().display()))?;
         for mesh in spec.mesh_iter_mut() {
             let file = mesh.file().to_string();
-            if file.is_empty()
-                || Path::new(&file).is_absolute()
-                || self.myo_sim_models.join(&file).is_file()
-            {
+            if file.is_empty() || Path::new(&file).is_absolute() || self.myo_sim_models.join(&file).is_file() {
                 continue;
             }
             if let Some(dir) = bundled_dirs.iter().find(|d| d.join(&file).is_file()) {
@@ -167,9 +139,8 @@ impl MyoSuiteAssets {
 
 /// The post-compile edit of myosuite's walk environment: geom `terrain` to z = -10, alpha 0.
 pub fn hide_terrain(model: &mut MjModel) -> Result<()> {
-    let id = model
-        .name_to_id(MjtObjBase::mjOBJ_GEOM, "terrain")
-        .context("the MyoLeg model has no geom named terrain")?;
+    let id =
+        model.name_to_id(MjtObjBase::mjOBJ_GEOM, "terrain").context("the MyoLeg model has no geom named terrain")?;
     model.geom_pos_mut()[id] = [0.0, 0.0, -10.0];
     model.geom_rgba_mut()[id][3] = 0.0;
     Ok(())
@@ -179,9 +150,7 @@ pub fn hide_terrain(model: &mut MjModel) -> Result<()> {
 /// constructor (compiled spec, terrain moved). Used by the physics parity test.
 pub fn load_myosuite_model(assets: &MyoSuiteAssets) -> Result<MjModel> {
     let mut spec = assets.myosuite_spec()?;
-    let mut model = spec
-        .compile()
-        .map_err(|e| anyhow::anyhow!("compiling the MyoLeg model: {e}"))?;
+    let mut model = spec.compile().map_err(|e| anyhow::anyhow!("compiling the MyoLeg model: {e}"))?;
     hide_terrain(&mut model)?;
     Ok(model)
 }

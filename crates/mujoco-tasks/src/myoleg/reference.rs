@@ -78,15 +78,10 @@ pub struct ReferenceFrame {
 
 /// Parsed CSV: header and rows.
 fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<String> = lines
-        .next()
-        .context("empty gait CSV")?
-        .split(',')
-        .map(|s| s.trim().to_string())
-        .collect();
+    let header: Vec<String> =
+        lines.next().context("empty gait CSV")?.split(',').map(|s| s.trim().to_string()).collect();
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
         let row: Vec<f64> = line
@@ -95,22 +90,12 @@ fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
             .collect::<Result<_, _>>()
             .with_context(|| format!("{} row {}: not a number", path.display(), i + 2))?;
         if row.len() != header.len() {
-            bail!(
-                "{} row {} has {} columns, expected {}",
-                path.display(),
-                i + 2,
-                row.len(),
-                header.len()
-            );
+            bail!("{} row {} has {} columns, expected {}", path.display(), i + 2, row.len(), header.len());
         }
         rows.push(row);
     }
     if rows.len() < 3 {
-        bail!(
-            "{}: {} rows, expected one gait cycle",
-            path.display(),
-            rows.len()
-        );
+        bail!("{}: {} rows, expected one gait cycle", path.display(), rows.len());
     }
     Ok((header, rows))
 }
@@ -120,56 +105,30 @@ pub fn myosuite_euler_to_quat(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
     let (sr, cr) = (0.5 * roll).sin_cos();
     let (sp, cp) = (0.5 * pitch).sin_cos();
     let (sy, cy) = (0.5 * yaw).sin_cos();
-    [
-        cr * cp * cy + sr * sp * sy,
-        sr * cp * cy - cr * sp * sy,
-        cr * sp * cy + sr * cp * sy,
-        cr * cp * sy - sr * sp * cy,
-    ]
+    [cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy]
 }
 
 impl ReferenceGait {
     /// Reads the CSV and computes e* by forward kinematics on `model` (any MyoLeg variant: only
     /// kinematics is used). `tracked_qpos` are the qpos addresses of [`TRACKED_JOINTS`].
-    pub fn load(
-        csv: &Path,
-        model: &MjModel,
-        tracked_qpos: &[usize; 14],
-        period: f64,
-    ) -> Result<Self> {
+    pub fn load(csv: &Path, model: &MjModel, tracked_qpos: &[usize; 14], period: f64) -> Result<Self> {
         if !(period.is_finite() && period > 0.0) {
             bail!("cycle-period {period} is not a positive number of seconds");
         }
         let (header, rows) = read_csv(csv)?;
         let col = |name: &str| -> Result<usize> {
-            header
-                .iter()
-                .position(|h| h == name)
-                .with_context(|| format!("{} has no column {name}", csv.display()))
+            header.iter().position(|h| h == name).with_context(|| format!("{} has no column {name}", csv.display()))
         };
-        let tracked_cols: Vec<Option<usize>> = CSV_COLUMN_OF_TRACKED
-            .iter()
-            .map(|c| c.map(col).transpose())
-            .collect::<Result<_>>()?;
-        let (roll, pitch, yaw) = (
-            col("pelvis_euler_roll")?,
-            col("pelvis_euler_pitch")?,
-            col("pelvis_euler_yaw")?,
-        );
-        let vel = [
-            col("pelvis_vel_X")?,
-            col("pelvis_vel_Y")?,
-            col("pelvis_vel_Z")?,
-        ];
-        let pelvis_euler: Vec<[f64; 3]> =
-            rows.iter().map(|r| [r[roll], r[pitch], r[yaw]]).collect();
+        let tracked_cols: Vec<Option<usize>> =
+            CSV_COLUMN_OF_TRACKED.iter().map(|c| c.map(col).transpose()).collect::<Result<_>>()?;
+        let (roll, pitch, yaw) = (col("pelvis_euler_roll")?, col("pelvis_euler_pitch")?, col("pelvis_euler_yaw")?);
+        let vel = [col("pelvis_vel_X")?, col("pelvis_vel_Y")?, col("pelvis_vel_Z")?];
+        let pelvis_euler: Vec<[f64; 3]> = rows.iter().map(|r| [r[roll], r[pitch], r[yaw]]).collect();
         let pelvis_vel: Vec<[f64; 3]> = rows.iter().map(|r| vel.map(|c| r[c])).collect();
 
         let n = rows.len();
-        let q: Vec<[f64; 14]> = rows
-            .iter()
-            .map(|r| std::array::from_fn(|j| tracked_cols[j].map_or(0.0, |c| r[c])))
-            .collect();
+        let q: Vec<[f64; 14]> =
+            rows.iter().map(|r| std::array::from_fn(|j| tracked_cols[j].map_or(0.0, |c| r[c]))).collect();
         let dt = period / n as f64;
         let qdot: Vec<[f64; 14]> = (0..n)
             .map(|i| {
@@ -180,23 +139,14 @@ impl ReferenceGait {
 
         let ee_ids: Vec<usize> = END_EFFECTOR_BODIES
             .iter()
-            .map(|b| {
-                model
-                    .name_to_id(MjtObjBase::mjOBJ_BODY, b)
-                    .with_context(|| format!("no body {b}"))
-            })
+            .map(|b| model.name_to_id(MjtObjBase::mjOBJ_BODY, b).with_context(|| format!("no body {b}")))
             .collect::<Result<_>>()?;
-        let pelvis = model
-            .name_to_id(MjtObjBase::mjOBJ_BODY, "pelvis")
-            .context("no body pelvis")?;
-        let root = model
-            .name_to_id(MjtObjBase::mjOBJ_BODY, "root")
-            .context("no body root")?;
+        let pelvis = model.name_to_id(MjtObjBase::mjOBJ_BODY, "pelvis").context("no body pelvis")?;
+        let root = model.name_to_id(MjtObjBase::mjOBJ_BODY, "root").context("no body root")?;
         let mut data = MjData::new(model);
         let mut ee = Vec::with_capacity(n);
         for (i, r) in rows.iter().enumerate() {
-            data.reset_keyframe(0)
-                .map_err(|e| anyhow::anyhow!("keyframe 0: {e}"))?;
+            data.reset_keyframe(0).map_err(|e| anyhow::anyhow!("keyframe 0: {e}"))?;
             {
                 let qpos = data.qpos_mut();
                 for (j, &adr) in tracked_qpos.iter().enumerate() {
@@ -208,20 +158,12 @@ impl ReferenceGait {
             data.kinematics();
             let mut e = [0.0; 6];
             for (k, &b) in ee_ids.iter().enumerate() {
-                let off =
-                    heading_frame_offset(&data.xmat()[root], &data.xpos()[pelvis], &data.xpos()[b]);
+                let off = heading_frame_offset(&data.xmat()[root], &data.xpos()[pelvis], &data.xpos()[b]);
                 e[3 * k..3 * k + 3].copy_from_slice(&off);
             }
             ee.push(e);
         }
-        Ok(Self {
-            period,
-            q,
-            qdot,
-            ee,
-            pelvis_euler,
-            pelvis_vel,
-        })
+        Ok(Self { period, q, qdot, ee, pelvis_euler, pelvis_vel })
     }
 
     pub fn rows(&self) -> usize {
@@ -247,12 +189,8 @@ impl ReferenceGait {
             q: std::array::from_fn(|j| lerp(self.q[i0][j], self.q[i1][j])),
             qdot: std::array::from_fn(|j| lerp(self.qdot[i0][j], self.qdot[i1][j])),
             ee: std::array::from_fn(|j| lerp(self.ee[i0][j], self.ee[i1][j])),
-            pelvis_euler: std::array::from_fn(|j| {
-                lerp(self.pelvis_euler[i0][j], self.pelvis_euler[i1][j])
-            }),
-            pelvis_vel: std::array::from_fn(|j| {
-                lerp(self.pelvis_vel[i0][j], self.pelvis_vel[i1][j])
-            }),
+            pelvis_euler: std::array::from_fn(|j| lerp(self.pelvis_euler[i0][j], self.pelvis_euler[i1][j])),
+            pelvis_vel: std::array::from_fn(|j| lerp(self.pelvis_vel[i0][j], self.pelvis_vel[i1][j])),
         }
     }
 

@@ -16,9 +16,8 @@ pub fn repo_root() -> PathBuf {
 }
 
 pub fn python() -> PathBuf {
-    let python = std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo_root().join(".venv/bin/python"));
+    let python =
+        std::env::var_os("BPPO_PYTHON").map(PathBuf::from).unwrap_or_else(|| repo_root().join(".venv/bin/python"));
     assert!(
         python.exists(),
         "the dm_control parity tests need the project's Python environment: {} does not exist; \
