@@ -120,6 +120,9 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     // `cargo xtask test -p X` narrows the run to a package; otherwise the whole workspace.
     let narrowed = args.iter().any(|a| a == "-p" || a == "--package" || a.to_string_lossy().starts_with("--package="));
+    if !narrowed {
+        lint(root, &cargo)?;
+    }
     let mut cmd = Command::new(cargo);
     cmd.current_dir(root).arg("test");
     if !narrowed {
@@ -137,6 +140,26 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
         .status()
         .map_err(|e| format!("cannot run cargo test: {e}"))?;
     Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// The whole suite starts with the checks reviewers expect: `cargo fmt --check` and clippy with
+/// every warning an error, over every target of the workspace.
+fn lint(root: &Path, cargo: &std::ffi::OsStr) -> Result<()> {
+    for (what, args) in [
+        ("cargo fmt --all --check", &["fmt", "--all", "--check"][..]),
+        (
+            "cargo clippy --workspace --all-targets -- -D warnings",
+            &["clippy", "--workspace", "--all-targets", "--", "-D", "warnings"][..],
+        ),
+    ] {
+        eprintln!("xtask: {what}");
+        let status =
+            Command::new(cargo).current_dir(root).args(args).status().map_err(|e| format!("cannot run {what}: {e}"))?;
+        if !status.success() {
+            return Err(format!("`{what}` failed; fix the findings above (`cargo fmt --all` formats)"));
+        }
+    }
+    Ok(())
 }
 
 /// The README's main job: a release build, then the `quick` study (resumed if interrupted), ending

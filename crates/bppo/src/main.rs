@@ -40,10 +40,15 @@ enum Command {
 fn main() -> ExitCode {
     let cli = match Cli::try_parse() {
         Ok(cli) => cli,
-        Err(e) => {
-            // clap prints help/version on stdout with exit 0 and usage errors with exit 2.
+        Err(e) if !e.use_stderr() => {
+            // Help and version go to stdout with exit 0.
             let _ = e.print();
-            return ExitCode::from(if e.use_stderr() { 2 } else { 0 });
+            return ExitCode::SUCCESS;
+        }
+        Err(e) => {
+            // Usage errors: one line (clap's message and, for an enum, its possible values), exit 2.
+            eprintln!("{}", one_line(&e.render().to_string()));
+            return ExitCode::from(2);
         }
     };
     let result = match cli.command {
@@ -63,4 +68,20 @@ fn main() -> ExitCode {
             ExitCode::from(2)
         }
     }
+}
+
+/// clap's multi-line usage error as one line: the message and any `[possible values: ...]`, without
+/// the usage block and the help tip.
+fn one_line(rendered: &str) -> String {
+    let mut parts = Vec::new();
+    for line in rendered.lines().map(str::trim) {
+        if line.is_empty() || line.starts_with("Usage:") || line.starts_with("For more information") {
+            if line.starts_with("Usage:") {
+                break;
+            }
+            continue;
+        }
+        parts.push(line);
+    }
+    parts.join(" ")
 }

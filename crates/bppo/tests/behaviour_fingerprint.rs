@@ -133,7 +133,10 @@ impl Runs {
             let key = format!("{name}/{}", p.file_name().unwrap().to_string_lossy());
             self.prints.insert(key, checkpoint_fingerprint(&p, &root));
         }
-        self.prints.insert(format!("{name}/resume.safetensors"), checkpoint_fingerprint(&dir.join("resume.safetensors"), &root));
+        self.prints.insert(
+            format!("{name}/resume.safetensors"),
+            checkpoint_fingerprint(&dir.join("resume.safetensors"), &root),
+        );
         self.prints.insert(format!("{name}/metrics.csv"), metrics_fingerprint(&dir.join("metrics.csv")));
         let config = std::fs::read(dir.join("config.toml")).unwrap();
         self.prints.insert(format!("{name}/config.toml"), sha(&config));
@@ -171,7 +174,10 @@ impl Runs {
         self.record_json(&format!("{name}/margins.json"), &margins);
         if gradients {
             let grads = self.root.join(format!("{name}.gradients.json"));
-            bppo(&[strs(&["audit", "gradients", &run, "--buffers", "2", "--json"]), vec![grads.display().to_string()]].concat());
+            bppo(
+                &[strs(&["audit", "gradients", &run, "--buffers", "2", "--json"]), vec![grads.display().to_string()]]
+                    .concat(),
+            );
             self.record_json(&format!("{name}/gradients.json"), &grads);
         }
     }
@@ -304,7 +310,8 @@ fn behaviour_matches_the_recorded_fingerprints() {
         std::fs::write(FINGERPRINTS, &text).unwrap();
         return;
     }
-    let want = std::fs::read_to_string(FINGERPRINTS).expect("tests/data/behaviour-fingerprints.txt (BPPO_BLESS=1 writes it)");
+    let want =
+        std::fs::read_to_string(FINGERPRINTS).expect("tests/data/behaviour-fingerprints.txt (BPPO_BLESS=1 writes it)");
     let parse = |t: &str| -> BTreeMap<String, String> {
         t.lines().filter_map(|l| l.split_once("  ")).map(|(h, k)| (k.to_string(), h.to_string())).collect()
     };

@@ -87,12 +87,13 @@ fn eval_is_reproducible_and_margins_check_catches_a_tampered_eval() {
     // Same checkpoint, same settings: byte-identical result files, whatever the thread count.
     assert_eq!(std::fs::read(&e1).unwrap(), std::fs::read(&e2).unwrap());
     let e = read(&e1);
-    assert_eq!(e["schema"], "bppo.eval/1");
+    assert_eq!(e["schema"], "bppo.eval/2");
     assert_eq!(e["protocol"], "canonical-v1");
     assert!(e["seed_convention"].as_str().unwrap().contains("episode i"));
     assert_eq!(e["checkpoint"]["sha256"].as_str().unwrap().len(), 64);
     assert_eq!(e["evaluator_revision"]["settings_hash"].as_str().unwrap().len(), 64);
     assert_eq!(e["geometry"]["n_states"], 200);
+    assert_eq!(e["geometry"]["margins"][0]["margin"], 0.05);
 
     // The 5% row reproduces eval exactly, and the check says so.
     let m = tmp.path().join("m.json");
@@ -100,12 +101,12 @@ fn eval_is_reproducible_and_margins_check_catches_a_tampered_eval() {
     assert!(out.contains("regression check against eval (tolerance 0.05 pp): ok"), "{out}");
     let mv = read(&m);
     for key in ["p11", "p10", "p01"] {
-        assert_eq!(mv["rows"][2][key], e["geometry"][key], "{key}");
+        assert_eq!(mv["geometry"]["margins"][2][key], e["geometry"]["margins"][0][key], "{key}");
     }
 
     // A tampered eval result: exit 1 (a check that ran and failed), loudly, and the result is still written.
     let mut t = e.clone();
-    t["geometry"]["p11"] = Value::from(e["geometry"]["p11"].as_f64().unwrap() + 0.001);
+    t["geometry"]["margins"][0]["p11"] = Value::from(e["geometry"]["margins"][0]["p11"].as_f64().unwrap() + 0.001);
     let tampered = tmp.path().join("tampered.json");
     std::fs::write(&tampered, serde_json::to_string(&t).unwrap()).unwrap();
     let m2 = tmp.path().join("m2.json");
@@ -204,7 +205,7 @@ fn bad_input_exits_2_with_one_line_and_writes_nothing() {
         assert_eq!(std::fs::read_to_string(&out).unwrap(), "precious");
     }
     ok(&bppo(&["eval", s(&run), "--episodes", "1", "--json", s(&out), "--force"]));
-    assert_eq!(read(&out)["schema"], "bppo.eval/1");
+    assert_eq!(read(&out)["schema"], "bppo.eval/2");
 
     // A corrupted checkpoint: the SHA-256 mismatch is named, with the file.
     let ck = std::fs::read_dir(run.join("checkpoints"))

@@ -294,7 +294,7 @@ fn bad_input_exits_2_with_a_one_line_error() {
     run(g(&i.path("mu_d0.npy"), &i.path("ls_d0.npy"), &["--map", "tanh01"]), "d >= 1");
     run(g(&i.path("mu_nan.npy"), &ls, &["--map", "tanh01"]), "NaN");
     run(g(&mu, &i.path("ls_inf.npy"), &["--map", "tanh01"]), "inf");
-    run(g(&mu, &ls, &["--map", "tanh"]), "\"tanh\"");
+    run(g(&mu, &ls, &["--map", "tanh"]), "'tanh'");
     for bad in ["0", "0.5", "-0.1", "0.7", "nan"] {
         run(g(&mu, &ls, &["--map", "tanh01", "--margin", bad]), "margin");
     }
@@ -308,7 +308,7 @@ fn bad_input_exits_2_with_a_one_line_error() {
         v.extend(extra.iter().map(|s| s.to_string()));
         v
     };
-    run(e(&["--map", "clip01"]), "\"clip01\"");
+    run(e(&["--map", "clip01"]), "'clip01'");
     run(e(&["--map", "tanh01", "--samples", "3"]), "--samples 3");
     run(e(&["--map", "tanh01", "--samples", "0"]), "--samples 0");
     run(vec!["entropy".into(), "--map".into(), "tanh01".into()], "--mu");

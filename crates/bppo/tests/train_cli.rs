@@ -123,9 +123,12 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("run");
     let o = out.to_str().unwrap();
-    assert!(run_err(&["train", "--condition", "entropic", "--out", o]).contains("unknown condition \"entropic\""));
-    assert!(run_err(&["train", "--preset", "cleanrl-cat", "--out", o]).contains("unknown preset \"cleanrl-cat\""));
-    assert!(run_err(&["train", "--head", "gamma", "--out", o]).contains("unknown head \"gamma\""));
+    let e = run_err(&["train", "--condition", "entropic", "--out", o]);
+    assert!(e.contains("'entropic'") && e.contains("possible values: latent, none, executed"), "{e}");
+    let e = run_err(&["train", "--preset", "cleanrl-cat", "--out", o]);
+    assert!(e.contains("'cleanrl-cat'") && e.contains("cleanrl-dog, sb3-myoleg, quick"), "{e}");
+    let e = run_err(&["train", "--head", "gamma", "--out", o]);
+    assert!(e.contains("'gamma'") && e.contains("tanh, clip, beta"), "{e}");
     assert!(run_err(&["train", "--set", "minibatch_size=99999", "--out", o]).contains("minibatch_size = 99999"));
     assert!(run_err(&["train", "--head", "clip", "--condition", "executed", "--out", o]).contains("not invertible"));
     assert!(run_err(&["train", "--task", "no-such-task", "--out", o]).contains("no-such-task"));

@@ -101,10 +101,8 @@ fn main() {
     let mut eval_steps = 0;
     let e = measure(|| {
         let v = evaluate(&run, &TaskRegistry, &s).unwrap();
-        eval_steps = ["/stochastic/lengths", "/deterministic/lengths"]
-            .iter()
-            .flat_map(|p| v.pointer(p).unwrap().as_array().unwrap().iter().map(|x| x.as_u64().unwrap()))
-            .sum::<u64>();
+        eval_steps =
+            v.stochastic.returns.lengths.iter().chain(&v.deterministic.returns.lengths).map(|&l| l as u64).sum::<u64>();
         eval_steps
     });
     let mut own = Vec::new();

@@ -7,23 +7,24 @@
 //! realized closed-loop near-boundary occupancy (which estimates P11 by sampling), clip incidence
 //! of the latent interface box, and temporal metrics of the executed actions in both modes.
 //!
-//! Margins: tanh heads use a fraction of the range m (near-bound iff |y| >= 1 - 2m); clip heads an
+//! Margins (the head's convention, `HeadKind::margin`): tanh heads use a fraction of the range m (near-bound iff |y| >= 1 - 2m); clip heads an
 //! absolute distance d from either bound of their own box (the isolation battery's convention).
 //! Both default to 0.05. Temporal flips are always the paper's |y| >= 0.9 boundary sets.
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use envs::EnvFactory;
-use geometry::cells::{FourCells, MeanStatistics, PolicyBatch};
+use geometry::cells::PolicyBatch;
 use geometry::maps::ActionBox;
-use geometry::margin::{AbsoluteMargin, RangeMargin};
+use geometry::margin::RangeMargin;
+use geometry::report::{GeometryReport, Margin};
 use geometry::temporal::TemporalCounts;
-use ppo::head::HeadKind;
 use ppo::policy::{PolicyEval, mean_log_dispersion};
 use serde_json::{Value, json};
 
 use crate::collect::{Collected, Mode, collect};
 use crate::protocol::Stream;
-use crate::run::{FrozenRun, header};
+use crate::results::{Deterministic, EVAL_SCHEMA, EvalResult, LatentClip, Returns, Stochastic, Temporal};
+use crate::run::FrozenRun;
 use crate::stats::mean_sd;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -47,95 +48,30 @@ impl EvalSettings {
     }
 }
 
-/// The single box all action dimensions share (every bppo task has one).
-pub fn uniform_box(policy: &dyn PolicyEval) -> Result<ActionBox> {
-    let h = policy.head();
-    let (lo, hi) = (h.low[0], h.high[0]);
-    if h.low.iter().any(|&l| l != lo) || h.high.iter().any(|&x| x != hi) {
-        bail!("the action box differs across dimensions; the four-cell geometry needs one box for all dimensions");
-    }
-    Ok(ActionBox::new(lo, hi)?)
-}
-
-/// How near-boundary is judged for a head at margin `m`.
-#[derive(Clone, Copy, Debug)]
-pub enum Margin {
-    Range(RangeMargin),
-    Absolute(AbsoluteMargin, ActionBox),
-}
-
-impl Margin {
-    pub fn for_head(policy: &dyn PolicyEval, m: f64) -> Result<Margin> {
-        Ok(match policy.head().kind {
-            HeadKind::Clip => {
-                let bx = uniform_box(policy)?;
-                let a = AbsoluteMargin::new(m)?;
-                a.check_fits(&bx)?;
-                Margin::Absolute(a, bx)
-            }
-            _ => Margin::Range(RangeMargin::new(m)?),
-        })
-    }
-
-    /// Threshold on |y| in the normalized coordinate.
-    pub fn y_threshold(&self) -> Result<f64> {
-        Ok(match self {
-            Margin::Range(r) => r.normalized_threshold(),
-            Margin::Absolute(a, bx) => a.to_range(bx)?.normalized_threshold(),
-        })
-    }
-
-    pub fn json_key(&self) -> (&'static str, f64) {
-        match self {
-            Margin::Range(r) => ("margin", r.fraction()),
-            Margin::Absolute(a, _) => ("absolute_margin", a.distance()),
-        }
-    }
-}
-
-/// Four cells (and atoms for clip heads) of Gaussian actor outputs `mu` [n x d].
-pub fn cells(policy: &dyn PolicyEval, mu: &[f64], n: usize, margin: Margin) -> Result<(FourCells, Option<FourCells>)> {
+/// The geometry report of a policy's actor outputs `mu` [n x d] at margins `margins` (each read in
+/// the head's convention, [`ppo::head::HeadKind::margin`]); `None` for Beta heads.
+pub fn geometry_report(
+    policy: &dyn PolicyEval,
+    mu: &[f64],
+    n: usize,
+    margins: &[f64],
+) -> Result<Option<GeometryReport>> {
+    let head = policy.head();
+    let Some(boundary) = head.boundary()? else { return Ok(None) };
+    let margins = margins.iter().map(|&m| head.kind.margin(m)).collect::<Result<Vec<_>, _>>()?;
     let batch = PolicyBatch::new(mu, policy.log_std(), n, policy.action_dim())?;
-    Ok(match margin {
-        Margin::Range(r) => (FourCells::tanh(&batch, r), None),
-        Margin::Absolute(a, bx) => (FourCells::clip(&batch, bx, a)?, Some(FourCells::clip_atoms(&batch, bx))),
-    })
+    Ok(Some(GeometryReport::compute(boundary, &batch, &margins)?))
 }
 
-fn cells_json(c: &FourCells) -> serde_json::Map<String, Value> {
-    let mut m = serde_json::Map::new();
-    m.insert("p11".into(), json!(c.p11));
-    m.insert("p10".into(), json!(c.p10));
-    m.insert("p01".into(), json!(c.p01));
-    m.insert("p00".into(), json!(c.p00));
-    m.insert("interaction".into(), json!(c.interaction));
-    m
-}
-
-/// The `geometry` object of `bppo.eval/1` for Gaussian heads (`None` for Beta heads).
-pub fn geometry_json(policy: &dyn PolicyEval, mu: &[f64], n: usize, margin: Margin) -> Result<Option<Value>> {
-    if !policy.head().is_gaussian() {
-        return Ok(None);
-    }
-    let (c, atoms) = cells(policy, mu, n, margin)?;
-    let batch = PolicyBatch::new(mu, policy.log_std(), n, policy.action_dim())?;
-    let outside = match policy.head().kind {
-        HeadKind::Clip => uniform_box(policy)?,
-        _ => ActionBox::SYMMETRIC,
+/// The |y| threshold of margin `m` in the head's convention, in the normalized coordinate.
+pub fn occupancy_threshold(policy: &dyn PolicyEval, m: f64) -> Result<f64> {
+    let head = policy.head();
+    let margin: Margin = head.kind.margin(m)?;
+    let bx = match head.boundary()? {
+        Some(b) => b.executed_box(),
+        None => ActionBox::SYMMETRIC,
     };
-    let s = MeanStatistics::compute(&batch, outside);
-    let mut g = cells_json(&c);
-    let (k, v) = margin.json_key();
-    g.insert(k.into(), json!(v));
-    g.insert("n_states".into(), json!(n));
-    g.insert("action_dim".into(), json!(policy.action_dim()));
-    g.insert("atoms".into(), atoms.map(|a| json!({ "p11": a.p11, "p10": a.p10, "p01": a.p01 })).unwrap_or(Value::Null));
-    g.insert("mean_abs_mu".into(), json!(s.mean_abs_mu));
-    g.insert("abs_mu_quantiles".into(), json!({ "p90": s.abs_mu_p90, "p95": s.abs_mu_p95, "p99": s.abs_mu_p99 }));
-    g.insert("frac_mu_outside".into(), json!(s.frac_mu_outside));
-    g.insert("outside_box".into(), json!([s.outside_box.lo, s.outside_box.hi]));
-    g.insert("mean_log_std".into(), json!(s.mean_log_std));
-    Ok(Some(Value::Object(g)))
+    Ok(margin.normalized_threshold(&bx)?)
 }
 
 /// Fraction of executed components within the margin (|y| >= threshold).
@@ -148,27 +84,31 @@ pub fn occupancy(c: &Collected, threshold: f64) -> f64 {
     near as f64 / total.max(1) as f64
 }
 
-fn temporal_json(c: &Collected, control_dt: f64) -> Result<Value> {
+fn temporal(c: &Collected, control_dt: f64) -> Result<Temporal> {
     let mut t = TemporalCounts::new(c.action_dim)?;
     for e in &c.episodes {
         t.add_episode(&e.y, RangeMargin::paper_default())?;
     }
     let m = t.finish(control_dt)?;
-    Ok(
-        json!({ "flip_rate_hz": m.flip_rate_hz, "mean_dwell_s": m.mean_dwell_s, "mean_abs_diff": m.mean_abs_first_difference, "flips": m.flips, "transitions": m.transitions }),
-    )
+    Ok(Temporal {
+        flip_rate_hz: m.flip_rate_hz,
+        mean_dwell_s: m.mean_dwell_s,
+        mean_abs_diff: m.mean_abs_first_difference,
+        flips: m.flips,
+        transitions: m.transitions,
+    })
 }
 
-fn returns_json(c: &Collected) -> serde_json::Map<String, Value> {
+fn returns(c: &Collected) -> Returns {
     let r = c.returns();
     let (mean, sd) = mean_sd(&r);
-    let mut m = serde_json::Map::new();
-    m.insert("return_mean".into(), json!(mean));
-    m.insert("return_sd".into(), json!(sd));
-    m.insert("returns".into(), json!(r));
-    m.insert("lengths".into(), json!(c.episodes.iter().map(|e| e.len).collect::<Vec<_>>()));
-    m.insert("unstable_episodes".into(), json!(c.episodes.iter().filter(|e| e.unstable).count()));
-    m
+    Returns {
+        return_mean: mean,
+        return_sd: sd,
+        returns: r,
+        lengths: c.episodes.iter().map(|e| e.len).collect(),
+        unstable_episodes: c.episodes.iter().filter(|e| e.unstable).count(),
+    }
 }
 
 /// The canonical stochastic state set: what `bppo eval` and `bppo audit margins` both analyse.
@@ -176,66 +116,60 @@ pub fn canonical_states(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSetti
     collect(run.policy(), factory, run.task(), s.eval_seed, Stream::Canonical, s.episodes, Mode::Stochastic)
 }
 
-/// Runs the canonical evaluation and returns the `bppo.eval/1` object.
-pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<Value> {
+/// Runs the canonical evaluation.
+pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<EvalResult> {
     let policy = run.policy();
-    let margin = Margin::for_head(policy, s.margin)?;
-    let threshold = margin.y_threshold()?;
+    let threshold = occupancy_threshold(policy, s.margin)?;
     let stoch = canonical_states(run, factory, s)?;
     let det = collect(policy, factory, run.task(), s.eval_seed, Stream::Canonical, s.episodes, Mode::Deterministic)?;
     let control_dt = factory.make(run.task())?.spec().control_dt;
     let n = stoch.n_states();
     let d = stoch.action_dim;
     let actor_out = stoch.actor_out();
-    let geometry = geometry_json(policy, &actor_out, n, margin)?;
+    let geometry = geometry_report(policy, &actor_out, n, &[s.margin])?;
 
-    let mut out = header("bppo.eval/1", &s.to_json());
-    out.insert("checkpoint".into(), run.checkpoint_json());
-    out.insert("run".into(), run.run_json());
-    out.insert("episodes".into(), json!(s.episodes));
-    out.insert("control_dt".into(), json!(control_dt));
-
-    let mut st = returns_json(&stoch);
     let realized = occupancy(&stoch, threshold);
-    st.insert("near_boundary_realized".into(), json!(realized));
-    if let Some(p11) = geometry.as_ref().and_then(|g| g.get("p11")).and_then(Value::as_f64) {
-        // Binomial standard error treating components as independent: a yardstick for "agrees with
-        // P11 within sampling error", not an exact interval (components within a state correlate).
-        let se = (p11 * (1.0 - p11) / (n * d) as f64).sqrt();
-        st.insert("realized_minus_p11".into(), json!(realized - p11));
-        st.insert("realized_se".into(), json!(se));
-    }
-    st.insert("temporal".into(), temporal_json(&stoch, control_dt)?);
+    // Binomial standard error treating components as independent: a yardstick for "agrees with
+    // P11 within sampling error", not an exact interval (components within a state correlate).
+    let p11 = geometry.as_ref().map(|g| g.cells().p11);
     let clip = stoch.clip();
-    st.insert(
-        "latent_clip".into(),
-        match policy.head().latent_box {
-            Some(b) => json!({ "box": b, "component_rate": clip.latent_components as f64 / (n * d) as f64, "step_rate": clip.latent_steps as f64 / n as f64, "components": clip.latent_components, "steps": clip.latent_steps }),
-            None => Value::Null,
-        },
-    );
-    st.insert("beta_edge_clamps".into(), json!(clip.beta_edge_clamps));
-    out.insert("stochastic".into(), Value::Object(st));
-
-    let mut dt = returns_json(&det);
-    dt.insert("near_boundary".into(), json!(occupancy(&det, threshold)));
-    dt.insert("temporal".into(), temporal_json(&det, control_dt)?);
-    out.insert("deterministic".into(), Value::Object(dt));
-
-    out.insert("geometry".into(), geometry.unwrap_or(Value::Null));
-    out.insert(
-        "beta_log_dispersion".into(),
-        if policy.head().kind == HeadKind::Beta {
-            json!(mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n))
-        } else {
-            Value::Null
-        },
-    );
-    Ok(Value::Object(out))
+    let stochastic = Stochastic {
+        returns: returns(&stoch),
+        near_boundary_realized: realized,
+        realized_minus_p11: p11.map(|p| realized - p),
+        realized_se: p11.map(|p| (p * (1.0 - p) / (n * d) as f64).sqrt()),
+        temporal: temporal(&stoch, control_dt)?,
+        latent_clip: policy.head().latent_box.map(|b| LatentClip {
+            half_width: b,
+            component_rate: clip.latent_components as f64 / (n * d) as f64,
+            step_rate: clip.latent_steps as f64 / n as f64,
+            components: clip.latent_components,
+            steps: clip.latent_steps,
+        }),
+        beta_edge_clamps: clip.beta_edge_clamps,
+    };
+    let deterministic = Deterministic {
+        returns: returns(&det),
+        near_boundary: occupancy(&det, threshold),
+        temporal: temporal(&det, control_dt)?,
+    };
+    Ok(EvalResult {
+        header: run.header(EVAL_SCHEMA, &s.to_json()),
+        checkpoint: run.checkpoint_ref(),
+        run: run.run_ref(),
+        episodes: s.episodes,
+        control_dt,
+        stochastic,
+        deterministic,
+        beta_log_dispersion: (!policy.head().has_latent_gaussian())
+            .then(|| mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n)),
+        geometry,
+    })
 }
 
-/// A human table of a `bppo.eval/1` object.
-pub fn summary(v: &Value) -> String {
+/// A human table of an evaluation.
+pub fn summary(r: &EvalResult) -> String {
+    let v = &crate::results::to_json_value(r);
     let f = |p: &str| v.pointer(p).and_then(Value::as_f64);
     let pct = |p: &str| f(p).map(|x| format!("{:.2}%", 100.0 * x)).unwrap_or_else(|| "n/a".into());
     let num = |p: &str, d: usize| f(p).map(|x| format!("{x:.d$}")).unwrap_or_else(|| "n/a".into());
@@ -255,11 +189,11 @@ pub fn summary(v: &Value) -> String {
     );
     s += &format!(
         "  P11 {}  P10 {}  P01 {}  P00 {}  I {}\n",
-        pct("/geometry/p11"),
-        pct("/geometry/p10"),
-        pct("/geometry/p01"),
-        pct("/geometry/p00"),
-        pct("/geometry/interaction")
+        pct("/geometry/margins/0/p11"),
+        pct("/geometry/margins/0/p10"),
+        pct("/geometry/margins/0/p01"),
+        pct("/geometry/margins/0/p00"),
+        pct("/geometry/margins/0/interaction")
     );
     if v.pointer("/geometry/atoms/p11").is_some() {
         s += &format!(

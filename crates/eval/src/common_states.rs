@@ -10,10 +10,10 @@ use anyhow::{Result, bail};
 use envs::EnvFactory;
 use serde_json::{Value, json};
 
-use crate::canonical::{Margin, cells};
+use crate::canonical::geometry_report;
 use crate::collect::{Mode, collect};
 use crate::protocol::Stream;
-use crate::run::{FrozenRun, header};
+use crate::run::{FrozenRun, header_map};
 
 pub fn audit(
     runs: &[FrozenRun],
@@ -40,7 +40,7 @@ pub fn audit(
                 runs[0].task().name
             );
         }
-        if !r.policy().head().is_gaussian() {
+        if !r.policy().head().has_latent_gaussian() {
             bail!("run {} has a Beta head; the common-state audit scores the Gaussian four cells", r.run_dir.display());
         }
     }
@@ -67,15 +67,15 @@ pub fn audit(
         let mut r11 = Vec::new();
         for r in runs {
             let mu = r.policy().actor_outputs_raw(set, n);
-            let (c, _) = cells(r.policy(), &mu, n, Margin::for_head(r.policy(), margin)?)?;
-            r10.push(c.p10);
-            r11.push(c.p11);
+            let report = geometry_report(r.policy(), &mu, n, &[margin])?.expect("Gaussian heads have cells");
+            r10.push(report.cells().p10);
+            r11.push(report.cells().p11);
         }
         p10.push(r10);
         p11.push(r11);
     }
     let settings = json!({ "episodes_per_donor": episodes, "eval_seed": eval_seed, "margin": margin });
-    let mut out = header("bppo.common_states/1", &settings);
+    let mut out = header_map("bppo.common_states/1", &settings);
     out.insert("checkpoints".into(), json!(runs.iter().map(|r| r.checkpoint_json()).collect::<Vec<_>>()));
     out.insert("runs".into(), json!(runs.iter().map(|r| r.run_json()).collect::<Vec<_>>()));
     out.insert("episodes_per_donor".into(), json!(episodes));

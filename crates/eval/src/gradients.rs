@@ -22,34 +22,20 @@ use std::collections::BTreeMap;
 use anyhow::{Result, bail};
 use envs::{EnvFactory, StepOutcome};
 use ppo::config::Truncation;
-use ppo::gae::gae;
 use ppo::head::ClipCounts;
 use ppo::loss::{GradientParts, LossGrads, LossSettings, Minibatch, minibatch_loss};
-use ppo::normalize::NORMALIZE_EPSILON;
+use ppo::rollout::RolloutBuffer;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde_json::{Value, json};
-use sha2::{Digest, Sha256};
 
 use crate::protocol::{Stream, mix, noise_rng, reset_seed};
-use crate::run::{FrozenRun, header};
+use crate::run::{FrozenRun, header_map};
 use crate::stats::t_interval;
 
 /// One frozen on-policy buffer, `T x N` rows (row `t*N + k` is stream k at step t).
-pub struct Buffer {
-    pub n: usize,
-    pub obs: Vec<f64>,
-    pub actor_out: Vec<f64>,
-    pub values: Vec<f64>,
-    pub samples: Vec<f64>,
-    pub logp: Vec<f64>,
-    pub rewards: Vec<f64>,
-    pub done: Vec<bool>,
-    pub advantages: Vec<f64>,
-    pub returns: Vec<f64>,
-    pub fingerprint: String,
-}
+pub type Buffer = RolloutBuffer<f64>;
 
 /// Index of the seed convention for episode `episode` of environment `env` of buffer `buffer`:
 /// 24 bits of episode, 16 of environment, the rest buffer.
@@ -73,10 +59,8 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
     let cfg = run.config();
     let (n_envs, steps) = (cfg.num_envs, cfg.num_steps);
     let d = policy.action_dim();
-    let w = policy.head().actor_outputs();
     let od = policy.obs_dim();
-    let reward_scale =
-        run.loaded.meta.reward_normalizer.as_ref().map(|r| (1.0 / (r.rms.var[0] + NORMALIZE_EPSILON).sqrt(), r.clip));
+    let reward_scale = run.loaded.meta.reward_normalizer.as_ref().map(|r| r.frozen());
     let mut envs = Vec::new();
     let mut obs = vec![0.0; n_envs * od];
     let mut episode = vec![0u64; n_envs];
@@ -87,20 +71,7 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
         envs.push(env);
         rngs.push(noise_rng(eval_seed, Stream::GradientBuffer, noise_index(b, k as u64)));
     }
-    let rows = n_envs * steps;
-    let mut buf = Buffer {
-        n: rows,
-        obs: Vec::with_capacity(rows * od),
-        actor_out: Vec::with_capacity(rows * w),
-        values: Vec::new(),
-        samples: Vec::new(),
-        logp: Vec::new(),
-        rewards: Vec::new(),
-        done: Vec::new(),
-        advantages: vec![0.0; rows],
-        returns: vec![0.0; rows],
-        fingerprint: String::new(),
-    };
+    let mut buf = Buffer::new(n_envs);
     let mut norm = vec![0.0; od];
     let mut sample = vec![0.0; d];
     let mut action = vec![0.0; d];
@@ -115,23 +86,21 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
             let logp = policy.sample(&out, &mut rngs[k], &mut sample, &mut counts)?;
             policy.execute(&sample, &mut action, &mut counts);
             let StepOutcome { reward, terminated, truncated, .. } = envs[k].step(&action, &mut next);
-            let mut r = match reward_scale {
-                Some((s, clip)) => (reward * s).clamp(-clip, clip),
+            let r = match &reward_scale {
+                Some(scale) => scale.apply(reward),
                 None => reward,
             };
+            buf.push_obs(&norm);
+            buf.push_policy(&out, &[v]);
+            buf.push_sample(&sample, logp);
+            buf.push_outcome(r, terminated || truncated);
             if truncated && !terminated && cfg.truncation == Truncation::Sb3 {
                 // SB3 bootstraps a timeout with the value of the terminal observation.
                 let mut tn = vec![0.0; od];
                 policy.normalize_obs(&next, &mut tn);
-                r += cfg.gamma * policy.values_normalized(&tn, 1)[0];
+                let row = buf.len() - 1;
+                buf.bootstrap_timeout(row, cfg.gamma, policy.values_normalized(&tn, 1)[0]);
             }
-            buf.obs.extend_from_slice(&norm);
-            buf.actor_out.extend_from_slice(&out);
-            buf.values.push(v);
-            buf.samples.extend_from_slice(&sample);
-            buf.logp.push(logp);
-            buf.rewards.push(r);
-            buf.done.push(terminated || truncated);
             if terminated || truncated {
                 episode[k] += 1;
                 envs[k].reset(
@@ -148,23 +117,7 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
         policy.normalize_obs(&obs[k * od..(k + 1) * od], &mut norm);
         last_values[k] = policy.values_normalized(&norm, 1)[0];
     }
-    gae(
-        &buf.rewards,
-        &buf.values,
-        &buf.done,
-        &last_values,
-        n_envs,
-        cfg.gamma,
-        cfg.gae_lambda,
-        &mut buf.advantages,
-        &mut buf.returns,
-    );
-    let mut h = Sha256::new();
-    for x in buf.obs.iter().chain(&buf.samples).chain(&buf.rewards) {
-        h.update(x.to_le_bytes());
-    }
-    h.update(buf.done.iter().map(|&d| d as u8).collect::<Vec<_>>());
-    buf.fingerprint = hex::encode(h.finalize());
+    buf.compute_advantages(&last_values, cfg.gamma, cfg.gae_lambda);
     Ok(buf)
 }
 
@@ -210,29 +163,27 @@ pub fn part_stats(g_mu: &[f64], mu: &[f64], g_log_std: &[f64]) -> PartStats {
 
 /// The run's loss settings as the audit evaluates them: always the exact f64 estimator (the f32
 /// training path's fast transcendentals are a speed device, not part of the objective).
-pub fn audit_loss_settings(run: &FrozenRun) -> LossSettings {
-    let mut settings = run.config().loss_settings();
+pub fn audit_loss_settings(run: &FrozenRun) -> Result<LossSettings> {
+    let mut settings = run.config().loss_settings()?;
     settings.fast_math = false;
-    settings
+    Ok(settings)
 }
 
-/// The standard normals of the executed-entropy estimator for buffer `b` (`n x K/2 x d`; empty for
-/// the other conditions), from their own stream of the seed convention.
-pub fn entropy_eps(run: &FrozenRun, n: usize, eval_seed: u64, b: u64) -> Vec<f64> {
-    let settings = audit_loss_settings(run);
-    if settings.entropy != ppo::loss::EntropyKind::Executed {
-        return Vec::new();
+/// The standard normals of the entropy estimator for buffer `b` (`n x` what the run's entropy term
+/// needs per state; empty when it needs none), from their own stream of the seed convention.
+pub fn entropy_eps(run: &FrozenRun, n: usize, eval_seed: u64, b: u64) -> Result<Vec<f64>> {
+    let noise = run.config().objective()?.entropy_noise_per_state(run.policy().action_dim());
+    if noise == 0 {
+        return Ok(Vec::new());
     }
-    let d = run.policy().action_dim();
-    let half = settings.executed_samples / 2;
     let mut rng = ChaCha8Rng::seed_from_u64(mix(eval_seed, Stream::GradientBuffer, index(b, 0xffff, 0)));
-    (0..n * half * d).map(|_| StandardNormal.sample(&mut rng)).collect()
+    Ok((0..n * noise).map(|_| StandardNormal.sample(&mut rng)).collect())
 }
 
 /// The frozen buffer as one PPO minibatch (`eps`: from [`entropy_eps`]).
 pub fn minibatch<'a>(run: &'a FrozenRun, buf: &'a Buffer, eps: &'a [f64]) -> Minibatch<'a> {
     Minibatch {
-        n: buf.n,
+        n: buf.len(),
         actor_out: &buf.actor_out,
         log_std: run.policy().log_std(),
         values: &buf.values,
@@ -247,12 +198,12 @@ pub fn minibatch<'a>(run: &'a FrozenRun, buf: &'a Buffer, eps: &'a [f64]) -> Min
 
 /// The gradient parts of the run's actor loss on buffer `b`.
 pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Result<GradientParts> {
-    let eps = entropy_eps(run, buf.n, eval_seed, b);
+    let eps = entropy_eps(run, buf.len(), eval_seed, b)?;
     let mut grads = LossGrads::default();
     let mut parts = GradientParts::default();
     minibatch_loss(
         run.policy().head(),
-        &audit_loss_settings(run),
+        &audit_loss_settings(run)?,
         &minibatch(run, buf, &eps),
         &mut grads,
         Some(&mut parts),
@@ -260,17 +211,26 @@ pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Re
     Ok(parts)
 }
 
+/// The gradient audit decomposes the loss gradient with respect to a Gaussian mean and log sigma,
+/// so it runs on exactly the heads that have them ([`ppo::head::HeadKind::has_latent_gaussian`];
+/// study planners ask the same rule).
+pub fn refuse_unless_audited(run: &FrozenRun) -> Result<()> {
+    let head = run.policy().head().kind;
+    if !head.has_latent_gaussian() {
+        bail!(
+            "run {} has a {head} head; the gradient audit decomposes the Gaussian mean and log sigma",
+            run.run_dir.display()
+        );
+    }
+    Ok(())
+}
+
 /// Collects buffers `0..buffers` and runs [`audit_buffers`] on them.
 pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_seed: u64) -> Result<Value> {
     if buffers < 2 {
         bail!("--buffers {buffers}: expected at least 2 independent buffers for intervals");
     }
-    if !run.policy().head().is_gaussian() {
-        bail!(
-            "run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma",
-            run.run_dir.display()
-        );
-    }
+    refuse_unless_audited(run)?;
     let collected: Vec<(u64, Buffer)> = {
         use rayon::prelude::*;
         (0..buffers as u64)
@@ -284,19 +244,14 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_see
 /// The `bppo.gradients/1` object of already collected buffers `(index, buffer)`. Their
 /// fingerprints are checked for uniqueness before anything else: a replayed buffer is an error.
 pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u64) -> Result<Value> {
-    let fingerprints: Vec<String> = collected.iter().map(|(_, b)| b.fingerprint.clone()).collect();
+    let fingerprints: Vec<String> = collected.iter().map(|(_, b)| b.fingerprint()).collect();
     check_unique(&fingerprints)?;
     let buffers = collected.len();
     if buffers < 2 {
         bail!("{buffers} buffers: expected at least 2 independent buffers for intervals");
     }
-    if !run.policy().head().is_gaussian() {
-        bail!(
-            "run {} has a Beta head; the gradient audit decomposes the Gaussian mean and log sigma",
-            run.run_dir.display()
-        );
-    }
-    let has_penalty = run.config().loss_settings().penalty.is_some();
+    refuse_unless_audited(run)?;
+    let has_penalty = run.config().objective()?.penalty.is_some();
     let mut per: BTreeMap<&str, Vec<PartStats>> = BTreeMap::new();
     let mut net_log_std = Vec::new();
     for (b, buf) in collected {
@@ -324,7 +279,7 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
     };
     let ls = |v: &[PartStats]| ci(&v.iter().map(|s| s.mean_log_std).collect::<Vec<_>>());
     let settings = json!({ "buffers": buffers, "eval_seed": eval_seed, "num_envs": run.config().num_envs, "num_steps": run.config().num_steps });
-    let mut out = header("bppo.gradients/1", &settings);
+    let mut out = header_map("bppo.gradients/1", &settings);
     out.insert("checkpoint".into(), run.checkpoint_json());
     out.insert("run".into(), run.run_json());
     out.insert("buffers".into(), json!(buffers));

@@ -16,6 +16,7 @@ pub mod common_states;
 pub mod gradients;
 pub mod margins;
 pub mod protocol;
+pub mod results;
 pub mod run;
 pub mod stats;
 

@@ -7,10 +7,11 @@ use envs::TaskSpec;
 use ppo::checkpoint::{LoadedPolicy, list_checkpoints, load_policy};
 use ppo::config::TrainConfig;
 use ppo::policy::PolicyEval;
-use serde_json::{Value, json};
+use serde_json::Value;
 use sha2::{Digest, Sha256};
 
 use crate::protocol::{PROTOCOL, SEED_CONVENTION};
+use crate::results::{CheckpointRef, Header, Revision, RunRef, to_json_value};
 
 pub struct FrozenRun {
     pub run_dir: PathBuf,
@@ -74,13 +75,37 @@ impl FrozenRun {
         &self.loaded.meta.config.task
     }
 
+    pub fn checkpoint_ref(&self) -> CheckpointRef {
+        CheckpointRef {
+            run_dir: self.run_dir.display().to_string(),
+            step: self.step,
+            path: self.path.display().to_string(),
+            sha256: self.sha256.clone(),
+        }
+    }
+
+    pub fn run_ref(&self) -> RunRef {
+        let c = self.config();
+        RunRef {
+            condition: c.condition,
+            head: self.policy().head().kind,
+            seed: c.seed,
+            task: c.task.clone(),
+            preset: c.preset,
+        }
+    }
+
     pub fn checkpoint_json(&self) -> Value {
-        json!({ "run_dir": self.run_dir.display().to_string(), "step": self.step, "path": self.path.display().to_string(), "sha256": self.sha256 })
+        to_json_value(&self.checkpoint_ref())
     }
 
     pub fn run_json(&self) -> Value {
-        let c = self.config();
-        json!({ "condition": c.condition.name(), "head": self.policy().head().kind, "seed": c.seed, "task": c.task, "preset": c.preset })
+        to_json_value(&self.run_ref())
+    }
+
+    /// The header of a result about this checkpoint.
+    pub fn header(&self, schema: &str, settings: &Value) -> Header {
+        header(schema, settings)
     }
 }
 
@@ -93,16 +118,21 @@ fn recorded_sha256(run_dir: &Path, path: &Path) -> Result<Option<String>> {
 
 /// The header of every result file (docs/eval-schema.md), `settings` being what determines the
 /// numbers besides the checkpoint (hashed into `settings_hash`).
-pub fn header(schema: &str, settings: &Value) -> serde_json::Map<String, Value> {
+pub fn header(schema: &str, settings: &Value) -> Header {
     let settings_hash = hex::encode(Sha256::digest(serde_json::to_vec(settings).unwrap_or_default()));
-    let mut m = serde_json::Map::new();
-    m.insert("schema".into(), json!(schema));
-    m.insert("protocol".into(), json!(PROTOCOL));
-    m.insert("seed_convention".into(), json!(SEED_CONVENTION));
-    m.insert(
-        "evaluator_revision".into(),
-        json!({ "code": ppo::checkpoint::CODE_REVISION, "settings_hash": settings_hash }),
-    );
-    m.insert("settings".into(), settings.clone());
-    m
+    Header {
+        schema: schema.to_string(),
+        protocol: PROTOCOL.to_string(),
+        seed_convention: SEED_CONVENTION.to_string(),
+        evaluator_revision: Revision { code: ppo::checkpoint::CODE_REVISION.to_string(), settings_hash },
+        settings: settings.clone(),
+    }
+}
+
+/// [`header`] as the first entries of a JSON object.
+pub fn header_map(schema: &str, settings: &Value) -> serde_json::Map<String, Value> {
+    match to_json_value(&header(schema, settings)) {
+        Value::Object(m) => m,
+        _ => unreachable!("a header is an object"),
+    }
 }

@@ -10,8 +10,9 @@ use eval::collect::{Mode, collect};
 use eval::gradients::{audit_buffers, audit_loss_settings, buffer_parts, collect_buffer, entropy_eps, minibatch};
 use eval::protocol::Stream;
 use ppo::checkpoint::CheckpointFile;
-use ppo::config::{Condition, Precision, TrainConfig};
+use ppo::config::{Precision, TrainConfig};
 use ppo::loss::{LossGrads, LossStats, minibatch_loss};
+use ppo::objective::Condition;
 use serde_json::Value;
 
 const ACTION_DIM: usize = 4;
@@ -33,8 +34,8 @@ fn small_config(condition: Condition, seed: u64, precision: Precision) -> TrainC
 }
 
 fn train_run(dir: &Path, cfg: &TrainConfig) -> FrozenRun {
-    ppo::trainer::create_run_dir(dir, cfg).unwrap();
-    ppo::trainer::train(cfg, &BuiltinFactory, dir, false, &mut |_| {}).unwrap();
+    ppo::run_dir::create_run_dir(dir, cfg).unwrap();
+    ppo::run_dir::train(cfg, &BuiltinFactory, dir, false, &mut |_| {}).unwrap();
     FrozenRun::open(dir, None).unwrap()
 }
 
@@ -97,11 +98,11 @@ fn two_evaluations_of_one_checkpoint_are_identical() {
         assert_eq!(bits(&fresh.samples), bits(&x.episodes[i].samples), "episode {i}");
     }
     // The numbers are not trivially constant: the two modes differ and returns vary over episodes.
-    assert_ne!(a["stochastic"]["returns"], a["deterministic"]["returns"]);
-    assert!(a["stochastic"]["return_sd"].as_f64().unwrap() > 0.0);
+    assert_ne!(a.stochastic.returns.returns, a.deterministic.returns.returns);
+    assert!(a.stochastic.returns.return_sd > 0.0);
     // Another evaluation seed gives other states.
     let c = evaluate(&r, &BuiltinFactory, &EvalSettings { eval_seed: 8, ..s }).unwrap();
-    assert_ne!(a["stochastic"]["returns"], c["stochastic"]["returns"]);
+    assert_ne!(a.stochastic.returns.returns, c.stochastic.returns.returns);
 }
 
 #[test]
@@ -156,34 +157,37 @@ fn margins_five_percent_row_reproduces_eval_exactly() {
     let s = settings(4);
     let e = evaluate(&r, &BuiltinFactory, &s).unwrap();
     let m = eval::margins::audit(&r, &BuiltinFactory, &s, Some(&e)).unwrap();
-    let rows = m["rows"].as_array().unwrap();
-    assert_eq!(rows.iter().map(|r| r["margin"].as_f64().unwrap()).collect::<Vec<_>>(), vec![0.01, 0.025, 0.05, 0.10]);
-    let five = &rows[2];
-    for key in ["p11", "p10", "p01", "p00"] {
-        let (got, want) = (five[key].as_f64().unwrap(), e["geometry"][key].as_f64().unwrap());
+    assert_eq!(m.margins, vec![0.01, 0.025, 0.05, 0.10]);
+    let rows = &m.geometry.as_ref().unwrap().margins;
+    let five = &rows[2].cells;
+    let want = e.cells().unwrap();
+    for (key, got, want) in [
+        ("p11", five.p11, want.p11),
+        ("p10", five.p10, want.p10),
+        ("p01", five.p01, want.p01),
+        ("p00", five.p00, want.p00),
+    ] {
         assert_eq!(got.to_bits(), want.to_bits(), "{key}: margins {got} vs eval {want}");
     }
-    assert_eq!(five["realized"], e["stochastic"]["near_boundary_realized"]);
-    assert_eq!(m["n_states"], e["geometry"]["n_states"]);
-    assert_eq!(m["regression"]["ok"], Value::Bool(true));
+    assert_eq!(m.realized[2], e.stochastic.near_boundary_realized);
+    assert_eq!(m.n_states, e.geometry.as_ref().unwrap().n_states);
+    assert!(m.regression.as_ref().unwrap().ok);
     // P11 grows with the margin.
-    let p11: Vec<f64> = rows.iter().map(|r| r["p11"].as_f64().unwrap()).collect();
+    let p11: Vec<f64> = rows.iter().map(|r| r.cells.p11).collect();
     assert!(p11.windows(2).all(|w| w[0] <= w[1]), "{p11:?}");
 
     // A tampered eval result fails the check (0.06 pp > 0.05 pp) ...
-    let mut bad = e.clone();
-    bad["geometry"]["p10"] = Value::from(e["geometry"]["p10"].as_f64().unwrap() + 0.0006);
-    let m = eval::margins::audit(&r, &BuiltinFactory, &s, Some(&bad)).unwrap();
-    assert_eq!(m["regression"]["ok"], Value::Bool(false));
+    let shift_p10 = |by: f64| {
+        let mut x = e.clone();
+        x.geometry.as_mut().unwrap().margins[0].cells.p10 += by;
+        x
+    };
+    let m = eval::margins::audit(&r, &BuiltinFactory, &s, Some(&shift_p10(0.0006))).unwrap();
+    assert!(!m.regression.unwrap().ok);
     // ... one within tolerance passes, one of another checkpoint or other settings is refused.
-    let mut near = e.clone();
-    near["geometry"]["p10"] = Value::from(e["geometry"]["p10"].as_f64().unwrap() + 0.0004);
-    assert_eq!(
-        eval::margins::audit(&r, &BuiltinFactory, &s, Some(&near)).unwrap()["regression"]["ok"],
-        Value::Bool(true)
-    );
+    assert!(eval::margins::audit(&r, &BuiltinFactory, &s, Some(&shift_p10(0.0004))).unwrap().regression.unwrap().ok);
     let mut other = e.clone();
-    other["checkpoint"]["sha256"] = Value::from("00");
+    other.checkpoint.sha256 = "00".into();
     assert!(
         eval::margins::audit(&r, &BuiltinFactory, &s, Some(&other))
             .unwrap_err()
@@ -211,9 +215,9 @@ fn gradient_split_equals_finite_differences_of_each_part() {
         let b = 1;
         let buf = collect_buffer(&r, &BuiltinFactory, 0, b).unwrap();
         let parts = buffer_parts(&r, &buf, 0, b).unwrap();
-        let eps = entropy_eps(&r, buf.n, 0, b);
+        let eps = entropy_eps(&r, buf.len(), 0, b).unwrap();
         let head = r.policy().head().clone();
-        let settings = audit_loss_settings(&r);
+        let settings = audit_loss_settings(&r).unwrap();
         let loss_at = |actor_out: &[f64], log_std: &[f64]| -> LossStats {
             let mut mb = minibatch(&r, &buf, &eps);
             mb.actor_out = actor_out;
@@ -275,8 +279,8 @@ fn a_replayed_buffer_is_rejected() {
     let b0 = collect_buffer(&r, &BuiltinFactory, 0, 0).unwrap();
     let b0_again = collect_buffer(&r, &BuiltinFactory, 0, 0).unwrap();
     let b1 = collect_buffer(&r, &BuiltinFactory, 0, 1).unwrap();
-    assert_eq!(b0.fingerprint, b0_again.fingerprint, "collection is deterministic");
-    assert_ne!(b0.fingerprint, b1.fingerprint, "buffer indices give independent buffers");
+    assert_eq!(b0.fingerprint(), b0_again.fingerprint(), "collection is deterministic");
+    assert_ne!(b0.fingerprint(), b1.fingerprint(), "buffer indices give independent buffers");
     // The environments of one buffer draw independent noise: eps = (u - mu) / sigma differs between
     // stream 0 and stream 1 at every step (rows t * N + k).
     let sigma: Vec<f64> = r.policy().log_std().iter().map(|l| l.exp()).collect();
@@ -297,7 +301,7 @@ fn a_replayed_buffer_is_rejected() {
             "step {t}: environments share noise {e0:?} vs {e1:?}"
         );
     }
-    let fp1 = b1.fingerprint.clone();
+    let fp1 = b1.fingerprint();
     // The same data passed as two buffers: refused before any statistic.
     let err = audit_buffers(&r, &[(0, b0), (1, b1), (2, b0_again)], 0).unwrap_err().to_string();
     assert!(err.contains("buffers 0 and 2 are identical"), "{err}");
@@ -362,8 +366,9 @@ fn common_states_score_every_policy_on_every_donor() {
     // Policy j on donor j's states equals the four cells of its own donor-stream episodes.
     for (j, r) in runs.iter().enumerate() {
         let own = collect(r.policy(), &BuiltinFactory, r.task(), 0, Stream::Donor, 3, Mode::Stochastic).unwrap();
-        let margin = eval::canonical::Margin::for_head(r.policy(), 0.05).unwrap();
-        let (c, _) = eval::canonical::cells(r.policy(), &own.actor_out(), own.n_states(), margin).unwrap();
+        let report =
+            eval::canonical::geometry_report(r.policy(), &own.actor_out(), own.n_states(), &[0.05]).unwrap().unwrap();
+        let c = report.cells();
         assert_eq!(v["p10"][j][j].as_f64(), Some(c.p10));
         assert_eq!(v["p11"][j][j].as_f64(), Some(c.p11));
     }

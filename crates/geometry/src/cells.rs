@@ -83,7 +83,7 @@ impl<'a> PolicyBatch<'a> {
 }
 
 /// The four cells and their interaction, as fractions in [0, 1].
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FourCells {
     pub p11: f64,
     pub p10: f64,

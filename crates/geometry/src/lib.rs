@@ -11,6 +11,9 @@
 //! * [`quadrature`]: Gauss-Hermite and adaptive Gauss-Kronrod expectations under a Gaussian.
 //! * [`beta`]: the Beta policy distribution (entropy, moments, log-density and gradients).
 //! * [`cells`]: the four counterfactual cells P11, P10, P01, P00 (`eq:p11`) and mean statistics.
+//! * [`report`]: [`report::GeometryReport`], the one computation of cells, atoms and mean statistics
+//!   for a map, a batch and a set of margins.
+//! * [`names`]: [`named_enum!`], one name table per user-facing enum.
 //! * [`penalty`]: the direct mean penalties L_tanh2, L_mu2 and the coefficient-matching rule.
 //! * [`temporal`]: flip rate, near-boundary dwell time and mean absolute first difference.
 //! * [`check`]: the appendix's numerical self-check behind `bppo entropy check`.
@@ -22,8 +25,10 @@ pub mod check;
 pub mod entropy;
 pub mod maps;
 pub mod margin;
+pub mod names;
 pub mod penalty;
 pub mod quadrature;
+pub mod report;
 pub mod special;
 pub mod temporal;
 

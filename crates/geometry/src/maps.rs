@@ -45,14 +45,14 @@ pub fn naive_log_jacobian_11(u: f64) -> f64 {
     (1.0 - t * t).ln()
 }
 
-/// The two smooth squashing maps of the paper.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum SquashMap {
-    /// Muscle activations: a = (tanh u + 1) / 2 in (0, 1).
-    Tanh01,
-    /// Normalized motor coordinate (Dog-Stand): y = tanh u in (-1, 1).
-    Tanh11,
+crate::named_enum! {
+    /// The two smooth squashing maps of the paper.
+    pub enum SquashMap: "squashing map" {
+        /// Muscle activations: a = (tanh u + 1) / 2 in (0, 1).
+        Tanh01 = "tanh01",
+        /// Normalized motor coordinate (Dog-Stand): y = tanh u in (-1, 1).
+        Tanh11 = "tanh11",
+    }
 }
 
 impl SquashMap {
@@ -85,13 +85,6 @@ impl SquashMap {
         match self {
             SquashMap::Tanh01 => ActionBox::UNIT,
             SquashMap::Tanh11 => ActionBox::SYMMETRIC,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            SquashMap::Tanh01 => "tanh01",
-            SquashMap::Tanh11 => "tanh11",
         }
     }
 }
@@ -192,30 +185,19 @@ impl Clip {
     }
 }
 
-/// The four map names accepted by `bppo geometry --map`.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ActionMap {
-    Tanh01,
-    Tanh11,
-    /// Clip to [0, 1].
-    Clip01,
-    /// Clip to [-1, 1].
-    Clip11,
+crate::named_enum! {
+    /// The four maps accepted by `bppo geometry --map`.
+    pub enum ActionMap: "map" {
+        Tanh01 = "tanh01",
+        Tanh11 = "tanh11",
+        /// Clip to [0, 1].
+        Clip01 = "clip01",
+        /// Clip to [-1, 1].
+        Clip11 = "clip11",
+    }
 }
 
 impl ActionMap {
-    pub const NAMES: [&'static str; 4] = ["tanh01", "tanh11", "clip01", "clip11"];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            ActionMap::Tanh01 => "tanh01",
-            ActionMap::Tanh11 => "tanh11",
-            ActionMap::Clip01 => "clip01",
-            ActionMap::Clip11 => "clip11",
-        }
-    }
-
     /// The executed box: [0, 1] for `tanh01`/`clip01`, [-1, 1] for `tanh11`/`clip11`.
     pub fn action_box(self) -> ActionBox {
         match self {
@@ -235,32 +217,6 @@ impl ActionMap {
 
     pub fn is_clip(self) -> bool {
         self.squash().is_none()
-    }
-}
-
-impl std::str::FromStr for ActionMap {
-    type Err = crate::GeometryError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "tanh01" => Ok(ActionMap::Tanh01),
-            "tanh11" => Ok(ActionMap::Tanh11),
-            "clip01" => Ok(ActionMap::Clip01),
-            "clip11" => Ok(ActionMap::Clip11),
-            other => {
-                Err(crate::GeometryError::value("map", format!("{other:?}"), "one of tanh01, tanh11, clip01, clip11"))
-            }
-        }
-    }
-}
-
-impl std::str::FromStr for SquashMap {
-    type Err = crate::GeometryError;
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s {
-            "tanh01" => Ok(SquashMap::Tanh01),
-            "tanh11" => Ok(SquashMap::Tanh11),
-            other => Err(crate::GeometryError::value("map", format!("{other:?}"), "one of tanh01, tanh11")),
-        }
     }
 }
 

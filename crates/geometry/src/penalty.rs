@@ -11,14 +11,14 @@
 
 use crate::margin::RangeMargin;
 
-/// The two mean penalties.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum MeanPenalty {
-    /// (lambda/2) sum_i tanh^2 mu_i.
-    Tanh2,
-    /// (lambda/2) sum_i mu_i^2.
-    L2,
+crate::named_enum! {
+    /// The two mean penalties.
+    pub enum MeanPenalty: "mean penalty" {
+        /// (lambda/2) sum_i tanh^2 mu_i.
+        Tanh2 = "tanh2",
+        /// (lambda/2) sum_i mu_i^2.
+        L2 = "l2",
+    }
 }
 
 impl MeanPenalty {
@@ -63,13 +63,6 @@ impl MeanPenalty {
                 target / (t * (1.0 - t * t))
             }
             MeanPenalty::L2 => target / u,
-        }
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            MeanPenalty::Tanh2 => "tanh2",
-            MeanPenalty::L2 => "l2",
         }
     }
 }

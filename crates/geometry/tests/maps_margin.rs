@@ -128,7 +128,7 @@ fn clip_and_boxes() {
 
 #[test]
 fn map_names_parse_and_reject_unknown() {
-    for name in ActionMap::NAMES {
+    for &name in ActionMap::NAMES {
         assert_eq!(name.parse::<ActionMap>().unwrap().name(), name);
     }
     let e = "tanh".parse::<ActionMap>().unwrap_err().to_string();

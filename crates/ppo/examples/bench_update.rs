@@ -1,7 +1,8 @@
 //! Same measurement as `bppo bench update`, without the CLI crate:
 //! `cargo run --release -p ppo --example bench_update -- [dog|myoleg|all] [repeats]`.
 use ppo::bench::bench_update;
-use ppo::config::{Condition, Precision};
+use ppo::config::Precision;
+use ppo::objective::Condition;
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();

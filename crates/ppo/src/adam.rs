@@ -12,6 +12,9 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::pair::UpdateThreads;
+use crate::real::Real;
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Adam {
     pub beta1: f64,
@@ -44,6 +47,104 @@ impl Adam {
         self.m[i] = m;
         self.v[i] = v;
         -step.0 * m / (v.sqrt() / step.1 + self.eps)
+    }
+    /// One step over the policy's parameter groups, which lie in the moment vectors in the order
+    /// actor, critic, log sigma; every gradient is first scaled by `coef` (the global gradient-norm
+    /// clip). Adam is elementwise, so the work is split at the middle of the concatenated vector
+    /// between the two update threads without changing any result: the calling thread takes the
+    /// first part of the actor, the other thread the rest.
+    pub fn step_policy<T: Real>(
+        &mut self,
+        lr: f64,
+        coef: f64,
+        (p_actor, g_actor): (&mut [T], &[T]),
+        (p_critic, g_critic): (&mut [T], &[T]),
+        (p_log_std, g_log_std): (&mut [f64], &[f64]),
+        threads: &UpdateThreads,
+    ) {
+        let step = self.begin_step(lr);
+        let hyper = (self.beta1, self.beta2, self.eps);
+        let (na, nc) = (g_actor.len(), g_critic.len());
+        let split = ((na + nc + g_log_std.len()) / 2).min(na);
+        let (m_actor, m_rest) = self.m.split_at_mut(na);
+        let (v_actor, v_rest) = self.v.split_at_mut(na);
+        let (m_critic, m_log_std) = m_rest.split_at_mut(nc);
+        let (v_critic, v_log_std) = v_rest.split_at_mut(nc);
+        let (p_first, p_second) = p_actor.split_at_mut(split);
+        let (g_first, g_second) = g_actor.split_at(split);
+        let (m_first, m_second) = m_actor.split_at_mut(split);
+        let (v_first, v_second) = v_actor.split_at_mut(split);
+        threads.join(
+            || adam_apply(p_first, g_first, m_first, v_first, coef, step, hyper),
+            || {
+                adam_apply(p_second, g_second, m_second, v_second, coef, step, hyper);
+                adam_apply(p_critic, g_critic, m_critic, v_critic, coef, step, hyper);
+                adam_apply(p_log_std, g_log_std, m_log_std, v_log_std, coef, step, hyper);
+            },
+        );
+    }
+}
+
+/// The Adam update of [`Adam::delta`] over slices (same arithmetic). On x86-64 with AVX2 the same
+/// code is compiled for 4-wide vectors; no FMA is enabled, so the results are bit-identical.
+#[inline]
+fn adam_apply<T: Real>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [f64],
+    v: &mut [f64],
+    coef: f64,
+    step: (f64, f64),
+    hyper: (f64, f64, f64),
+) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU supports AVX2 (checked above).
+            unsafe { adam_apply_avx2(params, grads, m, v, coef, step, hyper) };
+            return;
+        }
+    }
+    adam_apply_portable(params, grads, m, v, coef, step, hyper)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn adam_apply_avx2<T: Real>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [f64],
+    v: &mut [f64],
+    coef: f64,
+    step: (f64, f64),
+    hyper: (f64, f64, f64),
+) {
+    adam_apply_portable(params, grads, m, v, coef, step, hyper)
+}
+
+/// Adam in the parameter precision `T`, as torch keeps `exp_avg`/`exp_avg_sq` in the parameter dtype
+/// (moments are stored as f64 but hold `T` values). For f64 this is exactly [`Adam::delta`].
+#[inline(always)]
+fn adam_apply_portable<T: Real>(
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [f64],
+    v: &mut [f64],
+    coef: f64,
+    step: (f64, f64),
+    (b1, b2, eps): (f64, f64, f64),
+) {
+    // 1 - beta is formed in f64, as torch takes it from a Python float.
+    let (one_b1, one_b2) = (T::from_f64(1.0 - b1), T::from_f64(1.0 - b2));
+    let (b1, b2, eps, coef) = (T::from_f64(b1), T::from_f64(b2), T::from_f64(eps), T::from_f64(coef));
+    let (step_size, bc2_sqrt) = (T::from_f64(step.0), T::from_f64(step.1));
+    for (((p, g), m), v) in params.iter_mut().zip(grads).zip(m.iter_mut()).zip(v.iter_mut()) {
+        let g = g.mul(coef);
+        let mm = b1.mul(T::from_f64(*m)).add(one_b1.mul(g));
+        let vv = b2.mul(T::from_f64(*v)).add(one_b2.mul(g.mul(g)));
+        *m = mm.to_f64();
+        *v = vv.to_f64();
+        *p = p.sub(step_size.mul(mm).div(vv.sqrt().div(bc2_sqrt).add(eps)));
     }
 }
 

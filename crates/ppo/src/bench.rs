@@ -13,7 +13,8 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::config::{Condition, Precision, TrainConfig};
+use crate::config::{Precision, TrainConfig};
+use crate::objective::Condition;
 use crate::real::Real;
 use crate::trainer::Trainer;
 

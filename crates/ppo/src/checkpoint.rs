@@ -13,15 +13,13 @@
 //! `checkpoints.sha256` in the run directory lists the SHA-256 of every checkpoint file
 //! (`sha256sum` format, sorted by path).
 
-use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 
 use crate::config::{Precision, TrainConfig};
 use crate::head::ActionHead;
@@ -258,43 +256,6 @@ pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
         Precision::F64 => Box::new(file.policy::<f64>()?),
     };
     Ok(LoadedPolicy { policy, meta: file.meta })
-}
-
-/// Writes `bytes` to `path` atomically (temp file in the same directory, fsync, rename).
-pub fn write_atomic(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
-    let name = path.file_name().ok_or_else(|| anyhow::anyhow!("{} has no file name", path.display()))?;
-    let tmp = dir.join(format!("{}.tmp", name.to_string_lossy()));
-    {
-        let mut f = std::fs::File::create(&tmp).with_context(|| format!("creating {}", tmp.display()))?;
-        f.write_all(bytes)?;
-        f.sync_all()?;
-    }
-    std::fs::rename(&tmp, path).with_context(|| format!("renaming {} to {}", tmp.display(), path.display()))?;
-    if let Ok(d) = std::fs::File::open(dir) {
-        let _ = d.sync_all();
-    }
-    Ok(())
-}
-
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    hex::encode(Sha256::digest(bytes))
-}
-
-/// Records (or replaces) the SHA-256 of `rel_path` in `run_dir/checkpoints.sha256`.
-pub fn record_sha256(run_dir: &Path, rel_path: &str, bytes: &[u8]) -> anyhow::Result<()> {
-    let manifest = run_dir.join("checkpoints.sha256");
-    let mut entries: BTreeMap<String, String> = BTreeMap::new();
-    if let Ok(text) = std::fs::read_to_string(&manifest) {
-        for line in text.lines() {
-            if let Some((h, p)) = line.split_once("  ") {
-                entries.insert(p.to_string(), h.to_string());
-            }
-        }
-    }
-    entries.insert(rel_path.to_string(), sha256_hex(bytes));
-    let text: String = entries.iter().map(|(p, h)| format!("{h}  {p}\n")).collect();
-    write_atomic(&manifest, text.as_bytes())
 }
 
 /// Checkpoint file name for a step: `step-000003000320` (+ `.safetensors` / `.json`), zero-padded

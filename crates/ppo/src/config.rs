@@ -5,118 +5,64 @@
 //! TOML values, e.g. `network.actor_hidden=[32,32]`) -> explicit CLI flags. The resolved
 //! configuration is written to `config.toml` in the run directory.
 
-use std::str::FromStr;
-
 use anyhow::{Context, bail};
 use envs::TaskSpec;
 use geometry::maps::SquashMap;
-use geometry::penalty::{MeanPenalty, matched_lambda_l2, matched_lambda_tanh2};
 use serde::{Deserialize, Serialize};
 
 use crate::head::HeadKind;
-use crate::loss::{EntropyKind, LossSettings};
+use crate::loss::LossSettings;
 use crate::mlp::Activation;
+use crate::objective::{Condition, Objective};
 
-/// The experimental conditions of the paper by name.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-pub enum Condition {
-    /// H(u) with `ent_coef`.
-    #[serde(rename = "latent")]
-    Latent,
-    /// No entropy term.
-    #[serde(rename = "none")]
-    None,
-    /// H(a), K-sample antithetic estimator, with `ent_coef`.
-    #[serde(rename = "executed")]
-    Executed,
-    /// No entropy; `(lambda/2) E_s sum_i tanh^2 mu_i`.
-    #[serde(rename = "tanh2-penalty")]
-    Tanh2Penalty,
-    /// No entropy; `(lambda/2) E_s sum_i mu_i^2`.
-    #[serde(rename = "l2-penalty")]
-    L2Penalty,
-}
-
-impl Condition {
-    pub const NAMES: [&'static str; 5] = ["latent", "none", "executed", "tanh2-penalty", "l2-penalty"];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Condition::Latent => "latent",
-            Condition::None => "none",
-            Condition::Executed => "executed",
-            Condition::Tanh2Penalty => "tanh2-penalty",
-            Condition::L2Penalty => "l2-penalty",
-        }
-    }
-
-    pub fn entropy(self) -> EntropyKind {
-        match self {
-            Condition::Latent => EntropyKind::Latent,
-            Condition::Executed => EntropyKind::Executed,
-            _ => EntropyKind::None,
-        }
-    }
-
-    pub fn penalty(self) -> Option<MeanPenalty> {
-        match self {
-            Condition::Tanh2Penalty => Some(MeanPenalty::Tanh2),
-            Condition::L2Penalty => Some(MeanPenalty::L2),
-            _ => None,
-        }
+geometry::named_enum! {
+    /// The trainer presets: `cleanrl-dog` and `sb3-myoleg` reproduce the appendix table field by
+    /// field; `quick` is a small CleanRL-style configuration for the built-in `bounded-reach` task.
+    pub enum Preset: "preset" {
+        CleanrlDog = "cleanrl-dog",
+        Sb3Myoleg = "sb3-myoleg",
+        Quick = "quick",
     }
 }
 
-impl FromStr for Condition {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        Ok(match s {
-            "latent" => Condition::Latent,
-            "none" => Condition::None,
-            "executed" => Condition::Executed,
-            "tanh2-penalty" => Condition::Tanh2Penalty,
-            "l2-penalty" => Condition::L2Penalty,
-            other => bail!("unknown condition {other:?}; expected one of {:?}", Condition::NAMES),
-        })
+geometry::named_enum! {
+    /// How a time-limit truncation enters GAE.
+    pub enum Truncation: "truncation" {
+        /// CleanRL: `done = terminated || truncated`; nothing is bootstrapped through a truncation.
+        Cleanrl = "cleanrl",
+        /// SB3: the reward of a timeout step gets `+ gamma * V(terminal observation)`.
+        Sb3 = "sb3",
     }
 }
 
-/// How a time-limit truncation enters GAE.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Truncation {
-    /// CleanRL: `done = terminated || truncated`; nothing is bootstrapped through a truncation.
-    Cleanrl,
-    /// SB3: the reward of a timeout step gets `+ gamma * V(terminal observation)`.
-    Sb3,
+geometry::named_enum! {
+    /// Which tanh map a tanh head applies.
+    pub enum Squash: "squash" {
+        /// `tanh01` when the task's box is [0, 1] in every dimension, else `tanh11` (+ affine map).
+        Auto = "auto",
+        Tanh01 = "tanh01",
+        Tanh11 = "tanh11",
+    }
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Squash {
-    /// `tanh01` when the task's box is [0, 1] in every dimension, else `tanh11` (+ affine map).
-    Auto,
-    Tanh01,
-    Tanh11,
+geometry::named_enum! {
+    /// Parameter initialisation. Both are orthogonal with gains sqrt 2 (hidden), 0.01 (actor output),
+    /// 1 (critic output), zero biases, log-std 0: CleanRL's `layer_init`, and SB3's `ActorCriticPolicy`
+    /// (`ortho_init=True`: `mlp_extractor` sqrt 2, `action_net` 0.01, `value_net` 1, `init_weights`
+    /// zeroes biases; `log_std_init=0`), read from both sources. They differ only in the order torch
+    /// draws the random matrices, which a Rust reimplementation cannot reproduce anyway.
+    pub enum InitScheme: "initialisation" {
+        Cleanrl = "cleanrl",
+        Sb3 = "sb3",
+    }
 }
 
-/// Parameter initialisation. Both are orthogonal with gains sqrt 2 (hidden), 0.01 (actor output),
-/// 1 (critic output), zero biases, log-std 0: CleanRL's `layer_init`, and SB3's `ActorCriticPolicy`
-/// (`ortho_init=True`: `mlp_extractor` sqrt 2, `action_net` 0.01, `value_net` 1, `init_weights` zeroes
-/// biases; `log_std_init=0`), read from both sources. They differ only in the order torch draws the
-/// random matrices, which a Rust reimplementation cannot reproduce anyway.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum InitScheme {
-    Cleanrl,
-    Sb3,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum Precision {
-    F32,
-    F64,
+geometry::named_enum! {
+    /// Network precision (everything outside the networks is f64).
+    pub enum Precision: "precision" {
+        F32 = "f32",
+        F64 = "f64",
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,7 +79,7 @@ pub struct NetworkConfig {
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
     /// The preset this configuration started from (informational).
-    pub preset: String,
+    pub preset: Preset,
     pub condition: Condition,
     pub head: HeadKind,
     pub seed: u64,
@@ -191,23 +137,19 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
-    pub const PRESETS: [&'static str; 3] = ["cleanrl-dog", "sb3-myoleg", "quick"];
-
-    /// A preset by name: `cleanrl-dog` and `sb3-myoleg` reproduce the appendix table field by field;
-    /// `quick` is a small CleanRL-style configuration for the built-in `bounded-reach` task.
-    pub fn preset(name: &str) -> anyhow::Result<Self> {
-        match name {
-            "cleanrl-dog" => Ok(Self::cleanrl_dog()),
-            "sb3-myoleg" => Ok(Self::sb3_myoleg()),
-            "quick" => Ok(Self::quick()),
-            other => bail!("unknown preset {other:?}; expected one of {:?}", Self::PRESETS),
+    /// The configuration of a preset.
+    pub fn preset(preset: Preset) -> Self {
+        match preset {
+            Preset::CleanrlDog => Self::cleanrl_dog(),
+            Preset::Sb3Myoleg => Self::sb3_myoleg(),
+            Preset::Quick => Self::quick(),
         }
     }
 
     /// Dog-Stand / CleanRL PPO column of `tab:hyperparams` and `tab:networks`.
     pub fn cleanrl_dog() -> Self {
         Self {
-            preset: "cleanrl-dog".into(),
+            preset: Preset::CleanrlDog,
             condition: Condition::Latent,
             head: HeadKind::Tanh,
             seed: 0,
@@ -259,7 +201,7 @@ impl TrainConfig {
     /// MyoLeg / Stable-Baselines3 PPO column of `tab:hyperparams` and `tab:networks`.
     pub fn sb3_myoleg() -> Self {
         Self {
-            preset: "sb3-myoleg".into(),
+            preset: Preset::Sb3Myoleg,
             total_steps: 145_022_976,
             num_envs: 12,
             num_steps: 2048,
@@ -293,7 +235,7 @@ impl TrainConfig {
     /// CleanRL-style PPO sized for `bounded-reach` (learns in well under a minute on one core).
     pub fn quick() -> Self {
         Self {
-            preset: "quick".into(),
+            preset: Preset::Quick,
             total_steps: 409_600,
             num_envs: 8,
             num_steps: 256,
@@ -315,30 +257,22 @@ impl TrainConfig {
         self.total_steps / self.batch_size() as u64
     }
 
-    pub fn penalty(&self) -> Option<(MeanPenalty, f64)> {
-        self.condition.penalty().map(|p| {
-            let lambda = self.penalty_coef.unwrap_or(match p {
-                MeanPenalty::Tanh2 => matched_lambda_tanh2(self.ent_coef),
-                MeanPenalty::L2 => matched_lambda_l2(self.ent_coef),
-            });
-            (p, lambda)
-        })
+    /// The condition resolved for the head: entropy term, bonus and penalty ([`Objective::resolve`]).
+    pub fn objective(&self) -> anyhow::Result<Objective> {
+        Ok(Objective::resolve(self.condition, self.head, self.ent_coef, self.executed_samples, self.penalty_coef)?)
     }
 
-    pub fn loss_settings(&self) -> LossSettings {
-        LossSettings {
+    pub fn loss_settings(&self) -> anyhow::Result<LossSettings> {
+        Ok(LossSettings {
             clip_coef: self.clip_coef,
             clip_vloss: self.clip_vloss,
             vf_clip_coef: self.vf_clip_coef,
             vf_coef: self.vf_coef,
             value_loss_scale: self.value_loss_scale,
             norm_adv: self.norm_adv,
-            ent_coef: self.ent_coef,
-            entropy: self.condition.entropy(),
-            executed_samples: self.executed_samples,
-            penalty: self.penalty(),
+            objective: self.objective()?,
             fast_math: self.precision == Precision::F32,
-        }
+        })
     }
 
     /// The squash map for a task box.
@@ -416,27 +350,15 @@ impl TrainConfig {
         {
             bail!("penalty_coef = {l}: expected a finite value >= 0");
         }
-        if self.executed_samples < 2 || !self.executed_samples.is_multiple_of(2) {
-            bail!("executed_samples = {}: the antithetic estimator needs an even K >= 2", self.executed_samples);
-        }
         if !(1..=2).contains(&self.update_threads) {
             bail!("update_threads = {}: expected 1 or 2 (actor and critic)", self.update_threads);
         }
-        match (self.head, self.condition) {
-            (HeadKind::Clip, Condition::Executed) => bail!(
-                "condition \"executed\" with head \"clip\": clipping is not invertible and H(a) is not defined; use head \"tanh\""
-            ),
-            (HeadKind::Beta, Condition::Tanh2Penalty | Condition::L2Penalty) => bail!(
-                "condition {:?} with head \"beta\": the mean penalties act on a Gaussian mean; use head \"tanh\" or \"clip\"",
-                self.condition.name()
-            ),
-            _ => {}
-        }
+        self.objective()?;
         if let Some(b) = self.latent_box {
-            if self.head == HeadKind::Beta {
+            if !self.head.has_latent_gaussian() {
                 bail!("latent_box = {b} with head \"beta\": the latent box applies to Gaussian heads only");
             }
-            if !(b > 0.0) {
+            if b.is_nan() || b <= 0.0 {
                 bail!("latent_box = {b}: expected a half-width > 0");
             }
         }
@@ -465,11 +387,46 @@ impl TrainConfig {
     }
 }
 
+/// Settings given as typed values (the command line's flags); they override every other layer.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Flags {
+    pub condition: Option<Condition>,
+    pub head: Option<HeadKind>,
+    pub seed: Option<u64>,
+    pub total_steps: Option<u64>,
+    pub num_envs: Option<usize>,
+    pub precision: Option<Precision>,
+}
+
+impl Flags {
+    fn apply(&self, cfg: &mut TrainConfig) {
+        if let Some(c) = self.condition {
+            cfg.condition = c;
+        }
+        if let Some(h) = self.head {
+            cfg.head = h;
+        }
+        if let Some(s) = self.seed {
+            cfg.seed = s;
+        }
+        if let Some(s) = self.total_steps {
+            cfg.total_steps = s;
+        }
+        if let Some(n) = self.num_envs {
+            cfg.num_envs = n;
+        }
+        if let Some(p) = self.precision {
+            cfg.precision = p;
+        }
+    }
+}
+
 /// Builds a configuration from a preset, an optional TOML file (a partial table over the preset),
-/// and `key=value` overrides with dotted keys and TOML values (`learning_rate=1e-3`,
-/// `network.activation="relu"`, `task.options.action-dim="8"`). Unknown keys are errors.
-pub fn resolve(preset: &str, file: Option<&str>, overrides: &[String]) -> anyhow::Result<TrainConfig> {
-    let base = TrainConfig::preset(preset)?;
+/// `key=value` overrides with dotted keys and TOML values (`learning_rate=1e-3`,
+/// `network.activation="relu"`, `task.options.action-dim="8"`), then the typed `flags`. Unknown
+/// keys are errors.
+pub fn resolve(preset: Preset, file: Option<&str>, overrides: &[String], flags: &Flags) -> anyhow::Result<TrainConfig> {
+    let base = TrainConfig::preset(preset);
     let mut value = toml::Value::try_from(&base)?;
     if let Some(text) = file {
         let patch: toml::Value = toml::from_str(text).context("config file is not valid TOML")?;
@@ -486,13 +443,14 @@ pub fn resolve(preset: &str, file: Option<&str>, overrides: &[String]) -> anyhow
     }
     let mut cfg: TrainConfig =
         value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
+    flags.apply(&mut cfg);
     // SB3's latent interface box belongs to the Gaussian heads: a Beta head samples inside the
     // action box and has no latent sample to clip. A box that comes from the preset is therefore
     // dropped for Beta (the resolved config.toml records it as absent); asking for a box and a Beta
     // head explicitly stays an error (`validate`).
     let explicit_box = overrides.iter().any(|o| o.split_once('=').is_some_and(|(k, _)| k.trim() == "latent_box"))
         || file.is_some_and(|t| toml::from_str::<toml::Table>(t).is_ok_and(|t| t.contains_key("latent_box")));
-    if cfg.head == HeadKind::Beta && !explicit_box {
+    if !cfg.head.has_latent_gaussian() && !explicit_box {
         cfg.latent_box = None;
     }
     cfg.validate()?;
@@ -545,18 +503,25 @@ fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> anyhow::Result
 #[cfg(test)]
 mod tests {
 
+    use super::*;
+
     #[test]
     fn beta_drops_the_presets_latent_box_but_not_an_explicit_one() {
-        let cfg = super::resolve("sb3-myoleg", None, &["head=beta".to_string()]).unwrap();
+        let cfg = super::resolve(Preset::Sb3Myoleg, None, &["head=beta".to_string()], &Flags::default()).unwrap();
+        let flagged = Flags { head: Some(HeadKind::Beta), ..Flags::default() };
+        assert_eq!(super::resolve(Preset::Sb3Myoleg, None, &[], &flagged).unwrap().latent_box, None);
         assert_eq!(cfg.latent_box, None);
-        let gauss = super::resolve("sb3-myoleg", None, &["head=clip".to_string()]).unwrap();
+        let gauss = super::resolve(Preset::Sb3Myoleg, None, &["head=clip".to_string()], &Flags::default()).unwrap();
         assert_eq!(gauss.latent_box, Some(10.0));
-        let err =
-            super::resolve("sb3-myoleg", None, &["head=beta".to_string(), "latent_box=10.0".to_string()]).unwrap_err();
+        let err = super::resolve(
+            Preset::Sb3Myoleg,
+            None,
+            &["head=beta".to_string(), "latent_box=10.0".to_string()],
+            &Flags::default(),
+        )
+        .unwrap_err();
         assert!(format!("{err:#}").contains("latent_box"), "{err:#}");
     }
-
-    use super::*;
 
     #[test]
     fn presets_reproduce_the_appendix_table() {
@@ -612,19 +577,20 @@ mod tests {
     fn matched_penalty_coefficients() {
         let mut c = TrainConfig::quick();
         c.condition = Condition::Tanh2Penalty;
-        assert!((c.penalty().unwrap().1 - 0.0105263158).abs() < 1e-9);
+        assert!((c.objective().unwrap().penalty.unwrap().1 - 0.0105263158).abs() < 1e-9);
         c.condition = Condition::L2Penalty;
-        assert!((c.penalty().unwrap().1 - 0.0012226438).abs() < 1e-9);
+        assert!((c.objective().unwrap().penalty.unwrap().1 - 0.0012226438).abs() < 1e-9);
         c.penalty_coef = Some(0.5);
-        assert_eq!(c.penalty().unwrap().1, 0.5);
+        assert_eq!(c.objective().unwrap().penalty.unwrap().1, 0.5);
     }
 
     #[test]
     fn overrides_and_bad_input() {
         let c = resolve(
-            "quick",
+            Preset::Quick,
             Some("learning_rate = 1e-3\n[network]\nactivation = \"relu\"\n"),
             &["condition=executed".into(), "task.options.action-dim=4".into(), "network.actor_hidden=[8]".into()],
+            &Flags::default(),
         )
         .unwrap();
         assert_eq!(c.learning_rate, 1e-3);
@@ -634,12 +600,20 @@ mod tests {
         assert_eq!(c.task.options["action-dim"], "4");
         assert_eq!(c.network.actor_hidden, vec![8]);
         let err = |r: anyhow::Result<TrainConfig>| format!("{:#}", r.unwrap_err());
-        assert!(err(resolve("nope", None, &[])).contains("unknown preset \"nope\""));
-        assert!(err(resolve("quick", None, &["condition=entropic".into()])).contains("entropic"));
-        assert!(err(resolve("quick", None, &["minibatch_size=4096".into()])).contains("minibatch_size = 4096"));
-        assert!(err(resolve("quick", None, &["lerning_rate=1".into()])).contains("lerning_rate"));
+        assert!("nope".parse::<Preset>().unwrap_err().to_string().contains("unknown preset \"nope\""));
         assert!(
-            err(resolve("quick", None, &["head=clip".into(), "condition=executed".into()])).contains("not invertible")
+            err(resolve(Preset::Quick, None, &["condition=entropic".into()], &Flags::default())).contains("entropic")
+        );
+        assert!(
+            err(resolve(Preset::Quick, None, &["minibatch_size=4096".into()], &Flags::default()))
+                .contains("minibatch_size = 4096")
+        );
+        assert!(
+            err(resolve(Preset::Quick, None, &["lerning_rate=1".into()], &Flags::default())).contains("lerning_rate")
+        );
+        assert!(
+            err(resolve(Preset::Quick, None, &["head=clip".into(), "condition=executed".into()], &Flags::default()))
+                .contains("not invertible")
         );
         assert!("bogus".parse::<Condition>().is_err());
     }

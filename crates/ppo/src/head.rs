@@ -16,38 +16,73 @@
 //! The SB3 preset's latent interface box (`latent_box = 10`): the environment receives
 //! `f(clip(u, -10, 10))`, the buffer keeps the unclipped `u`; clipped components are counted.
 
+use geometry::GeometryError;
 use geometry::beta::BetaDist;
-use geometry::maps::SquashMap;
+use geometry::entropy::{antithetic_executed_entropy_into, latent_entropy};
+use geometry::maps::{ActionBox, SquashMap};
+use geometry::margin::{AbsoluteMargin, RangeMargin};
+use geometry::report::{Boundary, Margin};
 use geometry::special::softplus;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
+
+use crate::objective::{EntropyKind, EntropyTerm, ObjectiveError};
 
 /// A Beta sample is kept at least this far from 0 and 1 (see the module docs).
 pub const BETA_EDGE: f64 = 1e-12;
 
 const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum HeadKind {
-    Tanh,
-    Clip,
-    Beta,
+geometry::named_enum! {
+    /// The policy distribution over the task's action box.
+    pub enum HeadKind: "head" {
+        /// Latent Gaussian, executed through a tanh map.
+        Tanh = "tanh",
+        /// Latent Gaussian, executed through a clip to the box.
+        Clip = "clip",
+        /// Beta distribution on the box.
+        Beta = "beta",
+    }
 }
 
+/// The rules that depend on the head and nothing else; every other crate asks these.
 impl HeadKind {
-    pub const NAMES: [&'static str; 3] = ["tanh", "clip", "beta"];
-}
+    /// Whether the policy is a latent Gaussian with a mean and a state-independent log sigma
+    /// (tanh and clip heads). Only these have the four cells, mean statistics, mean penalties, a
+    /// latent interface box and the gradient audit's mean / log sigma decomposition.
+    pub fn has_latent_gaussian(self) -> bool {
+        self != HeadKind::Beta
+    }
 
-impl std::str::FromStr for HeadKind {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
-        match s {
-            "tanh" => Ok(HeadKind::Tanh),
-            "clip" => Ok(HeadKind::Clip),
-            "beta" => Ok(HeadKind::Beta),
-            other => anyhow::bail!("unknown head {other:?}; expected one of {:?}", HeadKind::NAMES),
+    /// The entropy this head measures when a condition asks for `kind`, and whether it enters the
+    /// loss. A Beta head measures the Beta entropy for every kind (latent and executed coincide up
+    /// to a constant on the box); the Gaussian heads measure H(u) when no entropy is asked for, so
+    /// that the metrics always report it; a clip head has no executed entropy.
+    pub fn entropy_term(self, kind: EntropyKind, samples: usize) -> Result<(EntropyTerm, bool), ObjectiveError> {
+        Ok(match (self, kind) {
+            (HeadKind::Beta, k) => (EntropyTerm::Beta, k != EntropyKind::None),
+            (HeadKind::Clip, EntropyKind::Executed) => return Err(ObjectiveError::ExecutedEntropyOfClip),
+            (_, EntropyKind::Executed) => (EntropyTerm::Executed { samples }, true),
+            (_, EntropyKind::Latent) => (EntropyTerm::Latent, true),
+            (_, EntropyKind::None) => (EntropyTerm::Latent, false),
+        })
+    }
+
+    /// How a margin value `m` is read for this head: a distance from either bound of the box for
+    /// clip heads (the isolation battery's convention), a fraction of the range otherwise.
+    pub fn margin(self, m: f64) -> Result<Margin, GeometryError> {
+        Ok(match self {
+            HeadKind::Clip => Margin::Absolute(AbsoluteMargin::new(m)?),
+            HeadKind::Tanh | HeadKind::Beta => Margin::Range(RangeMargin::new(m)?),
+        })
+    }
+
+    /// Width of the actor output for `d` action dimensions: `d` means, or `2 d` Beta concentrations.
+    pub fn actor_outputs(self, d: usize) -> usize {
+        match self {
+            HeadKind::Beta => 2 * d,
+            HeadKind::Tanh | HeadKind::Clip => d,
         }
     }
 }
@@ -96,7 +131,7 @@ impl ActionHead {
             }
         }
         if let Some(b) = latent_box
-            && !(b > 0.0)
+            && (b.is_nan() || b <= 0.0)
         {
             anyhow::bail!("latent_box = {b}: expected a positive half-width");
         }
@@ -109,19 +144,84 @@ impl ActionHead {
 
     /// Width of the actor output: `d` for the Gaussian heads, `2 d` for Beta.
     pub fn actor_outputs(&self) -> usize {
-        match self.kind {
-            HeadKind::Beta => 2 * self.action_dim(),
-            _ => self.action_dim(),
-        }
+        self.kind.actor_outputs(self.action_dim())
     }
 
-    /// Whether the head has a state-independent log-std parameter vector.
-    pub fn has_log_std(&self) -> bool {
-        self.kind != HeadKind::Beta
+    /// See [`HeadKind::has_latent_gaussian`].
+    pub fn has_latent_gaussian(&self) -> bool {
+        self.kind.has_latent_gaussian()
     }
 
-    pub fn is_gaussian(&self) -> bool {
-        self.kind != HeadKind::Beta
+    /// The one box shared by every action dimension, if there is one.
+    pub fn uniform_box(&self) -> Option<ActionBox> {
+        let (lo, hi) = (self.low[0], self.high[0]);
+        let uniform = self.low.iter().all(|&l| l == lo) && self.high.iter().all(|&h| h == hi);
+        if uniform { ActionBox::new(lo, hi).ok() } else { None }
+    }
+
+    /// How this head's executed action meets the box, for the four cells: `None` for Beta (no
+    /// latent Gaussian). A clip head needs one box for all dimensions; a tanh head's cells live in
+    /// the normalized coordinate, and its box (when all dimensions share one) only serves to convert
+    /// an absolute margin.
+    pub fn boundary(&self) -> anyhow::Result<Option<Boundary>> {
+        Ok(match self.kind {
+            HeadKind::Beta => None,
+            HeadKind::Clip => Some(Boundary::Clip {
+                executed: self.uniform_box().ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "the action box differs across dimensions; the four-cell geometry needs one box for all dimensions"
+                    )
+                })?,
+            }),
+            HeadKind::Tanh => Some(Boundary::Tanh { executed: self.uniform_box().unwrap_or(ActionBox::SYMMETRIC) }),
+        })
+    }
+
+    /// The entropy `term` of the state with actor output `out`, and its gradient with respect to
+    /// the actor output (`d_out`, overwritten) and log sigma (`d_log_std`, overwritten; zeros for
+    /// Beta). `eps` holds the state's `term.noise_per_state(d)` standard normals; `fast` selects the
+    /// f32 training path's fast transcendentals for the executed estimator.
+    #[allow(clippy::too_many_arguments)]
+    pub fn entropy_grad(
+        &self,
+        term: EntropyTerm,
+        out: &[f64],
+        log_std: &[f64],
+        eps: &[f64],
+        fast: bool,
+        d_out: &mut [f64],
+        d_log_std: &mut [f64],
+    ) -> anyhow::Result<f64> {
+        let d = self.action_dim();
+        Ok(match term {
+            EntropyTerm::Beta => {
+                let mut h = 0.0;
+                for i in 0..d {
+                    let dist = self.beta_params(out, i)?;
+                    h += dist.entropy();
+                    let (ga, gb) = dist.entropy_grad();
+                    d_out[i] = ga * sigmoid(out[i]);
+                    d_out[d + i] = gb * sigmoid(out[d + i]);
+                }
+                d_log_std.iter_mut().for_each(|g| *g = 0.0);
+                h
+            }
+            // eq:ha by the appendix's antithetic estimator (expectations: eq:hamean, eq:havar).
+            EntropyTerm::Executed { .. } => {
+                let mu = &out[..d];
+                if fast {
+                    crate::fastmath::antithetic_executed_entropy_fast(self.squash, mu, log_std, eps, d_out, d_log_std)
+                } else {
+                    antithetic_executed_entropy_into(self.squash, mu, log_std, eps, d_out, d_log_std)
+                }
+            }
+            // eq:latentgrad: d H(u) / d log sigma_i = 1, nothing on mu.
+            EntropyTerm::Latent => {
+                d_out.iter_mut().for_each(|g| *g = 0.0);
+                d_log_std.iter_mut().for_each(|g| *g = 1.0);
+                latent_entropy(log_std)
+            }
+        })
     }
 
     fn squash_to_box(&self, i: usize, u: f64) -> f64 {
@@ -306,7 +406,7 @@ mod tests {
             let fd = (head.log_prob(&p, ls, x).unwrap() - head.log_prob(&m, ls, x).unwrap()) / (2.0 * h);
             assert!((fd - d_out[k]).abs() < 1e-6 * (1.0 + fd.abs()), "{:?} out {k}: {fd} vs {}", head.kind, d_out[k]);
         }
-        if head.has_log_std() {
+        if head.has_latent_gaussian() {
             for k in 0..ls.len() {
                 let (mut p, mut m) = (ls.to_vec(), ls.to_vec());
                 p[k] += h;

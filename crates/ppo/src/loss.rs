@@ -20,20 +20,10 @@
 //! also return them split into the surrogate, entropy and penalty parts ([`GradientParts`]), which is
 //! what the gradient audits of the paper read (Section "Gradient diagnostics").
 
-use geometry::entropy::{antithetic_executed_entropy_into, latent_entropy};
-use geometry::penalty::MeanPenalty;
 use serde::{Deserialize, Serialize};
 
-use crate::head::{ActionHead, HeadKind, sigmoid};
-
-/// Which entropy enters the actor loss.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "lowercase")]
-pub enum EntropyKind {
-    None,
-    Latent,
-    Executed,
-}
+use crate::head::ActionHead;
+use crate::objective::Objective;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LossSettings {
@@ -43,11 +33,8 @@ pub struct LossSettings {
     pub vf_coef: f64,
     pub value_loss_scale: f64,
     pub norm_adv: bool,
-    pub ent_coef: f64,
-    pub entropy: EntropyKind,
-    /// K of the antithetic estimator (even).
-    pub executed_samples: usize,
-    pub penalty: Option<(MeanPenalty, f64)>,
+    /// Entropy term and mean penalty, resolved for the head ([`Objective::resolve`]).
+    pub objective: Objective,
     /// Use [`crate::fastmath::antithetic_executed_entropy_fast`] (the f32 training path).
     #[serde(default)]
     pub fast_math: bool,
@@ -64,7 +51,7 @@ pub struct Minibatch<'a> {
     pub advantages: &'a [f64],
     pub returns: &'a [f64],
     pub old_values: &'a [f64],
-    /// Executed entropy only: `n x (K/2) x d` standard normals (the antithetic halves).
+    /// The entropy term's standard normals, `objective.entropy_noise_per_state(d)` per state.
     pub entropy_eps: &'a [f64],
 }
 
@@ -80,6 +67,21 @@ pub struct LossStats {
     pub approx_kl: f64,
     pub old_approx_kl: f64,
     pub clip_frac: f64,
+}
+
+impl LossStats {
+    /// Adds `other` field by field (sums over minibatches).
+    pub fn add(&mut self, other: &LossStats) {
+        self.pg_loss += other.pg_loss;
+        self.v_loss += other.v_loss;
+        self.entropy += other.entropy;
+        self.entropy_loss += other.entropy_loss;
+        self.penalty_loss += other.penalty_loss;
+        self.total += other.total;
+        self.approx_kl += other.approx_kl;
+        self.old_approx_kl += other.old_approx_kl;
+        self.clip_frac += other.clip_frac;
+    }
 }
 
 #[derive(Clone, Debug, Default)]
@@ -146,9 +148,8 @@ pub fn minibatch_loss(
     let mut st = LossStats::default();
     let mut d_out = vec![0.0; w];
     let mut d_ls = vec![0.0; d];
-    let mut g_mu = vec![0.0; d];
-    let mut g_ls = vec![0.0; d];
-    let half = s.executed_samples / 2;
+    let obj = &s.objective;
+    let noise = obj.entropy_noise_per_state(d);
     for k in 0..n {
         let out = &mb.actor_out[k * w..(k + 1) * w];
         let x = &mb.samples[k * d..(k + 1) * d];
@@ -181,50 +182,15 @@ pub fn minibatch_loss(
         }
 
         // Entropy: H_s and dH_s/d(out), dH_s/d log sigma.
-        let (h, has_grad) = match (s.entropy, head.kind) {
-            (_, HeadKind::Beta) => {
-                let mut h = 0.0;
-                for i in 0..d {
-                    let dist = head.beta_params(out, i)?;
-                    h += dist.entropy();
-                    let (ga, gb) = dist.entropy_grad();
-                    d_out[i] = ga * sigmoid(out[i]);
-                    d_out[d + i] = gb * sigmoid(out[d + i]);
-                }
-                (h, s.entropy != EntropyKind::None)
-            }
-            (EntropyKind::Executed, _) => {
-                let eps = &mb.entropy_eps[k * half * d..(k + 1) * half * d];
-                let h = if s.fast_math {
-                    crate::fastmath::antithetic_executed_entropy_fast(
-                        head.squash,
-                        &out[..d],
-                        mb.log_std,
-                        eps,
-                        &mut g_mu,
-                        &mut g_ls,
-                    )
-                } else {
-                    antithetic_executed_entropy_into(head.squash, &out[..d], mb.log_std, eps, &mut g_mu, &mut g_ls)
-                };
-                d_out[..d].copy_from_slice(&g_mu);
-                d_ls.copy_from_slice(&g_ls);
-                (h, true)
-            }
-            (EntropyKind::Latent, _) => {
-                d_out.iter_mut().for_each(|g| *g = 0.0);
-                d_ls.iter_mut().for_each(|g| *g = 1.0);
-                (latent_entropy(mb.log_std), true)
-            }
-            (EntropyKind::None, _) => (latent_entropy(mb.log_std), false),
-        };
+        let eps = &mb.entropy_eps[k * noise..(k + 1) * noise];
+        let h = head.entropy_grad(obj.entropy, out, mb.log_std, eps, s.fast_math, &mut d_out, &mut d_ls)?;
         st.entropy += h * inv_n;
-        if has_grad && s.ent_coef != 0.0 {
-            let c = -s.ent_coef * inv_n;
+        if obj.entropy_bonus && obj.ent_coef != 0.0 {
+            let c = -obj.ent_coef * inv_n;
             for j in 0..w {
                 row[j] += c * d_out[j];
             }
-            if head.has_log_std() {
+            if head.has_latent_gaussian() {
                 for i in 0..d {
                     grads.d_log_std[i] += c * d_ls[i];
                 }
@@ -233,7 +199,7 @@ pub fn minibatch_loss(
                 for j in 0..w {
                     p.entropy_out[k * w + j] = c * d_out[j];
                 }
-                if head.has_log_std() {
+                if head.has_latent_gaussian() {
                     for i in 0..d {
                         p.entropy_log_std[i] += c * d_ls[i];
                     }
@@ -242,7 +208,7 @@ pub fn minibatch_loss(
         }
 
         // Mean penalty (Gaussian heads; validated by the config).
-        if let Some((pen, lambda)) = s.penalty {
+        if let Some((pen, lambda)) = obj.penalty {
             let mu = &out[..d];
             st.penalty_loss += pen.value(lambda, mu) * inv_n;
             for i in 0..d {
@@ -275,7 +241,7 @@ pub fn minibatch_loss(
             grads.d_values[k] = s.vf_coef * scale * 2.0 * e_u;
         }
     }
-    st.entropy_loss = if s.entropy == EntropyKind::None { 0.0 } else { -s.ent_coef * st.entropy };
+    st.entropy_loss = if obj.entropy_bonus { -obj.ent_coef * st.entropy } else { 0.0 };
     st.total = st.pg_loss + s.vf_coef * st.v_loss + st.entropy_loss + st.penalty_loss;
     Ok(st)
 }
@@ -283,7 +249,10 @@ pub fn minibatch_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::head::HeadKind;
+    use crate::objective::EntropyKind;
     use geometry::maps::SquashMap;
+    use geometry::penalty::MeanPenalty;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
     use rand_distr::{Distribution, StandardNormal};
@@ -358,10 +327,10 @@ mod tests {
                 vf_coef: 0.5,
                 value_loss_scale: 0.5,
                 norm_adv: true,
-                ent_coef: 0.1,
-                entropy,
-                executed_samples: 4,
-                penalty,
+                objective: {
+                    let (entropy, entropy_bonus) = kind.entropy_term(entropy, 4).unwrap();
+                    Objective { entropy, entropy_bonus, ent_coef: 0.1, penalty }
+                },
                 fast_math: false,
             },
             out,
@@ -402,7 +371,7 @@ mod tests {
             let lm = c.loss();
             c.log_std[i] = x;
             let fd = (lp - lm) / (2.0 * h);
-            let an = if c.head.has_log_std() { g.d_log_std[i] } else { 0.0 };
+            let an = if c.head.has_latent_gaussian() { g.d_log_std[i] } else { 0.0 };
             assert!(tol(fd, an), "log_std {i}: fd {fd} vs {an}");
         }
         for k in 0..c.values.len() {

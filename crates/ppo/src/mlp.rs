@@ -263,6 +263,8 @@ fn activation_backward_portable<T: Real>(act: Activation, delta: &mut [T], h: &[
         Activation::Tanh => {
             delta.iter_mut().zip(h).for_each(|(d, &y)| *d = d.mul(T::ONE.add(T::from_f64(-1.0).mul(y.mul(y)))))
         }
+        // A NaN activation passes no gradient, like a non-positive one.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
         Activation::Relu => delta.iter_mut().zip(h).for_each(|(d, &y)| {
             if !(y > T::ZERO) {
                 *d = T::ZERO

@@ -101,12 +101,31 @@ impl RewardNormalizer {
         Self { rms: RunningMeanStd::new(1), returns: vec![0.0; num_envs], gamma, clip }
     }
 
+    /// The scaling of a frozen normaliser (what the gradient audit applies to the rewards of its
+    /// buffers: the statistics stop where the checkpoint stopped them).
+    pub fn frozen(&self) -> FrozenRewardScale {
+        FrozenRewardScale { scale: 1.0 / (self.rms.var[0] + NORMALIZE_EPSILON).sqrt(), clip: self.clip }
+    }
+
     /// Scales the raw reward of environment `env` after one step.
     pub fn step(&mut self, env: usize, reward: f64, terminated: bool) -> f64 {
         let keep = if terminated { 0.0 } else { 1.0 };
         self.returns[env] = self.returns[env] * self.gamma * keep + reward;
         self.rms.update_one(&[self.returns[env]]);
         (reward / (self.rms.var[0] + NORMALIZE_EPSILON).sqrt()).clamp(-self.clip, self.clip)
+    }
+}
+
+/// A reward normaliser's scaling, no longer updated: `clamp(r * scale, -clip, clip)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrozenRewardScale {
+    pub scale: f64,
+    pub clip: f64,
+}
+
+impl FrozenRewardScale {
+    pub fn apply(&self, reward: f64) -> f64 {
+        (reward * self.scale).clamp(-self.clip, self.clip)
     }
 }
 

@@ -169,3 +169,28 @@ mod tests {
         assert_eq!(z, 7, "the helper survives a panicking job");
     }
 }
+
+/// The update's threads: one (everything on the caller) or two (a [`PairWorker`] beside it).
+/// Results never depend on which.
+#[derive(Default)]
+pub struct UpdateThreads {
+    helper: Option<PairWorker>,
+}
+
+impl UpdateThreads {
+    /// `n` is 1 or 2.
+    pub fn new(n: usize) -> std::io::Result<Self> {
+        Ok(Self { helper: if n > 1 { Some(PairWorker::new()?) } else { None } })
+    }
+
+    /// Runs `a` and `b`, on two threads when there are two.
+    pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
+        match &self.helper {
+            Some(h) => h.join(a, b),
+            None => {
+                a();
+                b();
+            }
+        }
+    }
+}

@@ -53,7 +53,8 @@ impl<T: Real> Policy<T> {
                 critic.init_orthogonal(rng, std::f64::consts::SQRT_2, 1.0);
             }
         }
-        let log_std = if head.has_log_std() { vec![cfg.network.log_std_init; spec.action_dim] } else { Vec::new() };
+        let log_std =
+            if head.has_latent_gaussian() { vec![cfg.network.log_std_init; spec.action_dim] } else { Vec::new() };
         let obs_normalizer = cfg.normalize_obs.then(|| ObsNormalizer::new(spec.obs_dim, cfg.obs_clip));
         Ok(Self { actor, critic, log_std, head, obs_normalizer })
     }

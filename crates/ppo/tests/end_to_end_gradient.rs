@@ -3,10 +3,11 @@
 
 use envs::EnvSpec;
 use geometry::penalty::MeanPenalty;
-use ppo::config::{Condition, TrainConfig};
+use ppo::config::TrainConfig;
 use ppo::head::HeadKind;
 use ppo::loss::{LossGrads, Minibatch, minibatch_loss};
 use ppo::mlp::MlpTape;
+use ppo::objective::Condition;
 use ppo::policy::Policy;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -41,7 +42,7 @@ fn loss_and_grads(p: &Policy<f64>, cfg: &TrainConfig, d: &Data, n: usize) -> (f6
         entropy_eps: &d.eps,
     };
     let mut g = LossGrads::default();
-    let st = minibatch_loss(&p.head, &cfg.loss_settings(), &mb, &mut g, None).unwrap();
+    let st = minibatch_loss(&p.head, &cfg.loss_settings().unwrap(), &mb, &mut g, None).unwrap();
     let mut ga = vec![0.0; p.actor.num_params()];
     let mut gc = vec![0.0; p.critic.num_params()];
     p.actor.backward(&d.obs, &mut ta, &g.d_actor_out, &mut ga);

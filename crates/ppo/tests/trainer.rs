@@ -3,13 +3,20 @@
 
 use envs::{BuiltinFactory, Env, EnvFactory, EnvSpec, StepOutcome, TaskSpec};
 use ppo::checkpoint::{CheckpointFile, CheckpointKind, load_policy};
-use ppo::config::{Condition, TrainConfig, Truncation, resolve};
+use ppo::config::{Flags, Preset, TrainConfig, Truncation, resolve};
 use ppo::head::HeadKind;
-use ppo::trainer::{Trainer, create_run_dir, train};
+use ppo::objective::Condition;
+use ppo::run_dir::{create_run_dir, train};
+use ppo::trainer::Trainer;
 
 fn small(condition: Condition, head: HeadKind) -> TrainConfig {
-    let mut c =
-        resolve("quick", None, &["task.options.action-dim=4".into(), "task.options.max-steps=20".into()]).unwrap();
+    let mut c = resolve(
+        Preset::Quick,
+        None,
+        &["task.options.action-dim=4".into(), "task.options.max-steps=20".into()],
+        &Flags::default(),
+    )
+    .unwrap();
     c.num_envs = 3;
     c.num_steps = 32;
     c.minibatch_size = 32;
@@ -108,7 +115,7 @@ fn run_directory_checkpoints_and_loaded_policy() {
     assert_eq!(manifest.lines().count(), 6);
     for line in manifest.lines() {
         let (h, p) = line.split_once("  ").unwrap();
-        assert_eq!(h, ppo::checkpoint::sha256_hex(&std::fs::read(run.join(p)).unwrap()));
+        assert_eq!(h, artifacts::sha256_hex(&std::fs::read(run.join(p)).unwrap()));
     }
     let metrics = std::fs::read_to_string(run.join("metrics.csv")).unwrap();
     assert_eq!(metrics.lines().count(), 5);

@@ -24,6 +24,8 @@ use std::sync::mpsc;
 use anyhow::{Context, Result, bail};
 use serde::{Deserialize, Serialize};
 
+use artifacts::DirLock;
+
 use crate::fsutil::{atomic_write, files_below, sha256_file};
 use crate::plan::{Job, JobKind, Plan};
 use crate::spec::StudySpec;
@@ -37,7 +39,7 @@ pub struct StudyDir {
 /// Holding this keeps other runners out of the directory; released when dropped or when the
 /// process dies (the kernel drops the flock), so a SIGKILLed runner never leaves a stale lock.
 pub struct StudyLock {
-    _file: File,
+    _lock: DirLock,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -102,32 +104,9 @@ impl StudyDir {
         Ok(Self { root: root.to_path_buf(), spec: spec.clone(), plan: Plan::new(spec) })
     }
 
+    /// Keeps other runners out of the directory until dropped (see [`DirLock`]).
     pub fn lock(&self) -> Result<StudyLock> {
-        let path = self.root.join(".lock");
-        let file = std::fs::OpenOptions::new()
-            .create(true)
-            .truncate(false)
-            .read(true)
-            .write(true)
-            .open(&path)
-            .with_context(|| format!("opening lock {}", path.display()))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                bail!(
-                    "study directory {} is in use by another runner ({}); wait for it or stop it",
-                    self.root.display(),
-                    holder.trim()
-                );
-            }
-            Err(std::fs::TryLockError::Error(e)) => return Err(e).context(format!("locking {}", path.display())),
-        }
-        file.set_len(0)?;
-        use std::io::Write;
-        let mut f = &file;
-        let _ = writeln!(f, "pid {}", std::process::id());
-        Ok(StudyLock { _file: file })
+        Ok(StudyLock { _lock: DirLock::acquire(&self.root)? })
     }
 
     fn done_path(&self, id: &str) -> PathBuf {
@@ -223,7 +202,7 @@ impl StudyDir {
                 .unwrap_or(0),
             outputs,
         };
-        atomic_write(&self.done_path(&job.id), serde_json::to_string_pretty(&rec)?.as_bytes())
+        Ok(atomic_write(&self.done_path(&job.id), serde_json::to_string_pretty(&rec)?.as_bytes())?)
     }
 
     /// Runs every unfinished job with at most `jobs` at a time, in dependency order. Jobs whose

@@ -93,7 +93,9 @@ impl Plan {
                     per_run(JobKind::Eval, spec.analyses.eval);
                     per_run(JobKind::Margins, spec.analyses.margins);
                     let grad_seed = spec.analyses.gradient_seeds.as_ref().is_none_or(|s| s.contains(&seed));
-                    per_run(JobKind::Gradients, spec.analyses.gradient_buffers > 0 && grad_seed);
+                    // The audit decomposes a Gaussian mean and log sigma (the rule it applies itself).
+                    let audited = c.head.has_latent_gaussian();
+                    per_run(JobKind::Gradients, spec.analyses.gradient_buffers > 0 && grad_seed && audited);
                 }
             }
         }
@@ -110,8 +112,11 @@ impl Plan {
                 steps.sort_unstable();
                 steps.dedup();
                 for step in steps {
-                    let members: Vec<&ResolvedCondition> =
-                        conditions.iter().filter(|c| c.evaluate_at.contains(&step)).collect();
+                    // The common-state audit scores Gaussian four cells.
+                    let members: Vec<&ResolvedCondition> = conditions
+                        .iter()
+                        .filter(|c| c.evaluate_at.contains(&step) && c.head.has_latent_gaussian())
+                        .collect();
                     if members.len() < 2 {
                         continue;
                     }
@@ -155,11 +160,11 @@ impl Plan {
                 args.extend(["train".into(), "--quiet".into(), "--task".into(), c.task.name.clone()]);
                 args.extend([
                     "--preset".into(),
-                    spec.preset.clone(),
+                    spec.preset.to_string(),
                     "--condition".into(),
-                    c.condition.clone(),
+                    c.condition.to_string(),
                     "--head".into(),
-                    c.head.clone(),
+                    c.head.to_string(),
                     "--seed".into(),
                     job.seed.unwrap().to_string(),
                     "--steps".into(),

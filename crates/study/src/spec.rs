@@ -6,6 +6,9 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use envs::TaskSpec;
+use ppo::config::Preset;
+use ppo::head::HeadKind;
+use ppo::objective::{Condition, Objective};
 use serde::{Deserialize, Serialize};
 
 /// Built-in specs, selectable by name.
@@ -20,8 +23,8 @@ pub const BUILTIN: &[(&str, &str)] = &[
 pub struct StudySpec {
     pub name: String,
     pub task: TaskSpec,
-    /// Trainer preset (`cleanrl-dog`, `sb3-myoleg`).
-    pub preset: String,
+    /// Trainer preset.
+    pub preset: Preset,
     pub seeds: Vec<u64>,
     /// Environment steps per run (a condition may override).
     pub steps: u64,
@@ -43,11 +46,11 @@ pub struct StudySpec {
 pub struct ConditionSpec {
     /// Unique label used in run names and tables (`latent`, `filter`, ...).
     pub label: String,
-    /// Trainer condition: `latent`, `none`, `executed`, `tanh2-penalty`, `l2-penalty`.
-    pub condition: String,
-    /// Policy head: `tanh` (default), `clip`, `beta`.
+    /// Trainer condition.
+    pub condition: Condition,
+    /// Policy head (default `tanh`).
     #[serde(default)]
-    pub head: Option<String>,
+    pub head: Option<HeadKind>,
     #[serde(default)]
     pub task_options: BTreeMap<String, String>,
     #[serde(default)]
@@ -111,17 +114,14 @@ impl Default for Analyses {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ResolvedCondition {
     pub label: String,
-    pub condition: String,
-    pub head: String,
+    pub condition: Condition,
+    pub head: HeadKind,
     pub task: TaskSpec,
     pub steps: u64,
     pub checkpoints: Vec<u64>,
     pub evaluate_at: Vec<u64>,
     pub overrides: BTreeMap<String, toml::Value>,
 }
-
-const CONDITIONS: &[&str] = &["latent", "none", "executed", "tanh2-penalty", "l2-penalty"];
-const HEADS: &[&str] = &["tanh", "clip", "beta"];
 
 impl StudySpec {
     /// `arg` is a path to a TOML file or the name of a built-in spec.
@@ -168,17 +168,8 @@ impl StudySpec {
             if c.label.is_empty() || !c.label.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_') {
                 bail!("condition label {:?} must use only letters, digits, '-' and '_'", c.label);
             }
-            if !CONDITIONS.contains(&c.condition.as_str()) {
-                bail!(
-                    "condition {:?} of {:?} is unknown; expected one of {}",
-                    c.condition,
-                    c.label,
-                    CONDITIONS.join(", ")
-                );
-            }
-            if !HEADS.contains(&c.head.as_str()) {
-                bail!("head {:?} of {:?} is unknown; expected one of {}", c.head, c.label, HEADS.join(", "));
-            }
+            Objective::resolve(c.condition, c.head, 1e-3, 4, None)
+                .with_context(|| format!("condition {:?}", c.label))?;
             if c.steps == 0 {
                 bail!("steps of {:?} is 0; expected a positive step budget", c.label);
             }
@@ -221,8 +212,8 @@ impl StudySpec {
                 overrides.extend(c.overrides.clone());
                 ResolvedCondition {
                     label: c.label.clone(),
-                    condition: c.condition.clone(),
-                    head: c.head.clone().unwrap_or_else(|| "tanh".into()),
+                    condition: c.condition,
+                    head: c.head.unwrap_or(HeadKind::Tanh),
                     task,
                     steps: c.steps.unwrap_or(self.steps),
                     checkpoints: c.checkpoints.clone().unwrap_or_else(|| self.checkpoints.clone()),
@@ -259,9 +250,13 @@ mod tests {
     #[test]
     fn bad_specs_name_the_bad_value() {
         let base = StudySpec::load("quick").unwrap();
+        let text =
+            include_str!("builtin/quick.toml").replacen("condition = \"latent\"", "condition = \"entropyish\"", 1);
+        assert!(format!("{:#}", StudySpec::parse(&text, "inline").unwrap_err()).contains("entropyish"));
         let mut s = base.clone();
-        s.conditions[0].condition = "entropyish".into();
-        assert!(format!("{:#}", s.validate().unwrap_err()).contains("entropyish"));
+        s.conditions[0].head = Some(HeadKind::Clip);
+        s.conditions[0].condition = Condition::Executed;
+        assert!(format!("{:#}", s.validate().unwrap_err()).contains("not invertible"));
         let mut s = base.clone();
         s.evaluate_at = vec![12345];
         assert!(format!("{:#}", s.validate().unwrap_err()).contains("12345"));

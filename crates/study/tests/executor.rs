@@ -44,14 +44,45 @@ if [ "$1" = train ]; then mkdir -p "$out"; echo 'condition = "x"' > "$out/config
 if [ -n "${FAKE_FAIL:-}" ] && [[ "$*" == *"$FAKE_FAIL"* ]]; then echo "forced failure" >&2; exit 3; fi
 if [ "$1" = train ]; then
   printf 'global_step,mean_log_std\n50,-0.1\n100,-0.2\n' > "$out/metrics.csv"
+elif [ "$1" = eval ]; then
+  mkdir -p "$(dirname "$json")"; cp "$FAKE_RESULTS/eval.json" "$json"
+elif [ "$2" = margins ]; then
+  mkdir -p "$(dirname "$json")"; cp "$FAKE_RESULTS/margins.json" "$json"
 else
   mkdir -p "$(dirname "$json")"
   echo '{"schema":"fake","geometry":{"p11":0.5,"p10":0.4,"p01":0.1,"p00":0.0,"mean_log_std":-0.2},"stochastic":{"return_mean":1.0}}' > "$json"
 fi
 "#;
 
+/// Minimal but complete `bppo eval` and `bppo audit margins` results (P11 50%, P10 40%).
+fn write_fake_results(dir: &std::path::Path) {
+    let header = r#""protocol":"canonical-v1","seed_convention":"fake","evaluator_revision":{"code":"fake","settings_hash":"0"},"settings":{},"checkpoint":{"run_dir":"r","step":1,"path":"p","sha256":"0"},"run":{"condition":"latent","head":"tanh","seed":0,"task":{"name":"bounded-reach"},"preset":"quick"},"episodes":1"#;
+    let cells = r#""p11":0.5,"p10":0.4,"p01":0.1,"p00":0.0,"interaction":0.0"#;
+    let means = r#""mean_abs_mu":0.1,"abs_mu_quantiles":{"p90":0.2,"p95":0.3,"p99":0.4},"mean_log_std":-0.2,"frac_mu_outside":0.0,"outside_box":[-1.0,1.0]"#;
+    let temporal =
+        r#""temporal":{"flip_rate_hz":0.0,"mean_dwell_s":null,"mean_abs_diff":0.0,"flips":0,"transitions":0}"#;
+    let returns = r#""return_mean":1.0,"return_sd":0.0,"returns":[1.0],"lengths":[10],"unstable_episodes":0"#;
+    let eval = format!(
+        r#"{{"schema":"bppo.eval/2",{header},"control_dt":0.01,"stochastic":{{{returns},"near_boundary_realized":0.5,{temporal},"latent_clip":null,"beta_edge_clamps":0}},"deterministic":{{{returns},"near_boundary":0.5,{temporal}}},"geometry":{{"n_states":10,"action_dim":1,"margins":[{{"margin":0.05,{cells}}}],{means}}},"beta_log_dispersion":null}}"#
+    );
+    let rows: Vec<String> =
+        ["0.01", "0.025", "0.05", "0.1"].iter().map(|m| format!(r#"{{"margin":{m},{cells}}}"#)).collect();
+    let margins = format!(
+        r#"{{"schema":"bppo.margins/2",{header},"n_states":10,"margins":[0.01,0.025,0.05,0.1],"realized":[0.5,0.5,0.5,0.5],"geometry":{{"n_states":10,"action_dim":1,"margins":[{}],{means}}},"regression":null}}"#,
+        rows.join(",")
+    );
+    // Both parse as the typed results the report reads.
+    serde_json::from_str::<eval::results::EvalResult>(&eval).unwrap();
+    serde_json::from_str::<eval::results::MarginsResult>(&margins).unwrap();
+    std::fs::write(dir.join("eval.json"), eval).unwrap();
+    std::fs::write(dir.join("margins.json"), margins).unwrap();
+}
+
 fn setup() -> (tempfile::TempDir, PathBuf, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
+    write_fake_results(tmp.path());
+    // SAFETY: the tests of this file hold `ENV` while they run (see above).
+    unsafe { std::env::set_var("FAKE_RESULTS", tmp.path()) };
     let fake = tmp.path().join("fake-bppo");
     std::fs::write(&fake, FAKE).unwrap();
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();

@@ -5,7 +5,8 @@ use std::process::ExitCode;
 
 use clap::{Args, Subcommand};
 use ppo::bench::bench_update;
-use ppo::config::{Condition, Precision};
+use ppo::config::Precision;
+use ppo::objective::Condition;
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -20,17 +21,27 @@ enum BenchCommand {
     Update(UpdateArgs),
 }
 
+geometry::named_enum! {
+    /// The two network sizes of the paper.
+    enum UpdateSize: "size" {
+        /// CleanRL Dog-Stand: 223-64-64-38 tanh, 320 minibatches of 64.
+        Dog = "dog",
+        /// SB3 MyoLeg: 101-512-512-80 ReLU, 160 minibatches of 128.
+        Myoleg = "myoleg",
+    }
+}
+
 #[derive(Args)]
 struct UpdateArgs {
-    /// dog, myoleg or all.
-    #[arg(long, default_value = "all")]
-    size: String,
-    /// f32, f64 or all.
-    #[arg(long, default_value = "all")]
-    precision: String,
-    /// Entropy condition of the measured loss (the numbers include executed, K = 4).
-    #[arg(long, default_value = "executed")]
-    condition: String,
+    /// Network size (default: both).
+    #[arg(long, value_enum)]
+    size: Option<UpdateSize>,
+    /// Network precision (default: both).
+    #[arg(long, value_enum)]
+    precision: Option<Precision>,
+    /// Entropy condition of the measured loss (executed: the K = 4 estimator).
+    #[arg(long, value_enum, default_value_t = Condition::Executed)]
+    condition: Condition,
     /// Update phases timed per variant (the median is reported).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
@@ -46,19 +57,15 @@ pub fn run_bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
-    let sizes: Vec<&str> = match a.size.as_str() {
-        "all" => vec!["dog", "myoleg"],
-        "dog" => vec!["dog"],
-        "myoleg" => vec!["myoleg"],
-        other => anyhow::bail!("unknown --size {other:?}; expected dog, myoleg or all"),
+    let sizes: Vec<&str> = match a.size {
+        None => vec!["dog", "myoleg"],
+        Some(s) => vec![s.name()],
     };
-    let precisions: Vec<Precision> = match a.precision.as_str() {
-        "all" => vec![Precision::F32, Precision::F64],
-        "f32" => vec![Precision::F32],
-        "f64" => vec![Precision::F64],
-        other => anyhow::bail!("unknown --precision {other:?}; expected f32, f64 or all"),
+    let precisions: Vec<Precision> = match a.precision {
+        None => vec![Precision::F32, Precision::F64],
+        Some(p) => vec![p],
     };
-    let condition: Condition = a.condition.parse()?;
+    let condition = a.condition;
     if !a.json {
         println!(
             "{:<7} {:<4} {:>7} {:>12} {:>10} {:>14}",

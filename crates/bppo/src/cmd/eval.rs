@@ -10,8 +10,8 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use eval::FrozenRun;
 use eval::canonical::EvalSettings;
+use eval::results::{EvalResult, to_json_value};
 use mujoco_tasks::TaskRegistry;
-use serde_json::Value;
 
 #[derive(Args)]
 pub struct EvalArgs {
@@ -112,13 +112,10 @@ fn check_out(out: &JsonOut) -> Result<()> {
     Ok(())
 }
 
-fn write_out(out: &JsonOut, v: &Value) -> Result<()> {
+fn write_out<T: serde::Serialize>(out: &JsonOut, result: &T) -> Result<()> {
     if let Some(p) = &out.json {
-        let text = serde_json::to_string_pretty(v)? + "\n";
-        if let Some(dir) = p.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        }
-        ppo::checkpoint::write_atomic(p, text.as_bytes()).with_context(|| format!("writing {}", p.display()))?;
+        let text = serde_json::to_string_pretty(&to_json_value(result))? + "\n";
+        artifacts::write_atomic(p, text.as_bytes())?;
     }
     Ok(())
 }
@@ -130,9 +127,11 @@ fn check_episodes(episodes: usize) -> Result<()> {
     Ok(())
 }
 
-fn read_json(p: &Path) -> Result<Value> {
+fn read_eval(p: &Path) -> Result<EvalResult> {
     let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
-    serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", p.display()))
+    let json: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", p.display()))?;
+    serde_json::from_value(json).with_context(|| format!("{} is not a `bppo eval --json` result", p.display()))
 }
 
 pub fn run_eval(a: EvalArgs) -> Result<ExitCode> {
@@ -152,15 +151,15 @@ pub fn run_audit(a: AuditArgs) -> Result<ExitCode> {
             check_out(&out)?;
             check_episodes(episodes)?;
             let run = FrozenRun::open(&run_dir, at.checkpoint)?;
-            let eval = eval_json.as_deref().map(read_json).transpose()?;
+            let eval = eval_json.as_deref().map(read_eval).transpose()?;
             let s = EvalSettings { episodes, eval_seed: at.eval_seed, margin: 0.05 };
             let v = eval::margins::audit(&run, &TaskRegistry, &s, eval.as_ref())?;
             print!("{}", eval::margins::summary(&v));
             write_out(&out, &v)?;
-            if v.pointer("/regression/ok") == Some(&Value::Bool(false)) {
+            if let Some(r) = v.regression.as_ref().filter(|r| !r.ok) {
                 eprintln!(
                     "REGRESSION: the 5% row differs from the canonical evaluation by more than 0.05 pp: {}",
-                    v["regression"]["cells"]
+                    serde_json::to_string(&r.cells)?
                 );
                 return Ok(ExitCode::from(1));
             }

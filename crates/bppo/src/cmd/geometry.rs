@@ -9,7 +9,7 @@ use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
-use geometry::cells::{FourCells, MeanStatistics, PolicyBatch};
+use geometry::cells::PolicyBatch;
 use geometry::check::{EntropyCheckReport, run_entropy_check};
 use geometry::entropy::{
     QuadratureMethod, antithetic_executed_entropy_into, executed_entropy_component, latent_entropy,
@@ -17,6 +17,7 @@ use geometry::entropy::{
 };
 use geometry::maps::{ActionBox, ActionMap, SquashMap};
 use geometry::margin::{AbsoluteMargin, RangeMargin};
+use geometry::report::{GeometryReport, Margin};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -31,8 +32,8 @@ pub struct GeometryArgs {
     #[arg(long = "log-std", value_name = "LS.npy")]
     pub log_std: PathBuf,
     /// Action map: tanh01, tanh11, clip01 (clip to [0, 1]) or clip11 (clip to [-1, 1]).
-    #[arg(long)]
-    pub map: String,
+    #[arg(long, value_enum)]
+    pub map: ActionMap,
     /// Margins as fractions of the action range, comma-separated, each in (0, 0.5).
     #[arg(long, default_value = "0.05", conflicts_with = "absolute_margin", allow_hyphen_values = true)]
     pub margin: String,
@@ -55,9 +56,9 @@ pub struct EntropyArgs {
     /// Policy log standard deviations, NPY [d] or [N, d].
     #[arg(long = "log-std", value_name = "LS.npy")]
     pub log_std: Option<PathBuf>,
-    /// Squashing map: tanh01 or tanh11.
-    #[arg(long)]
-    pub map: Option<String>,
+    /// Squashing map.
+    #[arg(long, value_enum)]
+    pub map: Option<SquashMap>,
     /// Estimator samples per state: 1 (one plain draw) or an even K (K/2 antithetic pairs).
     #[arg(long, default_value_t = 4)]
     pub samples: usize,
@@ -175,94 +176,27 @@ fn parse_margins(args: &GeometryArgs, bx: &ActionBox) -> Result<MarginSpec> {
     Ok(MarginSpec::Range(out))
 }
 
-fn cells_json(c: &FourCells) -> serde_json::Map<String, Value> {
-    let mut o = serde_json::Map::new();
-    o.insert("p11".into(), json!(c.p11));
-    o.insert("p10".into(), json!(c.p10));
-    o.insert("p01".into(), json!(c.p01));
-    o.insert("p00".into(), json!(c.p00));
-    o.insert("interaction".into(), json!(c.interaction));
-    o
-}
-
-/// The box against which "mean outside the box" is judged. For clipping it is the executable
-/// box. For tanh maps the latent mean is compared with the normalized box [-1, 1] (the box an
-/// unsquashed mean would be clipped to), for `tanh01` and `tanh11` alike.
-fn outside_box(map: ActionMap) -> ActionBox {
-    if map.is_clip() { map.action_box() } else { ActionBox::SYMMETRIC }
-}
-
 pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
-    let map: ActionMap = args.map.parse()?;
+    let map = args.map;
     let bx = map.action_box();
-    let margins = parse_margins(&args, &bx)?;
+    let margins: Vec<Margin> = match parse_margins(&args, &bx)? {
+        MarginSpec::Range(ms) => ms.into_iter().map(Margin::Range).collect(),
+        MarginSpec::Absolute(a) => vec![Margin::Absolute(a)],
+    };
     let (mu, ls, n, d) = load_policy(&args.mu, &args.log_std)?;
     let batch = PolicyBatch::new(&mu, &ls, n, d)?;
+    let report = GeometryReport::compute(map.boundary(), &batch, &margins)?;
 
-    // (label, value, cells, json-entry)
-    let mut rows: Vec<(String, FourCells, serde_json::Map<String, Value>)> = Vec::new();
-    let mut push = |label: String, key: &str, value: f64, c: FourCells, extra: Vec<(&str, Value)>| {
-        let mut o = serde_json::Map::new();
-        o.insert(key.into(), json!(value));
-        o.extend(cells_json(&c));
-        for (k, v) in extra {
-            o.insert(k.into(), v);
-        }
-        rows.push((label, c, o));
-    };
-    match (&margins, map.squash()) {
-        (MarginSpec::Range(ms), Some(_)) => {
-            for m in ms {
-                let c = FourCells::tanh(&batch, *m);
-                push(
-                    format!("margin {}", m.fraction()),
-                    "margin",
-                    m.fraction(),
-                    c,
-                    vec![("latent_threshold", json!(m.latent_threshold()))],
-                );
-            }
-        }
-        (MarginSpec::Absolute(a), Some(_)) => {
-            // Explicit conversion on the map's own box: d on [0, 1] is m = d; on [-1, 1] m = d / 2.
-            let m = a.to_range(&bx)?;
-            let c = FourCells::tanh(&batch, m);
-            push(
-                format!("absolute {}", a.distance()),
-                "absolute_margin",
-                a.distance(),
-                c,
-                vec![("range_fraction", json!(m.fraction())), ("latent_threshold", json!(m.latent_threshold()))],
-            );
-        }
-        (MarginSpec::Range(ms), None) => {
-            for m in ms {
-                let a = m.to_absolute(&bx);
-                let c = FourCells::clip(&batch, bx, a)?;
-                let (lo, hi) = a.thresholds(&bx);
-                push(
-                    format!("margin {}", m.fraction()),
-                    "margin",
-                    m.fraction(),
-                    c,
-                    vec![("thresholds", json!([lo, hi]))],
-                );
-            }
-        }
-        (MarginSpec::Absolute(a), None) => {
-            let c = FourCells::clip(&batch, bx, *a)?;
-            let (lo, hi) = a.thresholds(&bx);
-            push(
-                format!("absolute {}", a.distance()),
-                "absolute_margin",
-                a.distance(),
-                c,
-                vec![("thresholds", json!([lo, hi]))],
-            );
-        }
+    if args.json {
+        let mut out = match serde_json::to_value(&report)? {
+            Value::Object(m) => m,
+            _ => unreachable!("a report is an object"),
+        };
+        out.insert("map".into(), json!(map.name()));
+        out.insert("log_std_shape".into(), json!(if ls.len() == d { vec![d] } else { vec![n, d] }));
+        println!("{}", Value::Object(out));
+        return Ok(ExitCode::SUCCESS);
     }
-    let atoms = map.is_clip().then(|| FourCells::clip_atoms(&batch, bx));
-    let stats = MeanStatistics::compute(&batch, outside_box(map));
     let ls_shape = if ls.len() == d && n != 1 {
         "[d]"
     } else if ls.len() == d {
@@ -270,52 +204,34 @@ pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
     } else {
         "[N, d]"
     };
-
-    if args.json {
-        let mut out = serde_json::Map::new();
-        out.insert("map".into(), json!(map.name()));
-        out.insert("n_states".into(), json!(n));
-        out.insert("action_dim".into(), json!(d));
-        out.insert("log_std_shape".into(), json!(if ls.len() == d { vec![d] } else { vec![n, d] }));
-        out.insert("margins".into(), Value::Array(rows.iter().map(|r| Value::Object(r.2.clone())).collect()));
-        if let Some(a) = &atoms {
-            out.insert(
-                "atoms".into(),
-                json!({"p11": a.p11, "p10": a.p10, "p01": a.p01, "p00": a.p00, "interaction": a.interaction}),
-            );
-        }
-        out.insert("mean_abs_mu".into(), json!(stats.mean_abs_mu));
-        out.insert(
-            "abs_mu_quantiles".into(),
-            json!({"p90": stats.abs_mu_p90, "p95": stats.abs_mu_p95, "p99": stats.abs_mu_p99}),
-        );
-        out.insert("mean_log_std".into(), json!(stats.mean_log_std));
-        out.insert("frac_mu_outside".into(), json!(stats.frac_mu_outside));
-        out.insert("outside_box".into(), json!([stats.outside_box.lo, stats.outside_box.hi]));
-        println!("{}", Value::Object(out));
-        return Ok(ExitCode::SUCCESS);
-    }
     println!("map {}  N = {n}  d = {d}  log_std {ls_shape}  box [{}, {}]", map.name(), bx.lo, bx.hi);
     println!("{:<18} {:>9} {:>9} {:>9} {:>9} {:>10}", "", "P11", "P10", "P01", "P00", "I");
-    for (label, c, _) in &rows {
+    for row in &report.margins {
+        let label = match (row.margin, row.absolute_margin) {
+            (Some(m), _) => format!("margin {m}"),
+            (None, Some(a)) => format!("absolute {a}"),
+            (None, None) => unreachable!("a row has a margin"),
+        };
+        let c = &row.cells;
         println!("{label:<18} {:>9.5} {:>9.5} {:>9.5} {:>9.5} {:>10.5}", c.p11, c.p10, c.p01, c.p00, c.interaction);
     }
-    if let Some(a) = &atoms {
+    if let Some(a) = &report.atoms {
         println!(
             "{:<18} {:>9.5} {:>9.5} {:>9.5} {:>9.5} {:>10.5}",
             "atoms (at bounds)", a.p11, a.p10, a.p01, a.p00, a.interaction
         );
     }
+    let q = &report.abs_mu_quantiles;
     println!(
         "E|mu| {:.5}   |mu| p90 {:.5}  p95 {:.5}  p99 {:.5}   frac mu outside [{}, {}] {:.5}   mean log sigma {:.5}",
-        stats.mean_abs_mu,
-        stats.abs_mu_p90,
-        stats.abs_mu_p95,
-        stats.abs_mu_p99,
-        stats.outside_box.lo,
-        stats.outside_box.hi,
-        stats.frac_mu_outside,
-        stats.mean_log_std
+        report.mean_abs_mu,
+        q.p90,
+        q.p95,
+        q.p99,
+        report.outside_box[0],
+        report.outside_box[1],
+        report.frac_mu_outside,
+        report.mean_log_std
     );
     Ok(ExitCode::SUCCESS)
 }
@@ -324,10 +240,9 @@ pub fn run_entropy(args: EntropyArgs) -> Result<ExitCode> {
     if let Some(EntropyMode::Check(c)) = args.mode {
         return run_entropy_check_cmd(c);
     }
-    let (Some(mu_path), Some(ls_path), Some(map_name)) = (&args.mu, &args.log_std, &args.map) else {
+    let (Some(mu_path), Some(ls_path), Some(map)) = (&args.mu, &args.log_std, args.map) else {
         bail!("bppo entropy needs --mu MU.npy, --log-std LS.npy and --map tanh01|tanh11 (or the `check` subcommand)");
     };
-    let map: SquashMap = map_name.parse()?;
     let k = args.samples;
     if !(k == 1 || (k >= 2 && k.is_multiple_of(2))) {
         bail!("--samples {k} is not valid, expected 1 or an even number >= 2 (antithetic pairs)");

@@ -13,15 +13,17 @@ use anyhow::{Context, bail};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
 use mujoco_tasks::TaskRegistry;
-use ppo::config::{Condition, TrainConfig, resolve};
+use ppo::config::{Flags, Precision, Preset, TrainConfig, resolve};
 use ppo::head::HeadKind;
-use ppo::trainer::{IterationMetrics, create_run_dir, read_run_config, train};
+use ppo::metrics::IterationMetrics;
+use ppo::objective::Condition;
+use ppo::run_dir::{create_run_dir, read_run_config, train};
 
 #[derive(Args)]
 pub struct TrainArgs {
-    /// Preset: quick (bounded-reach), cleanrl-dog, sb3-myoleg.
-    #[arg(long, default_value = "quick")]
-    preset: String,
+    /// Preset (`quick` trains the built-in bounded-reach task).
+    #[arg(long, value_enum, default_value_t = Preset::Quick)]
+    preset: Preset,
     /// A TOML file of configuration fields overriding the preset.
     #[arg(long)]
     config: Option<PathBuf>,
@@ -31,12 +33,12 @@ pub struct TrainArgs {
     /// Task name (see `bppo env list`).
     #[arg(long)]
     task: Option<String>,
-    /// Entropy condition: latent, none, executed, tanh2-penalty, l2-penalty.
-    #[arg(long)]
-    condition: Option<String>,
-    /// Policy head: tanh, clip, beta.
-    #[arg(long)]
-    head: Option<String>,
+    /// Entropy condition or mean penalty.
+    #[arg(long, value_enum)]
+    condition: Option<Condition>,
+    /// Policy head.
+    #[arg(long, value_enum)]
+    head: Option<HeadKind>,
     #[arg(long)]
     seed: Option<u64>,
     /// Environment steps to train for (rounded down to whole rollouts).
@@ -44,9 +46,9 @@ pub struct TrainArgs {
     steps: Option<u64>,
     #[arg(long)]
     num_envs: Option<usize>,
-    /// Network precision: f32 or f64.
-    #[arg(long)]
-    precision: Option<String>,
+    /// Network precision.
+    #[arg(long, value_enum)]
+    precision: Option<Precision>,
     /// Output run directory (created; must not exist or be empty).
     #[arg(long)]
     out: Option<PathBuf>,
@@ -68,31 +70,15 @@ fn resolved_config(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
         }
         None => None,
     };
-    let mut sets = a.set.clone();
-    if let Some(c) = &a.condition {
-        let c: Condition = c.parse()?;
-        sets.push(format!("condition=\"{}\"", c.name()));
-    }
-    if let Some(h) = &a.head {
-        let _: HeadKind = h.parse()?;
-        sets.push(format!("head=\"{h}\""));
-    }
-    if let Some(s) = a.seed {
-        sets.push(format!("seed={s}"));
-    }
-    if let Some(s) = a.steps {
-        sets.push(format!("total_steps={s}"));
-    }
-    if let Some(n) = a.num_envs {
-        sets.push(format!("num_envs={n}"));
-    }
-    if let Some(p) = &a.precision {
-        if p != "f32" && p != "f64" {
-            bail!("unknown precision {p:?}; expected \"f32\" or \"f64\"");
-        }
-        sets.push(format!("precision=\"{p}\""));
-    }
-    let mut cfg = resolve(&a.preset, file.as_deref(), &sets)?;
+    let flags = Flags {
+        condition: a.condition,
+        head: a.head,
+        seed: a.seed,
+        total_steps: a.steps,
+        num_envs: a.num_envs,
+        precision: a.precision,
+    };
+    let mut cfg = resolve(a.preset, file.as_deref(), &a.set, &flags)?;
     if let Some(t) = &a.task {
         let spec = crate::cmd::env::task_spec(t, &a.options)?;
         if spec.name != cfg.task.name {
@@ -158,8 +144,8 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         summary.iterations,
         summary.global_step,
         cfg.task.name,
-        cfg.condition.name(),
-        serde_json::to_string(&cfg.head)?.trim_matches('"'),
+        cfg.condition,
+        cfg.head,
         cfg.seed,
         last.map(|m| m.episode_return).unwrap_or(f64::NAN),
         last.map(|m| m.mean_log_std).unwrap_or(f64::NAN)

@@ -1,0 +1,234 @@
+//! Files that must survive crashes and concurrent writers, for every crate that writes results:
+//!
+//! * [`write_atomic`]: a reader sees the old file or the complete new one, never a prefix; a failed
+//!   write names the file it was writing (a full disk says which file did not fit).
+//! * [`sha256_hex`], [`sha256_file`], [`Sha256Record`]: the content hashes that checkpoints, results
+//!   and done records are verified against (`sha256sum` format: `HASH  PATH`).
+//! * [`DirLock`]: one writer per directory (a run directory, a study directory). The lock is an
+//!   `flock` on `DIR/.lock`, which the kernel drops when the holder dies, so a killed process never
+//!   leaves a lock that blocks the next one; the file names the holder's pid for the error message.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{Read, Write};
+use std::path::{Path, PathBuf};
+
+use sha2::{Digest, Sha256};
+
+/// A file operation that failed, with the file it was about.
+#[derive(Debug, thiserror::Error)]
+pub enum ArtifactError {
+    #[error("{action} {}: {source}", path.display())]
+    Io {
+        action: &'static str,
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{} is in use by another process ({holder}); wait for it to finish or stop it", dir.display())]
+    Locked { dir: PathBuf, holder: String },
+}
+
+impl ArtifactError {
+    fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> ArtifactError + 'a {
+        move |source| ArtifactError::Io { action, path: path.to_path_buf(), source }
+    }
+}
+
+pub type Result<T> = std::result::Result<T, ArtifactError>;
+
+/// Writes `bytes` to `path` atomically: a temporary file (named after the target and this
+/// process, so two writers never share one) in the same directory, fsync, rename, fsync of the
+/// directory. Creates the directory when it is missing.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
+    std::fs::create_dir_all(dir).map_err(ArtifactError::io("creating directory", dir))?;
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let result = (|| {
+        let mut f = File::create(&tmp).map_err(ArtifactError::io("creating", &tmp))?;
+        // The error names the target: that is the file the user asked for.
+        f.write_all(bytes).map_err(ArtifactError::io("writing", path))?;
+        f.sync_all().map_err(ArtifactError::io("writing", path))?;
+        std::fs::rename(&tmp, path).map_err(ArtifactError::io("replacing", path))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result?;
+    if let Ok(d) = File::open(dir) {
+        let _ = d.sync_all();
+    }
+    Ok(())
+}
+
+/// Whether a file name is the temporary file of an unfinished [`write_atomic`].
+pub fn is_temporary(name: &str) -> bool {
+    name.ends_with(".tmp")
+}
+
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    hex::encode(Sha256::digest(bytes))
+}
+
+/// SHA-256 of a file, read in 64 KiB blocks.
+pub fn sha256_file(path: &Path) -> Result<String> {
+    let mut f = File::open(path).map_err(ArtifactError::io("opening", path))?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 16];
+    loop {
+        let n = f.read(&mut buf).map_err(ArtifactError::io("reading", path))?;
+        if n == 0 {
+            break;
+        }
+        h.update(&buf[..n]);
+    }
+    Ok(hex::encode(h.finalize()))
+}
+
+/// A `sha256sum`-format file (`HASH  RELATIVE/PATH` per line, sorted by path).
+pub struct Sha256Record {
+    path: PathBuf,
+}
+
+impl Sha256Record {
+    pub fn at(path: impl Into<PathBuf>) -> Self {
+        Self { path: path.into() }
+    }
+
+    /// Every recorded `(relative path, hash)`; empty when the file does not exist.
+    pub fn entries(&self) -> Result<BTreeMap<String, String>> {
+        let text = match std::fs::read_to_string(&self.path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(BTreeMap::new()),
+            Err(e) => return Err(ArtifactError::io("reading", &self.path)(e)),
+        };
+        Ok(text.lines().filter_map(|l| l.split_once("  ")).map(|(h, p)| (p.to_string(), h.to_string())).collect())
+    }
+
+    /// The recorded hash of `rel`.
+    pub fn get(&self, rel: &str) -> Result<Option<String>> {
+        Ok(self.entries()?.remove(rel))
+    }
+
+    /// Records (or replaces) the hash of `rel`, rewriting the file atomically.
+    pub fn insert(&self, rel: &str, bytes: &[u8]) -> Result<()> {
+        let mut entries = self.entries()?;
+        entries.insert(rel.to_string(), sha256_hex(bytes));
+        let text: String = entries.iter().map(|(p, h)| format!("{h}  {p}\n")).collect();
+        write_atomic(&self.path, text.as_bytes())
+    }
+}
+
+/// Exclusive use of a directory by this process, until dropped (see the crate docs).
+#[derive(Debug)]
+pub struct DirLock {
+    _file: File,
+}
+
+impl DirLock {
+    /// The name of the lock file inside a locked directory.
+    pub const FILE: &'static str = ".lock";
+
+    /// Takes the lock of `dir` or fails at once with [`ArtifactError::Locked`] naming the holder.
+    pub fn acquire(dir: &Path) -> Result<DirLock> {
+        let path = dir.join(Self::FILE);
+        let file = std::fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .read(true)
+            .write(true)
+            .open(&path)
+            .map_err(ArtifactError::io("opening lock", &path))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                let holder =
+                    if holder.trim().is_empty() { "holder unknown".to_string() } else { holder.trim().to_string() };
+                return Err(ArtifactError::Locked { dir: dir.to_path_buf(), holder });
+            }
+            Err(std::fs::TryLockError::Error(e)) => return Err(ArtifactError::io("locking", &path)(e)),
+        }
+        file.set_len(0).map_err(ArtifactError::io("writing", &path))?;
+        let mut f = &file;
+        writeln!(f, "pid {}", std::process::id()).map_err(ArtifactError::io("writing", &path))?;
+        Ok(DirLock { _file: file })
+    }
+
+    /// The holder named in `dir`'s lock file when the lock is held by a live process, `None` when
+    /// the directory is free (no lock file, or a lock file left by a process that has died).
+    pub fn holder(dir: &Path) -> Option<String> {
+        let path = dir.join(Self::FILE);
+        let file = std::fs::OpenOptions::new().read(true).write(true).open(&path).ok()?;
+        match file.try_lock() {
+            Ok(()) => {
+                let _ = file.unlock();
+                None
+            }
+            Err(_) => Some(std::fs::read_to_string(&path).unwrap_or_default().trim().to_string()),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn atomic_write_replaces_and_leaves_no_temporary() {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("sub/a.json");
+        write_atomic(&p, b"one").unwrap();
+        write_atomic(&p, b"two").unwrap();
+        assert_eq!(std::fs::read(&p).unwrap(), b"two");
+        let names: Vec<_> = std::fs::read_dir(p.parent().unwrap()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        assert_eq!(names.len(), 1, "{names:?}");
+    }
+
+    #[test]
+    fn a_failed_write_names_the_file() {
+        let d = tempfile::tempdir().unwrap();
+        // A directory where the file should go: the rename fails.
+        let p = d.path().join("target");
+        std::fs::create_dir(&p).unwrap();
+        std::fs::write(p.join("x"), b"keep").unwrap();
+        let err = write_atomic(&p, b"new").unwrap_err().to_string();
+        assert!(err.contains(&p.display().to_string()), "{err}");
+        assert_eq!(std::fs::read(p.join("x")).unwrap(), b"keep");
+    }
+
+    /// `/dev/full` answers every write with ENOSPC, as a full disk does.
+    #[test]
+    fn a_full_disk_names_the_file_being_written() {
+        let mut f = std::fs::OpenOptions::new().write(true).open("/dev/full").unwrap();
+        let e = f.write_all(&[0u8; 4096]).and_then(|_| f.sync_all()).unwrap_err();
+        let err = ArtifactError::io("writing", Path::new("/runs/x/checkpoints/step-1.safetensors"))(e).to_string();
+        assert!(err.starts_with("writing /runs/x/checkpoints/step-1.safetensors: No space left on device"), "{err}");
+    }
+
+    #[test]
+    fn sha256_record_keeps_one_sorted_line_per_path() {
+        let d = tempfile::tempdir().unwrap();
+        let r = Sha256Record::at(d.path().join("checkpoints.sha256"));
+        r.insert("b", b"x").unwrap();
+        r.insert("a", b"y").unwrap();
+        r.insert("b", b"z").unwrap();
+        let text = std::fs::read_to_string(d.path().join("checkpoints.sha256")).unwrap();
+        assert_eq!(text, format!("{}  a\n{}  b\n", sha256_hex(b"y"), sha256_hex(b"z")));
+        assert_eq!(r.get("a").unwrap(), Some(sha256_hex(b"y")));
+        assert_eq!(sha256_file(&d.path().join("checkpoints.sha256")).unwrap(), sha256_hex(text.as_bytes()));
+    }
+
+    #[test]
+    fn a_second_lock_is_refused_with_the_holders_pid_and_freed_on_drop() {
+        let d = tempfile::tempdir().unwrap();
+        let lock = DirLock::acquire(d.path()).unwrap();
+        let err = DirLock::acquire(d.path()).unwrap_err().to_string();
+        assert!(err.contains(&format!("pid {}", std::process::id())), "{err}");
+        assert_eq!(DirLock::holder(d.path()), Some(format!("pid {}", std::process::id())));
+        drop(lock);
+        assert_eq!(DirLock::holder(d.path()), None);
+        DirLock::acquire(d.path()).unwrap();
+    }
+}

@@ -1,0 +1,183 @@
+//! The result files, as typed structs shared by their writer (this crate) and their readers (the
+//! study report, tests). Schemas and field meanings: `docs/eval-schema.md`. Every result starts
+//! with a [`Header`]; numbers are fractions in [0, 1] unless a name says otherwise.
+
+use envs::TaskSpec;
+use geometry::report::GeometryReport;
+use ppo::config::Preset;
+use ppo::head::HeadKind;
+use ppo::objective::Condition;
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+pub const EVAL_SCHEMA: &str = "bppo.eval/2";
+pub const MARGINS_SCHEMA: &str = "bppo.margins/2";
+
+/// What produced a result: the evaluator's code revision and a hash of the settings.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Revision {
+    pub code: String,
+    pub settings_hash: String,
+}
+
+/// The first fields of every result file.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Header {
+    pub schema: String,
+    pub protocol: String,
+    pub seed_convention: String,
+    pub evaluator_revision: Revision,
+    /// Everything besides the checkpoint that determines the numbers.
+    pub settings: Value,
+}
+
+/// The frozen checkpoint a result is about.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CheckpointRef {
+    pub run_dir: String,
+    pub step: u64,
+    pub path: String,
+    pub sha256: String,
+}
+
+/// The run a checkpoint belongs to.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunRef {
+    pub condition: Condition,
+    pub head: HeadKind,
+    pub seed: u64,
+    pub task: TaskSpec,
+    pub preset: Preset,
+}
+
+/// Temporal metrics of executed actions at the paper's |y| >= 0.9 boundary sets.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Temporal {
+    pub flip_rate_hz: f64,
+    pub mean_dwell_s: Option<f64>,
+    pub mean_abs_diff: f64,
+    pub flips: u64,
+    pub transitions: u64,
+}
+
+/// Returns of one mode's episodes (raw task returns).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Returns {
+    pub return_mean: f64,
+    pub return_sd: f64,
+    pub returns: Vec<f64>,
+    pub lengths: Vec<usize>,
+    pub unstable_episodes: usize,
+}
+
+/// Latent interface clipping (SB3's latent box) on the stochastic episodes.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LatentClip {
+    #[serde(rename = "box")]
+    pub half_width: f64,
+    pub component_rate: f64,
+    pub step_rate: f64,
+    pub components: u64,
+    pub steps: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Stochastic {
+    #[serde(flatten)]
+    pub returns: Returns,
+    /// Fraction of executed components within the margin.
+    pub near_boundary_realized: f64,
+    /// Realized occupancy minus P11, and its binomial standard error (Gaussian heads).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realized_minus_p11: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub realized_se: Option<f64>,
+    pub temporal: Temporal,
+    pub latent_clip: Option<LatentClip>,
+    pub beta_edge_clamps: u64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Deterministic {
+    #[serde(flatten)]
+    pub returns: Returns,
+    pub near_boundary: f64,
+    pub temporal: Temporal,
+}
+
+/// `bppo eval` (schema [`EVAL_SCHEMA`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EvalResult {
+    #[serde(flatten)]
+    pub header: Header,
+    pub checkpoint: CheckpointRef,
+    pub run: RunRef,
+    pub episodes: usize,
+    pub control_dt: f64,
+    pub stochastic: Stochastic,
+    pub deterministic: Deterministic,
+    /// The four cells at the evaluation margin and the mean statistics (Gaussian heads).
+    pub geometry: Option<GeometryReport>,
+    /// Beta heads: the state- and dimension-averaged log of the Beta standard deviation.
+    pub beta_log_dispersion: Option<f64>,
+}
+
+impl EvalResult {
+    /// P11, P10, P01 at the evaluation margin (Gaussian heads).
+    pub fn cells(&self) -> Option<&geometry::cells::FourCells> {
+        self.geometry.as_ref().map(|g| g.cells())
+    }
+
+    /// Mean log sigma (Gaussian heads) or the Beta log-dispersion.
+    pub fn log_dispersion(&self) -> Option<f64> {
+        self.geometry.as_ref().map(|g| g.mean_log_std).or(self.beta_log_dispersion)
+    }
+}
+
+/// One cell of the margins audit's regression check.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CellCheck {
+    pub eval: f64,
+    pub margins: f64,
+    pub diff_pp: f64,
+}
+
+/// The 5% row of the margins audit against `bppo eval`'s cells.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Regression {
+    pub tolerance_pp: f64,
+    pub ok: bool,
+    /// `p11`, `p10`, `p01`.
+    pub cells: std::collections::BTreeMap<String, CellCheck>,
+}
+
+/// `bppo audit margins` (schema [`MARGINS_SCHEMA`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MarginsResult {
+    #[serde(flatten)]
+    pub header: Header,
+    pub checkpoint: CheckpointRef,
+    pub run: RunRef,
+    pub episodes: usize,
+    pub n_states: usize,
+    /// The margins swept, as fractions (read as absolute distances for clip heads).
+    pub margins: Vec<f64>,
+    /// Realized near-boundary occupancy at each margin.
+    pub realized: Vec<f64>,
+    /// The four cells at every margin (Gaussian heads).
+    pub geometry: Option<GeometryReport>,
+    /// Present when an eval result was given.
+    pub regression: Option<Regression>,
+}
+
+impl MarginsResult {
+    /// `(margin, cells at it)` for every swept margin (Gaussian heads).
+    pub fn rows(&self) -> Vec<(f64, Option<geometry::cells::FourCells>)> {
+        self.margins.iter().enumerate().map(|(i, &m)| (m, self.geometry.as_ref().map(|g| g.margins[i].cells))).collect()
+    }
+}
+
+/// Serialises a result as the JSON text written to disk (keys sorted, as every result file is).
+pub fn to_json_value<T: Serialize>(result: &T) -> Value {
+    serde_json::to_value(result).expect("results serialise")
+}

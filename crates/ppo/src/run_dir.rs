@@ -1,0 +1,201 @@
+//! A run directory: `config.toml` (the resolved configuration), `metrics.csv`, TensorBoard events,
+//! `checkpoints/` with `checkpoints.sha256`, and `resume.safetensors`. [`train`] owns the loop
+//! around [`Trainer::run_iteration`]: it writes metrics, scheduled and final checkpoints and the
+//! resume state, and resumes bit-identically from the last resume state.
+//!
+//! A run directory has one writer at a time: [`train`] holds its [`DirLock`] for as long as it runs,
+//! and a second `bppo train --resume` on the same directory is refused with the holder's pid.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use artifacts::{DirLock, Sha256Record, write_atomic};
+use envs::EnvFactory;
+
+use crate::checkpoint::{CheckpointFile, CheckpointKind, checkpoint_stem};
+use crate::config::{Precision, TrainConfig};
+use crate::metrics::IterationMetrics;
+use crate::real::Real;
+use crate::tensorboard::EventWriter;
+use crate::trainer::Trainer;
+
+/// What [`train`] did.
+#[derive(Clone, Debug)]
+pub struct RunSummary {
+    pub run_dir: PathBuf,
+    pub iterations: u64,
+    pub global_step: u64,
+    pub final_checkpoint: PathBuf,
+    pub last: Option<IterationMetrics>,
+}
+
+pub const CONFIG_FILE: &str = "config.toml";
+pub const METRICS_FILE: &str = "metrics.csv";
+pub const RESUME_FILE: &str = "resume.safetensors";
+pub const TB_DIR: &str = "tensorboard";
+/// SHA-256 of every checkpoint file, `sha256sum` format, relative to the run directory.
+pub const CHECKPOINT_HASHES: &str = "checkpoints.sha256";
+
+/// Prepares a fresh run directory: it must not exist or be empty. Writes `config.toml`.
+pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<()> {
+    if dir.exists() {
+        if !dir.is_dir() {
+            bail!("output path {} exists and is not a directory", dir.display());
+        }
+        if std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?.next().is_some() {
+            bail!(
+                "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
+                dir.display(),
+                dir.display()
+            );
+        }
+    }
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    // config.toml first: once it exists the directory is a resumable run.
+    write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())
+        .with_context(|| format!("output directory {} is not writable", dir.display()))?;
+    std::fs::create_dir_all(dir.join("checkpoints"))?;
+    Ok(())
+}
+
+/// Reads the resolved configuration of an existing run directory.
+pub fn read_run_config(dir: &Path) -> anyhow::Result<TrainConfig> {
+    let p = dir.join(CONFIG_FILE);
+    let text = std::fs::read_to_string(&p)
+        .with_context(|| format!("{} is not a bppo run directory (no readable {CONFIG_FILE})", dir.display()))?;
+    let cfg = TrainConfig::from_toml(&text).with_context(|| format!("parsing {}", p.display()))?;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Trains (or, with `resume`, continues) the run in `dir`; `cfg` must be the run's resolved config.
+/// `observer` sees every iteration's metrics.
+pub fn train(
+    cfg: &TrainConfig,
+    factory: &dyn EnvFactory,
+    dir: &Path,
+    resume: bool,
+    observer: &mut dyn FnMut(&IterationMetrics),
+) -> anyhow::Result<RunSummary> {
+    match cfg.precision {
+        Precision::F32 => train_typed::<f32>(cfg, factory, dir, resume, observer),
+        Precision::F64 => train_typed::<f64>(cfg, factory, dir, resume, observer),
+    }
+}
+
+fn truncate_lines(path: &Path, keep_lines: usize) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let kept: String = text.lines().take(keep_lines).map(|l| format!("{l}\n")).collect();
+    Ok(write_atomic(path, kept.as_bytes())?)
+}
+
+fn train_typed<T: Real>(
+    cfg: &TrainConfig,
+    factory: &dyn EnvFactory,
+    dir: &Path,
+    resume: bool,
+    observer: &mut dyn FnMut(&IterationMetrics),
+) -> anyhow::Result<RunSummary> {
+    let _lock = DirLock::acquire(dir)?;
+    let metrics_path = dir.join(METRICS_FILE);
+    let resume_path = dir.join(RESUME_FILE);
+    std::fs::create_dir_all(dir.join("checkpoints"))
+        .with_context(|| format!("creating {}", dir.join("checkpoints").display()))?;
+    let (mut trainer, mut metrics_rows, tb_bytes) = if resume && resume_path.exists() {
+        let file = CheckpointFile::read(&resume_path)?;
+        if file.meta.config != *cfg {
+            bail!(
+                "{} was written with a different configuration than {}",
+                resume_path.display(),
+                dir.join(CONFIG_FILE).display()
+            );
+        }
+        let t = Trainer::<T>::restore(&file, factory)?;
+        let rows = file.meta.metrics_rows;
+        truncate_lines(&metrics_path, rows as usize + 1)?;
+        (t, rows, tb_offset(&file))
+    } else {
+        let t = Trainer::<T>::new(cfg.clone(), factory)?;
+        write_atomic(&metrics_path, format!("{}\n", IterationMetrics::header()).as_bytes())?;
+        (t, 0, 0)
+    };
+    let mut tb = if cfg.tensorboard { Some(EventWriter::open(&dir.join(TB_DIR), tb_bytes)?) } else { None };
+    let mut metrics_file = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&metrics_path)
+        .with_context(|| format!("opening {}", metrics_path.display()))?;
+    let mut last = None;
+    let total = trainer.num_iterations();
+    let batch = cfg.batch_size() as u64;
+    let mut final_path = dir.join("checkpoints").join(format!("{}.safetensors", checkpoint_stem(total * batch)));
+    while !trainer.is_done() {
+        let prev = trainer.global_step;
+        let m = trainer.run_iteration()?;
+        writeln!(metrics_file, "{}", m.csv_row())
+            .and_then(|_| metrics_file.sync_data())
+            .with_context(|| format!("writing {}", metrics_path.display()))?;
+        metrics_rows += 1;
+        if let Some(tb) = tb.as_mut() {
+            tb.write_scalars(m.global_step as i64, &m.scalars())?;
+        }
+        let now = trainer.global_step;
+        let mut kind = None;
+        if trainer.is_done() {
+            kind = Some(CheckpointKind::Final);
+        } else if cfg.checkpoint_steps.iter().any(|&s| prev < s && s <= now) {
+            kind = Some(CheckpointKind::Scheduled);
+        } else if cfg.checkpoint_every > 0 && now / cfg.checkpoint_every > prev / cfg.checkpoint_every {
+            kind = Some(CheckpointKind::Periodic);
+        }
+        if let Some(kind) = kind {
+            let mut bytes = trainer.state_bytes(kind, metrics_rows)?;
+            if let Some(tb) = tb.as_ref() {
+                bytes = with_tb_offset(bytes, tb.bytes_written())?;
+            }
+            let stem = checkpoint_stem(now);
+            let path = dir.join("checkpoints").join(format!("{stem}.safetensors"));
+            write_atomic(&path, &bytes)?;
+            let meta_json = serde_json::to_string_pretty(&CheckpointFile::read(&path)?.meta)?;
+            let json_path = dir.join("checkpoints").join(format!("{stem}.json"));
+            write_atomic(&json_path, meta_json.as_bytes())?;
+            let record = Sha256Record::at(dir.join(CHECKPOINT_HASHES));
+            record.insert(&format!("checkpoints/{stem}.safetensors"), &bytes)?;
+            record.insert(&format!("checkpoints/{stem}.json"), meta_json.as_bytes())?;
+            if kind == CheckpointKind::Final {
+                final_path = path;
+            }
+        }
+        if trainer.iteration % cfg.resume_every as u64 == 0 || trainer.is_done() {
+            let mut bytes = trainer.state_bytes(CheckpointKind::Resume, metrics_rows)?;
+            if let Some(tb) = tb.as_ref() {
+                bytes = with_tb_offset(bytes, tb.bytes_written())?;
+            }
+            write_atomic(&resume_path, &bytes)?;
+        }
+        observer(&m);
+        last = Some(m);
+    }
+    Ok(RunSummary {
+        run_dir: dir.to_path_buf(),
+        iterations: trainer.iteration,
+        global_step: trainer.global_step,
+        final_checkpoint: final_path,
+        last,
+    })
+}
+
+/// The TensorBoard file length is stored in the safetensors metadata under `"bppo_tb_bytes"`, so that
+/// a resumed run can cut the event file back to the state it saved.
+fn with_tb_offset(bytes: Vec<u8>, offset: u64) -> anyhow::Result<Vec<u8>> {
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut info = md.metadata().clone().unwrap_or_default();
+    info.insert("bppo_tb_bytes".into(), offset.to_string());
+    let tensors: Vec<(String, safetensors::tensor::TensorView<'_>)> = st.tensors();
+    crate::checkpoint::canonical_header(safetensors::serialize(tensors, Some(info))?)
+}
+
+fn tb_offset(file: &CheckpointFile) -> u64 {
+    file.raw_metadata("bppo_tb_bytes").and_then(|s| s.parse().ok()).unwrap_or(0)
+}

@@ -1,0 +1,384 @@
+//! The report's tables: what each column reads from a result, and their Markdown, LaTeX and HTML.
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+
+use eval::results::EvalResult;
+use serde_json::Value;
+
+use super::load::get;
+use super::*;
+
+/// Mean and sample SD of the values present.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Stat {
+    pub mean: f64,
+    pub sd: Option<f64>,
+    pub n: usize,
+}
+
+pub fn stat(xs: &[f64]) -> Option<Stat> {
+    if xs.is_empty() {
+        return None;
+    }
+    let n = xs.len();
+    let mean = xs.iter().sum::<f64>() / n as f64;
+    let sd = (n > 1).then(|| (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64).sqrt());
+    Some(Stat { mean, sd, n })
+}
+
+/// How a column's value is read from an evaluation and printed.
+pub(super) struct Column {
+    pub(super) title: &'static str,
+    pub(super) latex: &'static str,
+    pub(super) value: fn(&EvalResult) -> Option<f64>,
+    pub(super) scale: f64,
+    pub(super) decimals: usize,
+}
+
+pub(super) const fn col(
+    title: &'static str,
+    latex: &'static str,
+    value: fn(&EvalResult) -> Option<f64>,
+    scale: f64,
+    decimals: usize,
+) -> Column {
+    Column { title, latex, value, scale, decimals }
+}
+
+/// The columns every table draws from.
+pub(super) mod read {
+    use eval::results::EvalResult;
+
+    pub fn r_stoch(r: &EvalResult) -> Option<f64> {
+        Some(r.stochastic.returns.return_mean)
+    }
+    pub fn r_det(r: &EvalResult) -> Option<f64> {
+        Some(r.deterministic.returns.return_mean)
+    }
+    pub fn p11(r: &EvalResult) -> Option<f64> {
+        r.cells().map(|c| c.p11)
+    }
+    pub fn p10(r: &EvalResult) -> Option<f64> {
+        r.cells().map(|c| c.p10)
+    }
+    pub fn p01(r: &EvalResult) -> Option<f64> {
+        r.cells().map(|c| c.p01)
+    }
+    /// P11 for Gaussian heads, the realized occupancy for Beta (which has no four cells).
+    pub fn near_bound(r: &EvalResult) -> Option<f64> {
+        p11(r).or(Some(r.stochastic.near_boundary_realized))
+    }
+    pub fn mean_log_std(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.mean_log_std)
+    }
+    pub fn log_dispersion(r: &EvalResult) -> Option<f64> {
+        r.beta_log_dispersion.or_else(|| mean_log_std(r))
+    }
+    pub fn mean_abs_mu(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.mean_abs_mu)
+    }
+    pub fn det_near_bound(r: &EvalResult) -> Option<f64> {
+        Some(r.deterministic.near_boundary)
+    }
+}
+
+pub(super) struct Table {
+    pub(super) key: &'static str,
+    pub(super) caption: &'static str,
+    pub(super) rows: &'static [(&'static str, &'static str)],
+    pub(super) columns: Vec<Column>,
+}
+
+pub(super) fn fmt_stat(s: Option<Stat>, decimals: usize) -> String {
+    match s {
+        None => "missing".into(),
+        Some(Stat { mean, sd: Some(sd), .. }) => format!("{mean:.decimals$} ± {sd:.decimals$}"),
+        Some(Stat { mean, sd: None, n }) => format!("{mean:.decimals$} (n={n})"),
+    }
+}
+
+pub(super) fn fmt_stat_tex(s: Option<Stat>, decimals: usize) -> String {
+    match s {
+        None => "missing".into(),
+        Some(Stat { mean, sd: Some(sd), .. }) => format!("${mean:.decimals$}\\pm{sd:.decimals$}$"),
+        Some(Stat { mean, sd: None, n }) => format!("${mean:.decimals$}$ ($n={n}$)"),
+    }
+}
+
+pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (String, String, String, Vec<String>) {
+    let mut md = String::new();
+    let mut tex = String::new();
+    let mut html = String::new();
+    let mut sources = Vec::new();
+    let _ = writeln!(md, "## {}\n", t.caption);
+    let _ = writeln!(md, "| Condition | {} |", t.columns.iter().map(|c| c.title).collect::<Vec<_>>().join(" | "));
+    let _ = writeln!(md, "|---|{}", "---:|".repeat(t.columns.len()));
+    let _ = writeln!(tex, "% {}\n\\begin{{tabular}}{{l{}}}\n\\toprule", t.caption, "r".repeat(t.columns.len()));
+    let _ = writeln!(
+        tex,
+        "Condition & {} \\\\\n\\midrule",
+        t.columns.iter().map(|c| c.latex).collect::<Vec<_>>().join(" & ")
+    );
+    let _ = writeln!(
+        html,
+        "<h2>{}</h2><table><tr><th>Condition</th>{}</tr>",
+        html_escape(t.caption),
+        t.columns.iter().map(|c| format!("<th>{}</th>", html_escape(c.title))).collect::<String>()
+    );
+    for (label, name) in t.rows {
+        let results = final_results(dir, inputs, JobKind::Eval, label);
+        sources.extend(results.iter().map(|r| r.rel.clone()));
+        let cells: Vec<Option<Stat>> = t
+            .columns
+            .iter()
+            .map(|c| {
+                let xs: Vec<f64> =
+                    results.iter().filter_map(|r| r.eval.as_deref().and_then(c.value).map(|x| x * c.scale)).collect();
+                stat(&xs)
+            })
+            .collect();
+        let _ = writeln!(
+            md,
+            "| {name} | {} |",
+            cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat(*s, c.decimals)).collect::<Vec<_>>().join(" | ")
+        );
+        let _ = writeln!(
+            tex,
+            "{} & {} \\\\",
+            name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$"),
+            cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat_tex(*s, c.decimals)).collect::<Vec<_>>().join(" & ")
+        );
+        let _ = write!(html, "<tr><td>{}</td>", html_escape(name));
+        for (s, c) in cells.iter().zip(&t.columns) {
+            let class = if s.is_none() { " class=\"missing\"" } else { "" };
+            let _ = write!(html, "<td{class}>{}</td>", html_escape(&fmt_stat(*s, c.decimals)));
+        }
+        html.push_str("</tr>\n");
+    }
+    let _ = writeln!(tex, "\\bottomrule\n\\end{{tabular}}");
+    html.push_str("</table>\n");
+    md.push('\n');
+    (md, tex, html, sources)
+}
+
+pub(super) const MARGIN_ROWS: &[(f64, &str)] = &[(0.01, "1%"), (0.025, "2.5%"), (0.05, "5%"), (0.10, "10%")];
+pub(super) const PRIMARY: &[(&str, &str)] = &[("latent", "H(u)"), ("none", "No entropy"), ("executed", "H(a)")];
+
+pub(super) fn margins_table(dir: &StudyDir, inputs: &Inputs, task: &str) -> (String, String, String, Vec<String>) {
+    let mut md = format!(
+        "## Boundary-margin sensitivity, P11 / P10 in percent, seed mean (tab:margins)\n\n| Task | Margin | {} |\n|---|---|---:|---:|---:|\n",
+        PRIMARY.iter().map(|p| p.1).collect::<Vec<_>>().join(" | ")
+    );
+    let mut tex = String::from(
+        "% Boundary-margin sensitivity (tab:margins)\n\\begin{tabular}{llccc}\n\\toprule\nTask & Margin & $H(u)$ & No entropy & $H(a)$ \\\\\n\\midrule\n",
+    );
+    let mut html = format!(
+        "<h2>Boundary-margin sensitivity, P11 / P10 (%), seed mean</h2><table><tr><th>Task</th><th>Margin</th>{}</tr>",
+        PRIMARY.iter().map(|p| format!("<th>{}</th>", p.1)).collect::<String>()
+    );
+    let mut sources = Vec::new();
+    let mut regression_failures = Vec::new();
+    for (m, mname) in MARGIN_ROWS {
+        let mut cells = Vec::new();
+        for (label, _) in PRIMARY {
+            let results = final_results(dir, inputs, JobKind::Margins, label);
+            let mut p11 = Vec::new();
+            let mut p10 = Vec::new();
+            for r in &results {
+                if !sources.contains(&r.rel) {
+                    sources.push(r.rel.clone());
+                }
+                let Some(mr) = r.margins.as_deref() else { continue };
+                if mr.regression.as_ref().is_some_and(|g| !g.ok) && !regression_failures.contains(&r.rel) {
+                    regression_failures.push(r.rel.clone());
+                }
+                for (margin, cells) in mr.rows() {
+                    if (margin - m).abs() < 1e-12
+                        && let Some(c) = cells
+                    {
+                        p11.push(100.0 * c.p11);
+                        p10.push(100.0 * c.p10);
+                    }
+                }
+            }
+            cells.push(match (stat(&p11), stat(&p10)) {
+                (Some(a), Some(b)) => format!("{:.2} / {:.2}", a.mean, b.mean),
+                _ => "missing".into(),
+            });
+        }
+        let _ = writeln!(md, "| {task} | {mname} | {} |", cells.join(" | "));
+        let _ = writeln!(tex, "{task} & {}\\% & {} \\\\", mname.trim_end_matches('%'), cells.join(" & "));
+        let _ = writeln!(
+            html,
+            "<tr><td>{task}</td><td>{mname}</td>{}</tr>",
+            cells
+                .iter()
+                .map(|c| format!("<td{}>{c}</td>", if c == "missing" { " class=\"missing\"" } else { "" }))
+                .collect::<String>()
+        );
+    }
+    tex.push_str("\\bottomrule\n\\end{tabular}\n");
+    html.push_str("</table>\n");
+    if regression_failures.is_empty() {
+        md.push_str("\nThe 5% row of every margins audit reproduced its canonical evaluation within 0.05 pp.\n\n");
+    } else {
+        let _ = writeln!(
+            md,
+            "\n**Regression check FAILED** (5% row differs from eval by more than 0.05 pp): {}\n",
+            regression_failures.join(", ")
+        );
+        let _ = writeln!(
+            html,
+            "<p><strong>Regression check FAILED</strong>: {}</p>",
+            html_escape(&regression_failures.join(", "))
+        );
+    }
+    (md, tex, html, sources)
+}
+
+pub(super) fn common_states_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, String, Vec<String>) {
+    // Seed mean of P10 per (donor, policy) at the latest common step.
+    let results = inputs.results.get(&JobKind::CommonStates).cloned().unwrap_or_default();
+    let last = results.iter().filter_map(|r| r.step).max();
+    let mut acc: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+    let mut donors_order: Vec<String> = Vec::new();
+    let mut policies_order: Vec<String> = Vec::new();
+    let mut sources = Vec::new();
+    for r in results.iter().filter(|r| r.step == last) {
+        sources.push(r.rel.clone());
+        let strs = |k: &str| -> Vec<String> {
+            r.json
+                .get(k)
+                .and_then(Value::as_array)
+                .map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
+                .unwrap_or_default()
+        };
+        let (donors, policies) = (strs("donors"), strs("policies"));
+        for d in &donors {
+            if !donors_order.contains(d) {
+                donors_order.push(d.clone());
+            }
+        }
+        for p in &policies {
+            if !policies_order.contains(p) {
+                policies_order.push(p.clone());
+            }
+        }
+        if let Some(m) = r.json.get("p10").and_then(Value::as_array) {
+            for (i, row) in m.iter().enumerate() {
+                for (j, v) in row.as_array().into_iter().flatten().enumerate() {
+                    if let (Some(d), Some(p), Some(v)) = (donors.get(i), policies.get(j), v.as_f64()) {
+                        acc.entry((d.clone(), p.clone())).or_default().push(100.0 * v);
+                    }
+                }
+            }
+        }
+    }
+    if policies_order.is_empty() {
+        policies_order = dir.plan.conditions.iter().map(|c| c.label.clone()).collect();
+        donors_order = policies_order.clone();
+        donors_order.push("pool".into());
+    }
+    let mut md = format!(
+        "## Common-state P10 (%), donor rows x evaluated policy columns, seed mean (tab:common)\n\n| Donor | {} |\n|---|{}\n",
+        policies_order.join(" | "),
+        "---:|".repeat(policies_order.len())
+    );
+    let mut tex = format!(
+        "% Common-state P10 (tab:common)\n\\begin{{tabular}}{{l{}}}\n\\toprule\nDonor & {} \\\\\n\\midrule\n",
+        "r".repeat(policies_order.len()),
+        policies_order.join(" & ")
+    );
+    let mut html = format!(
+        "<h2>Common-state P10 (%), seed mean</h2><table><tr><th>Donor</th>{}</tr>",
+        policies_order.iter().map(|p| format!("<th>{p}</th>")).collect::<String>()
+    );
+    for d in &donors_order {
+        let cells: Vec<String> = policies_order
+            .iter()
+            .map(|p| {
+                acc.get(&(d.clone(), p.clone()))
+                    .and_then(|v| stat(v))
+                    .map(|s| format!("{:.2}", s.mean))
+                    .unwrap_or_else(|| "missing".into())
+            })
+            .collect();
+        let name = if d == "pool" { "Equal-mixture pool" } else { d.as_str() };
+        let _ = writeln!(md, "| {name} | {} |", cells.join(" | "));
+        let _ = writeln!(tex, "{name} & {} \\\\", cells.join(" & "));
+        let _ = writeln!(
+            html,
+            "<tr><td>{name}</td>{}</tr>",
+            cells.iter().map(|c| format!("<td>{c}</td>")).collect::<String>()
+        );
+    }
+    tex.push_str("\\bottomrule\n\\end{tabular}\n");
+    html.push_str("</table>\n");
+    md.push('\n');
+    (md, tex, html, sources)
+}
+
+pub(super) fn fmt_ci(v: Option<&Value>) -> String {
+    let Some(v) = v else { return "missing".into() };
+    if v.is_null() {
+        return "undefined".into();
+    }
+    match (get(v, "mean"), v.get("ci95").and_then(Value::as_array)) {
+        (Some(m), Some(ci)) if ci.len() == 2 => format!(
+            "{m:+.3e} [{:+.3e}, {:+.3e}]",
+            ci[0].as_f64().unwrap_or(f64::NAN),
+            ci[1].as_f64().unwrap_or(f64::NAN)
+        ),
+        (Some(m), _) => format!("{m:+.3e}"),
+        _ => "missing".into(),
+    }
+}
+
+pub(super) fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, String, Vec<String>) {
+    let cols = [
+        ("⟨g_μ,ent, μ⟩", "/mu/entropy/dot_mu"),
+        ("cos(g_μ,ent, μ)", "/mu/entropy/cosine"),
+        ("⟨g_μ,surr, μ⟩", "/mu/surrogate/dot_mu"),
+        ("log σ: entropy", "/log_std/entropy"),
+        ("log σ: surrogate", "/log_std/surrogate"),
+        ("log σ: net", "/log_std/net"),
+    ];
+    let mut md = format!(
+        "## Frozen-buffer gradient decomposition, per seed (95% t-intervals over buffers; positive log σ loss gradient lowers σ) (tab:grad-detail)\n\n| Condition | Seed | {} |\n|---|---|{}\n",
+        cols.iter().map(|c| c.0).collect::<Vec<_>>().join(" | "),
+        "---:|".repeat(cols.len())
+    );
+    let mut tex = String::from(
+        "% Frozen-buffer gradient decomposition (tab:grad-detail)\n\\begin{tabular}{llllllll}\n\\toprule\nCondition & Seed & $\\langle g_{\\mu,\\mathrm{ent}},\\mu\\rangle$ & cosine & $\\langle g_{\\mu,\\mathrm{surr}},\\mu\\rangle$ & ent. & surr. & net \\\\\n\\midrule\n",
+    );
+    let mut html = format!(
+        "<h2>Frozen-buffer gradient decomposition</h2><table><tr><th>Condition</th><th>Seed</th>{}</tr>",
+        cols.iter().map(|c| format!("<th>{}</th>", c.0)).collect::<String>()
+    );
+    let mut sources = Vec::new();
+    for c in &dir.plan.conditions {
+        let rs = final_results(dir, inputs, JobKind::Gradients, &c.label);
+        if rs.is_empty() {
+            let _ = writeln!(md, "| {} | – | {} |", c.label, vec!["missing"; cols.len()].join(" | "));
+            continue;
+        }
+        for r in rs {
+            sources.push(r.rel.clone());
+            let cells: Vec<String> = cols.iter().map(|(_, p)| fmt_ci(r.json.pointer(p))).collect();
+            let seed = r.seed.map(|s| s.to_string()).unwrap_or_default();
+            let _ = writeln!(md, "| {} | {seed} | {} |", c.label, cells.join(" | "));
+            let _ = writeln!(tex, "{} & {seed} & {} \\\\", c.label, cells.join(" & "));
+            let _ = writeln!(
+                html,
+                "<tr><td>{}</td><td>{seed}</td>{}</tr>",
+                c.label,
+                cells.iter().map(|x| format!("<td>{x}</td>")).collect::<String>()
+            );
+        }
+    }
+    tex.push_str("\\bottomrule\n\\end{tabular}\n");
+    html.push_str("</table>\n");
+    md.push('\n');
+    (md, tex, html, sources)
+}
