@@ -226,3 +226,77 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<BenchReport> {
     }
     Ok(BenchReport { settings_steps: steps, repeats: settings.repeats, variants })
 }
+
+/// The benchmark of a task by name, as the text `bppo env bench` prints.
+pub fn run_task(task: &str, settings: &BenchSettings) -> anyhow::Result<String> {
+    match task {
+        crate::DogStand::NAME => Ok(run(settings)?.to_string()),
+        crate::MyoLegWalk::NAME => run_myoleg(settings.steps, settings.repeats),
+        other => {
+            bail!("env bench supports --task {} or {} (got {other:?})", crate::DogStand::NAME, crate::MyoLegWalk::NAME)
+        }
+    }
+}
+
+/// Control steps/s of `myoleg-walk` (both actuations) against the raw `mj_step` x4 ceiling on the
+/// same trajectories, and through `VecEnv` with 1 and 2 environments.
+pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
+    use std::fmt::Write as _;
+
+    use crate::myoleg::{Actuation, MyoLegOptions, task_and_raw_steps_per_second};
+
+    if steps < 2 || repeats == 0 {
+        bail!("--steps must be at least 2 and --repeats at least 1 (got {steps} and {repeats})");
+    }
+    let mut report = String::new();
+    for actuation in [Actuation::Muscle, Actuation::Motor] {
+        let options = MyoLegOptions { actuation, ..MyoLegOptions::default() };
+        let name = if actuation == Actuation::Muscle { "muscle" } else { "motor" };
+        let task = TaskSpec::new(crate::MyoLegWalk::NAME).with("actuation", name);
+        let (dim, lo, hi) = (options.action_dim(), if name == "muscle" { 0.0 } else { -1.0 }, 1.0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
+        let actions: Vec<f64> = (0..steps * dim).map(|_| lo + (hi - lo) * rng.random::<f64>()).collect();
+        let vec_rate = |num_envs: usize, threads: usize| -> anyhow::Result<f64> {
+            let mut venv = VecEnv::new(&crate::TaskRegistry, &task, num_envs, 0, threads)?;
+            let mut out = VecStep::default();
+            let per_env = steps / num_envs;
+            let mut batch = vec![0.0; num_envs * dim];
+            let start = Instant::now();
+            for t in 0..per_env {
+                for i in 0..num_envs {
+                    let src = ((t * num_envs + i) % steps) * dim;
+                    batch[i * dim..(i + 1) * dim].copy_from_slice(&actions[src..src + dim]);
+                }
+                venv.step(&batch, &mut out);
+            }
+            Ok((per_env * num_envs) as f64 / start.elapsed().as_secs_f64())
+        };
+        task_and_raw_steps_per_second(&options, steps.min(200), &actions[..steps.min(200) * dim])?;
+        let mut results: Vec<(&str, Vec<f64>)> = vec![
+            ("raw mj_step x4 (ceiling, same trajectories)", vec![]),
+            ("native MyoLegWalk (Env::step)", vec![]),
+            ("VecEnv, 1 env", vec![]),
+            ("VecEnv, 2 envs, 1 thread", vec![]),
+            ("VecEnv, 2 envs, 2 threads", vec![]),
+        ];
+        for _ in 0..repeats {
+            let (task_rate, raw_rate) = task_and_raw_steps_per_second(&options, steps, &actions)?;
+            results[0].1.push(raw_rate);
+            results[1].1.push(task_rate);
+            results[2].1.push(vec_rate(1, 1)?);
+            results[3].1.push(vec_rate(2, 1)?);
+            results[4].1.push(vec_rate(2, 2)?);
+        }
+        let ceiling = median(results[0].1.clone());
+        writeln!(
+            report,
+            "myoleg-walk --actuation {name}: control steps/s (4 physics steps each), {steps} steps x {repeats} repeats, median, uniform random actions:"
+        )?;
+        writeln!(report, "{:<46} {:>12} {:>10}", "variant", "steps/s", "/ ceiling")?;
+        for (label, v) in &results {
+            let m = median(v.clone());
+            writeln!(report, "{label:<46} {m:>12.1} {:>10.3}", m / ceiling)?;
+        }
+    }
+    Ok(report)
+}

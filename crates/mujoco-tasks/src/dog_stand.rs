@@ -431,3 +431,38 @@ pub fn build_dog_stand_model() -> anyhow::Result<MjModel> {
     }
     spec.compile().map_err(|e| anyhow::anyhow!("cannot compile the dog-stand model: {e}"))
 }
+
+impl crate::task::MujocoTask for DogStand {
+    fn describe(&self) -> Vec<(String, String)> {
+        let m = self.model().ffi();
+        let keys: Vec<String> = OBSERVATION_KEYS.iter().map(|(k, n)| format!("{k} {n}")).collect();
+        vec![
+            (
+                "physics timestep".into(),
+                format!("{} s ({} substeps, dm_control legacy step order)", m.opt.timestep, Self::SUBSTEPS),
+            ),
+            (
+                "model".into(),
+                format!(
+                    "nq {} nv {} nu {} na {} nbody {} njnt {} ngeom {} nsensor {}",
+                    m.nq, m.nv, m.nu, m.na, m.nbody, m.njnt, m.ngeom, m.nsensor
+                ),
+            ),
+            ("observation order".into(), keys.join(", ")),
+            ("stand heights".into(), format!("{:?} (0.9 x torso, pelvis z at the default pose)", self.stand_height())),
+            ("body weight".into(), format!("{} N", self.body_weight())),
+        ]
+    }
+    fn qpos(&self) -> &[f64] {
+        DogStand::qpos(self)
+    }
+    fn qvel(&self) -> &[f64] {
+        DogStand::qvel(self)
+    }
+    fn act(&self) -> &[f64] {
+        DogStand::act(self)
+    }
+    fn reset_to_state(&mut self, qpos: &[f64], qvel: &[f64], act: &[f64], obs: &mut [f64]) -> anyhow::Result<()> {
+        DogStand::reset_to_state(self, qpos, qvel, act, obs)
+    }
+}

@@ -11,8 +11,10 @@ pub mod dog_stand;
 pub mod myoleg;
 mod physics;
 pub mod registry;
+pub mod task;
 pub mod tolerance;
 
 pub use dog_stand::DogStand;
 pub use myoleg::MyoLegWalk;
 pub use registry::{TaskInfo, TaskRegistry, task_list};
+pub use task::{MujocoTask, make_mujoco_task};

@@ -667,3 +667,73 @@ pub fn task_and_raw_steps_per_second(options: &MyoLegOptions, steps: usize, acti
     }
     Ok((task_rate, steps as f64 / start.elapsed().as_secs_f64()))
 }
+
+impl crate::task::MujocoTask for MyoLegWalk {
+    fn describe(&self) -> Vec<(String, String)> {
+        let m = self.model().ffi();
+        let o = self.options();
+        let dynprm = self.model().actuator_dynprm()[0];
+        let mut lines: Vec<(String, String)> = vec![
+            (
+                "physics timestep".into(),
+                format!("{} s, frame skip {FRAME_SKIP} ({} Hz control)", m.opt.timestep, 1.0 / self.spec().control_dt),
+            ),
+            (
+                "model".into(),
+                format!(
+                    "nq {} nv {} nu {} ({NUM_MUSCLES} muscles + {NUM_MOTORS} motors) na {} nbody {} njnt {} ngeom {}",
+                    m.nq, m.nv, m.nu, m.na, m.nbody, m.njnt, m.ngeom
+                ),
+            ),
+            ("actuation".into(), format!("{:?}; muscle dynamics {:?}", o.actuation, o.muscle_dynamics)),
+            (
+                "muscle dynprm".into(),
+                format!("tau_act {} s, tau_deact {} s (muscle 0; all 80 equal)", dynprm[0], dynprm[1]),
+            ),
+            ("motors".into(), format!("{NUM_MOTORS} on {} (gear {MOTOR_GEAR} N m)", TRACKED_JOINTS.join(", "))),
+            (
+                "reference".into(),
+                format!(
+                    "{} rows of sample_gait_cycle.csv, cycle period {} s; reset {:?}",
+                    self.reference().rows(),
+                    self.reference().period,
+                    o.reset_pose
+                ),
+            ),
+            (
+                "reward".into(),
+                format!(
+                    "eq:myo_reward, r_v {} (ceiling 17)",
+                    if o.velocity_reward { "= exp(-0.1 sum (qdot* - qdot)^2)" } else { "= 1 (paper)" }
+                ),
+            ),
+            ("termination".into(), format!("pelvis z < {MIN_PELVIS_HEIGHT} m or root up-axis z < {MIN_UPRIGHT}")),
+        ];
+        for (name, range) in obs_layout() {
+            lines.push((format!("observation {:>3}..{:<3}", range.start, range.end), name.to_string()));
+        }
+        lines
+    }
+    fn qpos(&self) -> &[f64] {
+        MyoLegWalk::qpos(self)
+    }
+    fn qvel(&self) -> &[f64] {
+        MyoLegWalk::qvel(self)
+    }
+    fn act(&self) -> &[f64] {
+        MyoLegWalk::act(self)
+    }
+    fn reset_to_state(&mut self, _: &[f64], _: &[f64], _: &[f64], _: &mut [f64]) -> anyhow::Result<()> {
+        bail!(
+            "a captured start state is not supported for {}; use a seed (its reset also sets the reference phase)",
+            Self::NAME
+        )
+    }
+    fn check_actions(&self, actions: &[f64]) -> anyhow::Result<()> {
+        let (lo, hi) = (self.spec().action_low[0], self.spec().action_high[0]);
+        if let Some(v) = actions.iter().find(|v| !(lo..=hi).contains(*v)) {
+            bail!("action value {v} is outside the executed action box [{lo}, {hi}] of this actuation");
+        }
+        Ok(())
+    }
+}

@@ -8,16 +8,13 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use envs::vec_env::VecStep;
-use envs::{Env, EnvFactory, TaskSpec, VecEnv};
-use mujoco_tasks::{DogStand, MyoLegWalk, TaskRegistry};
+use envs::{EnvFactory, TaskSpec};
+use mujoco_tasks::{TaskRegistry, make_mujoco_task};
 use ndarray::{Array1, Array2};
 use ndarray_npy::{NpzReader, ReadNpyExt, WriteNpyExt};
-use rand::{RngExt, SeedableRng};
 
 #[derive(Args)]
 pub struct EnvArgs {
@@ -183,26 +180,10 @@ fn info(a: InfoArgs) -> anyhow::Result<ExitCode> {
     println!("action             {} values in {box_desc}", s.action_dim);
     println!("control timestep   {} s", s.control_dt);
     println!("episode            {} steps, then truncation", s.max_episode_steps);
-    if s.name == DogStand::NAME {
-        let dog = DogStand::from_options(&spec.options)?;
-        let m = dog.model().ffi();
-        println!(
-            "physics timestep   {} s ({} substeps, dm_control legacy step order)",
-            m.opt.timestep,
-            DogStand::SUBSTEPS
-        );
-        println!(
-            "model              nq {} nv {} nu {} na {} nbody {} njnt {} ngeom {} nsensor {}",
-            m.nq, m.nv, m.nu, m.na, m.nbody, m.njnt, m.ngeom, m.nsensor
-        );
-        let keys: Vec<String> =
-            mujoco_tasks::dog_stand::OBSERVATION_KEYS.iter().map(|(k, n)| format!("{k} {n}")).collect();
-        println!("observation order  {}", keys.join(", "));
-        println!("stand heights      {:?} (0.9 x torso, pelvis z at the default pose)", dog.stand_height());
-        println!("body weight        {} N", dog.body_weight());
-    }
-    if s.name == MyoLegWalk::NAME {
-        myoleg_info(&spec)?;
+    if let Ok(task) = make_mujoco_task(&spec) {
+        for (label, value) in task.describe() {
+            println!("{label:<18} {value}");
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
@@ -288,27 +269,22 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
         other => other,
     };
     let spec = task_spec(&a.task, &a.options)?;
-    if spec.name == MyoLegWalk::NAME {
-        return replay_myoleg(seed, init_path.as_deref(), &actions_path, &out_dir, &spec);
-    }
-    if spec.name != DogStand::NAME {
-        bail!("env replay supports --task {} (got {:?}): it records MuJoCo state", DogStand::NAME, spec.name);
-    }
-    let mut env = DogStand::from_options(&spec.options)?;
-    let actions = read_actions(&actions_path, DogStand::ACTION_DIM)?;
-    if actions.nrows() > DogStand::MAX_EPISODE_STEPS {
+    let mut env = make_mujoco_task(&spec).context("env replay records MuJoCo state")?;
+    let (dim, obs_dim, max_steps) = (env.spec().action_dim, env.spec().obs_dim, env.spec().max_episode_steps);
+    let actions = read_actions(&actions_path, dim)?;
+    if actions.nrows() > max_steps {
         bail!(
-            "{}: {} actions, but a {} episode ends after {} steps",
+            "{}: {} actions, but a {} episode ends after {max_steps} steps",
             actions_path.display(),
             actions.nrows(),
-            DogStand::NAME,
-            DogStand::MAX_EPISODE_STEPS
+            spec.name
         );
     }
+    env.check_actions(actions.as_slice().expect("row-major")).with_context(|| actions_path.display().to_string())?;
     let init = init_path.as_deref().map(read_init_state).transpose()?;
     prepare_out_dir(&out_dir)?;
 
-    let mut obs = vec![0.0; DogStand::OBS_DIM];
+    let mut obs = vec![0.0; obs_dim];
     match (&init, seed) {
         (Some([qpos, qvel, act]), _) => env
             .reset_to_state(qpos, qvel, act, &mut obs)
@@ -319,32 +295,43 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
     let (nq, nv, na) = (env.qpos().len(), env.qvel().len(), env.act().len());
     let (mut all_obs, mut rewards) = (obs.clone(), Vec::new());
     let (mut qpos, mut qvel, mut act) = (env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec());
-    let mut unstable_at = None;
+    // The replay stops where the episode ends (a fall, instability or the step limit).
+    let mut ended = None;
     for (t, row) in actions.rows().into_iter().enumerate() {
-        let action = row.to_vec();
-        let out = env.step(&action, &mut obs);
+        let out = env.step(&row.to_vec(), &mut obs);
         all_obs.extend_from_slice(&obs);
         rewards.push(out.reward);
         qpos.extend_from_slice(env.qpos());
         qvel.extend_from_slice(env.qvel());
         act.extend_from_slice(env.act());
-        if out.unstable {
-            unstable_at = Some(t);
+        if out.done() || out.unstable {
+            ended = Some((t, out));
             break;
         }
     }
-    write_npy_atomic(&out_dir, "obs", &rows(all_obs, DogStand::OBS_DIM))?;
+    write_npy_atomic(&out_dir, "obs", &rows(all_obs, obs_dim))?;
     write_npy_atomic(&out_dir, "reward", &Array1::from(rewards.clone()))?;
     write_npy_atomic(&out_dir, "qpos", &rows(qpos, nq))?;
     write_npy_atomic(&out_dir, "qvel", &rows(qvel, nv))?;
     write_npy_atomic(&out_dir, "act", &rows(act, na))?;
     let total: f64 = rewards.iter().sum();
-    match unstable_at {
-        Some(t) => {
+    match ended {
+        Some((t, out)) if out.unstable => {
             eprintln!("physics became unstable at step {t}; wrote {} steps to {}", t + 1, out_dir.display());
             Ok(ExitCode::from(1))
         }
-        None => {
+        Some((t, out)) if t + 1 < actions.nrows() => {
+            let why = if out.terminated { "terminated (pelvis height or orientation)" } else { "truncated" };
+            println!(
+                "episode {why} at step {t}; replayed {} of {} actions of {} (return {total:.6}) into {}",
+                t + 1,
+                actions.nrows(),
+                spec.name,
+                out_dir.display()
+            );
+            Ok(ExitCode::SUCCESS)
+        }
+        _ => {
             println!(
                 "replayed {} steps of {} (return {total:.6}) into {}",
                 rewards.len(),
@@ -360,227 +347,11 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
 // Benchmark (the measurements live in `mujoco_tasks::bench`, shared with its `cargo bench` target)
 
 fn bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
-    if a.task == MyoLegWalk::NAME {
-        return bench_myoleg(a);
-    }
-    if a.task != DogStand::NAME {
-        bail!("env bench supports --task {} (got {:?})", DogStand::NAME, a.task);
-    }
     let settings = mujoco_tasks::bench::BenchSettings {
         steps: a.steps,
         repeats: a.repeats,
         python: if a.no_python { None } else { Some(a.python.unwrap_or_else(mujoco_tasks::bench::default_python)) },
     };
-    let report = mujoco_tasks::bench::run(&settings)?;
-    print!("{report}");
-    Ok(ExitCode::SUCCESS)
-}
-
-// ------------------------------------------------------------------------------------------------
-// myoleg-walk (info lines, replay, benchmark)
-
-fn myoleg_info(spec: &TaskSpec) -> anyhow::Result<()> {
-    use mujoco_tasks::myoleg;
-    let env = MyoLegWalk::from_options(&spec.options)?;
-    let m = env.model().ffi();
-    let o = env.options();
-    println!(
-        "physics timestep   {} s, frame skip {} ({} Hz control)",
-        m.opt.timestep,
-        myoleg::FRAME_SKIP,
-        1.0 / env.spec().control_dt
-    );
-    println!(
-        "model              nq {} nv {} nu {} ({} muscles + {} motors) na {} nbody {} njnt {} ngeom {}",
-        m.nq,
-        m.nv,
-        m.nu,
-        myoleg::NUM_MUSCLES,
-        myoleg::NUM_MOTORS,
-        m.na,
-        m.nbody,
-        m.njnt,
-        m.ngeom
-    );
-    println!("actuation          {:?}; muscle dynamics {:?}", o.actuation, o.muscle_dynamics);
-    let dynprm = env.model().actuator_dynprm()[0];
-    println!("muscle dynprm      tau_act {} s, tau_deact {} s (muscle 0; all 80 equal)", dynprm[0], dynprm[1]);
-    println!(
-        "motors             {} on {} (gear {} N m)",
-        myoleg::NUM_MOTORS,
-        myoleg::TRACKED_JOINTS.join(", "),
-        myoleg::MOTOR_GEAR
-    );
-    println!(
-        "reference          {} rows of sample_gait_cycle.csv, cycle period {} s; reset {:?}",
-        env.reference().rows(),
-        env.reference().period,
-        o.reset_pose
-    );
-    println!(
-        "reward             eq:myo_reward, r_v {} (ceiling 17)",
-        if o.velocity_reward { "= exp(-0.1 sum (qdot* - qdot)^2)" } else { "= 1 (paper)" }
-    );
-    println!(
-        "termination        pelvis z < {} m or root up-axis z < {}",
-        myoleg::MIN_PELVIS_HEIGHT,
-        myoleg::MIN_UPRIGHT
-    );
-    for (name, range) in myoleg::obs_layout() {
-        println!("observation {:>3}..{:<3} {name}", range.start, range.end);
-    }
-    Ok(())
-}
-
-/// `env replay --task myoleg-walk`: the same files as for dog-stand; the replay stops where the
-/// episode ends (fall, instability or the 1000-step limit).
-fn replay_myoleg(
-    seed: Option<u64>,
-    init: Option<&Path>,
-    actions_path: &Path,
-    out_dir: &Path,
-    spec: &TaskSpec,
-) -> anyhow::Result<ExitCode> {
-    if let Some(init) = init {
-        bail!(
-            "--init {} is not supported for --task {}; use --seed (its reset also sets the reference phase)",
-            init.display(),
-            MyoLegWalk::NAME
-        );
-    }
-    let seed = seed.context("missing --seed S")?;
-    let mut env = MyoLegWalk::from_options(&spec.options)?;
-    let (dim, obs_dim) = (env.spec().action_dim, env.spec().obs_dim);
-    let actions = read_actions(actions_path, dim)?;
-    if actions.nrows() > env.spec().max_episode_steps {
-        bail!(
-            "{}: {} actions, but a {} episode ends after {} steps",
-            actions_path.display(),
-            actions.nrows(),
-            MyoLegWalk::NAME,
-            env.spec().max_episode_steps
-        );
-    }
-    let (lo, hi) = (env.spec().action_low[0], env.spec().action_high[0]);
-    if let Some(v) = actions.iter().find(|v| !(lo..=hi).contains(*v)) {
-        bail!(
-            "{}: action value {v} is outside the executed action box [{lo}, {hi}] of this actuation",
-            actions_path.display()
-        );
-    }
-    prepare_out_dir(out_dir)?;
-    let mut obs = vec![0.0; obs_dim];
-    env.reset(seed, &mut obs);
-    let (nq, nv, na) = (env.qpos().len(), env.qvel().len(), env.act().len());
-    let (mut all_obs, mut rewards) = (obs.clone(), Vec::new());
-    let (mut qpos, mut qvel, mut act) = (env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec());
-    let mut ended = None;
-    for (t, row) in actions.rows().into_iter().enumerate() {
-        let out = env.step(&row.to_vec(), &mut obs);
-        all_obs.extend_from_slice(&obs);
-        rewards.push(out.reward);
-        qpos.extend_from_slice(env.qpos());
-        qvel.extend_from_slice(env.qvel());
-        act.extend_from_slice(env.act());
-        if out.done() {
-            ended = Some((t, out));
-            break;
-        }
-    }
-    write_npy_atomic(out_dir, "obs", &rows(all_obs, obs_dim))?;
-    write_npy_atomic(out_dir, "reward", &Array1::from(rewards.clone()))?;
-    write_npy_atomic(out_dir, "qpos", &rows(qpos, nq))?;
-    write_npy_atomic(out_dir, "qvel", &rows(qvel, nv))?;
-    write_npy_atomic(out_dir, "act", &rows(act, na))?;
-    let total: f64 = rewards.iter().sum();
-    match ended {
-        Some((t, out)) if out.unstable => {
-            eprintln!("physics became unstable at step {t}; wrote {} steps to {}", t + 1, out_dir.display());
-            Ok(ExitCode::from(1))
-        }
-        Some((t, out)) => {
-            let why = if out.terminated { "terminated (pelvis height or orientation)" } else { "truncated" };
-            println!(
-                "episode {why} at step {t}; replayed {} of {} actions of {} (return {total:.6}) into {}",
-                t + 1,
-                actions.nrows(),
-                spec.name,
-                out_dir.display()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-        None => {
-            println!(
-                "replayed {} steps of {} (return {total:.6}) into {}",
-                rewards.len(),
-                spec.name,
-                out_dir.display()
-            );
-            Ok(ExitCode::SUCCESS)
-        }
-    }
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
-/// Control steps/s of `myoleg-walk` (both actuations) against the raw `mj_step` x4 ceiling on
-/// the same trajectories, and through `VecEnv` with 1 and 2 environments.
-fn bench_myoleg(a: BenchArgs) -> anyhow::Result<ExitCode> {
-    use mujoco_tasks::myoleg::{Actuation, MyoLegOptions, task_and_raw_steps_per_second};
-    if a.steps < 2 || a.repeats == 0 {
-        bail!("--steps must be at least 2 and --repeats at least 1 (got {} and {})", a.steps, a.repeats);
-    }
-    for actuation in [Actuation::Muscle, Actuation::Motor] {
-        let options = MyoLegOptions { actuation, ..MyoLegOptions::default() };
-        let name = if actuation == Actuation::Muscle { "muscle" } else { "motor" };
-        let task = TaskSpec::new(MyoLegWalk::NAME).with("actuation", name);
-        let (dim, lo, hi) = (options.action_dim(), if name == "muscle" { 0.0 } else { -1.0 }, 1.0);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
-        let actions: Vec<f64> = (0..a.steps * dim).map(|_| lo + (hi - lo) * rng.random::<f64>()).collect();
-        let vec_rate = |num_envs: usize, threads: usize| -> anyhow::Result<f64> {
-            let mut venv = VecEnv::new(&TaskRegistry, &task, num_envs, 0, threads)?;
-            let mut out = VecStep::default();
-            let per_env = a.steps / num_envs;
-            let mut batch = vec![0.0; num_envs * dim];
-            let start = Instant::now();
-            for t in 0..per_env {
-                for i in 0..num_envs {
-                    let src = ((t * num_envs + i) % a.steps) * dim;
-                    batch[i * dim..(i + 1) * dim].copy_from_slice(&actions[src..src + dim]);
-                }
-                venv.step(&batch, &mut out);
-            }
-            Ok((per_env * num_envs) as f64 / start.elapsed().as_secs_f64())
-        };
-        task_and_raw_steps_per_second(&options, a.steps.min(200), &actions[..a.steps.min(200) * dim])?;
-        let mut results: Vec<(&str, Vec<f64>)> = vec![
-            ("raw mj_step x4 (ceiling, same trajectories)", vec![]),
-            ("native MyoLegWalk (Env::step)", vec![]),
-            ("VecEnv, 1 env", vec![]),
-            ("VecEnv, 2 envs, 1 thread", vec![]),
-            ("VecEnv, 2 envs, 2 threads", vec![]),
-        ];
-        for _ in 0..a.repeats {
-            let (task_rate, raw_rate) = task_and_raw_steps_per_second(&options, a.steps, &actions)?;
-            results[0].1.push(raw_rate);
-            results[1].1.push(task_rate);
-            results[2].1.push(vec_rate(1, 1)?);
-            results[3].1.push(vec_rate(2, 1)?);
-            results[4].1.push(vec_rate(2, 2)?);
-        }
-        let ceiling = median(results[0].1.clone());
-        println!(
-            "myoleg-walk --actuation {name}: control steps/s (4 physics steps each), {} steps x {} repeats, median, uniform random actions:",
-            a.steps, a.repeats
-        );
-        println!("{:<46} {:>12} {:>10}", "variant", "steps/s", "/ ceiling");
-        for (label, v) in &results {
-            let m = median(v.clone());
-            println!("{label:<46} {m:>12.1} {:>10.3}", m / ceiling);
-        }
-    }
+    print!("{}", mujoco_tasks::bench::run_task(&a.task, &settings)?);
     Ok(ExitCode::SUCCESS)
 }
