@@ -148,3 +148,35 @@ fn bad_input_is_refused_and_nothing_is_overwritten() {
     // --resume of something that is not a run.
     assert!(run_err(&["train", "--resume", dir.path().to_str().unwrap()]).contains("not a bppo run directory"));
 }
+
+/// A run directory has one writer: a second `train --resume` while the first trains is refused
+/// with the first one's pid, and the first run is not disturbed.
+#[test]
+fn a_second_writer_of_a_run_directory_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let r = run.to_str().unwrap();
+    let mut first = Command::new(BIN)
+        .args(["train", "--quiet", "--steps", "40000000", "--out", r])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Wait until the first writer holds the lock (it writes its pid into the lock file).
+    let lock = run.join(".lock");
+    let t0 = Instant::now();
+    while !std::fs::read_to_string(&lock).is_ok_and(|t| t.contains("pid")) {
+        assert!(t0.elapsed() < Duration::from_secs(60), "the first trainer never took the lock");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let second = Command::new(BIN).args(["train", "--quiet", "--resume", r]).output().unwrap();
+    let stderr = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(2), "{stderr}");
+    assert!(stderr.contains(&format!("pid {}", first.id())) && stderr.contains("in use"), "{stderr}");
+    assert_eq!(stderr.trim().lines().count(), 1, "{stderr}");
+    assert!(first.try_wait().unwrap().is_none(), "the first writer keeps running");
+    first.kill().unwrap();
+    first.wait().unwrap();
+    // Once the holder is gone (even killed), the lock is free again.
+    assert_eq!(artifacts::DirLock::holder(&run), None);
+}

@@ -355,9 +355,8 @@ mod tests {
         assert_eq!(s.mean_log_std, 2.0);
     }
 
-    /// Every environment of every buffer has its own noise stream, distinct from every reset seed.
-    /// (An earlier version put the noise slot at `u32::MAX`, which masked the environment bits, so
-    /// all environments of a buffer drew the same noise.)
+    /// Every environment of every buffer has its own noise stream, distinct from every reset seed
+    /// (a noise slot that overlapped the environment bits would give all environments one stream).
     #[test]
     fn noise_streams_are_distinct_per_environment_and_buffer() {
         let mut seen = std::collections::BTreeSet::new();

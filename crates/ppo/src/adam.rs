@@ -31,7 +31,7 @@ impl Adam {
         Self { beta1: 0.9, beta2: 0.999, eps, t: 0, m: vec![0.0; num_params], v: vec![0.0; num_params] }
     }
 
-    /// Starts a step: returns `(step_size, sqrt(1 - b2^t))` for [`Adam::update`].
+    /// Starts a step: returns `(step_size, sqrt(1 - b2^t))` for the update ([`Adam::delta`], [`Adam::step_policy`]).
     pub fn begin_step(&mut self, lr: f64) -> (f64, f64) {
         self.t += 1;
         let bc1 = 1.0 - self.beta1.powi(self.t as i32);

@@ -1,5 +1,5 @@
-//! Fast transcendentals for the f32 training hot path (issue 3 item 9 measured libm tanh/exp/log1p as
-//! half of the Dog-size update). The f64 path and every gradient test use the exact libm forms.
+//! Fast transcendentals for the f32 training hot path (libm tanh/exp/log1p measured as half of the
+//! Dog-size update). The f64 path and every gradient test use the exact libm forms.
 //!
 //! * [`tanh_f32`]: odd rational minimax approximation `x P(x^2) / Q(x^2)` (degrees 13/6) on
 //!   `|x| <= 7.905`, saturating beyond; max abs error about 1e-7 (tested against f64 `tanh`).

@@ -1,8 +1,13 @@
-//! Bounded-action PPO (issue 3): hand-written MLPs, policy heads, the paper's entropy conditions and
+//! Bounded-action PPO: hand-written MLPs, policy heads, the paper's entropy conditions and
 //! mean penalties, GAE, normalisers, the CleanRL/SB3 presets, checkpoints and bit-exact resume.
 //!
 //! # Library API for other crates (evaluator, audits)
 //!
+//! * **Conditions and heads** — [`objective::Objective::resolve`] turns a condition and a
+//!   [`head::HeadKind`] into the entropy term, its noise draws and the mean penalty; the head's
+//!   rules ([`head::HeadKind::has_latent_gaussian`], `entropy_term`, `margin`) are asked, never
+//!   re-implemented. [`head::ActionHead::boundary`] and [`head::ActionHead::entropy_grad`] give the
+//!   geometry and the entropy of a head.
 //! * **Load a checkpoint** — [`checkpoint::load_policy`]`(path)` returns a [`checkpoint::LoadedPolicy`]:
 //!   `policy: Box<dyn `[`policy::PolicyEval`]`>` (weights + the *frozen* observation normaliser, any
 //!   precision) and `meta: `[`checkpoint::CheckpointMeta`] (numeric `step`, `kind`, resolved `config`,
@@ -21,8 +26,9 @@
 //!   actor_outputs`) and `d loss / d log sigma` (`*_log_std`), each term with its coefficient and the
 //!   minibatch mean. The frozen-buffer gradient audit (`eval::gradients`) collects its buffers under
 //!   the evaluator's seed convention and calls it on the whole buffer.
-//! * **Train** — [`trainer::train`]`(cfg, factory, run_dir, resume, observer)`; configs from
-//!   [`config::resolve`] / [`config::TrainConfig::preset`].
+//! * **Train** — [`run_dir::train`]`(cfg, factory, run_dir, resume, observer)` around the PPO
+//!   iteration [`trainer::Trainer::run_iteration`]; configs from [`config::resolve`] /
+//!   [`config::TrainConfig::preset`]; rollouts in [`rollout::RolloutBuffer`].
 //!
 //! Numerics: networks are generic over [`real::Real`] (`f32` default for training speed, `f64` for
 //! tests); everything else (losses, distributions, GAE, normalisers, Adam moments, log sigma) is f64.

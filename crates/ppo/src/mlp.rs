@@ -1,6 +1,6 @@
 //! A multilayer perceptron with hand-written backpropagation on `matrixmultiply`.
 //!
-//! Chosen over burn and candle by the measurements in issue 3 item 9 (faster at both network sizes,
+//! Chosen over burn and candle because it measured faster at both network sizes (BENCHMARKS.md), takes
 //! about ten crates to build, and `d loss / d output` is an ordinary buffer rather than a freed
 //! intermediate). Layout follows PyTorch's `nn.Linear`: layer `l` has a weight matrix of shape
 //! `[out, in]` (row-major) followed by a bias `[out]`, all layers concatenated into one flat

@@ -3,7 +3,7 @@
 //!
 //! Why not `rayon::ThreadPool::join`: a join from outside the pool hands both closures to pool
 //! threads that fall asleep during the serial parts of a minibatch (the loss), and whichever wakes
-//! first often runs both halves; on the 2-core machine of issue 3 a fifth to a third of the joins of
+//! first often runs both halves; on a 2-core machine a fifth to a third of the joins of
 //! a MyoLeg-size update ran serially. Here the caller always runs `a` and the helper, which spins for
 //! a short while between jobs before parking, always runs `b`. Which thread runs a closure has no
 //! effect on its arithmetic, so results are the same as with one thread.

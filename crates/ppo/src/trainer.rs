@@ -1,7 +1,7 @@
 //! The PPO iteration, readable top to bottom as in CleanRL's `ppo_continuous_action.py`:
-//! [`Trainer::run_iteration`] collects a rollout ([`Trainer::collect_rollout`]), computes GAE,
+//! [`Trainer::run_iteration`] collects a rollout (`Trainer::collect_rollout`), computes GAE,
 //! measures the rollout's geometry, and runs `update_epochs` epochs of shuffled minibatch updates
-//! ([`Trainer::update`]: forward, [`minibatch_loss`], backward, global gradient-norm clip, Adam).
+//! (`Trainer::update`: forward, [`minibatch_loss`], backward, global gradient-norm clip, Adam).
 //! The run directory around it (metrics, checkpoints, resume) is [`crate::run_dir`].
 //!
 //! Random streams (all `ChaCha8Rng`, derivation in `docs/seeds.md`): `init` (network weights),

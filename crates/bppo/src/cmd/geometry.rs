@@ -1,4 +1,4 @@
-//! `bppo geometry`, `bppo entropy` and `bppo entropy check` (issue 2).
+//! `bppo geometry`, `bppo entropy` and `bppo entropy check`.
 //!
 //! Input arrays are NPY files (f32 or f64): MU is [N, d]; LS is [d] (state-independent log sigma)
 //! or [N, d]. All probabilities are fractions in [0, 1]. Bad input is an `Err` (exit 2);
