@@ -11,7 +11,9 @@
 //! The loss is the run's PPO actor loss on the whole buffer as one batch (advantages normalised over
 //! the buffer); the policy is frozen, so every ratio is exactly 1.
 //!
-//! Per buffer and part: `<g_mu, mu>` over all state-action components, its cosine with mu
+//! Per buffer and part: `<g_mu, mu>` on the paper's per-component scale (the mean over action
+//! dimensions of the state-mean `(d L / d mu_i) mu_i`; the plain sum over all state-action
+//! components, `d` times larger, is kept as `dot_mu_summed`), its cosine with mu
 //! (undefined — `null` — when the part's gradient vector is exactly zero, as for the entropy part
 //! under latent or no entropy, `eq:latentgrad`), the componentwise inward fraction (components where
 //! a descent step moves mu toward 0, i.e. `g * mu > 0`, among components with `g != 0`), and the mean
@@ -135,14 +137,21 @@ pub fn check_unique(fingerprints: &[String]) -> Result<()> {
 /// Per-buffer statistics of one gradient part.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PartStats {
+    /// `<g_mu, mu>` on the paper's scale: the mean over action dimensions of the state-mean
+    /// `(d L / d mu_i) mu_i`, i.e. the sum over all `N x d` components of `g * mu` (where `g`
+    /// already carries the minibatch's `1/N`) divided by `d`.
     pub dot_mu: f64,
+    /// The plain sum over all `N x d` components of `g * mu` (`d` times [`Self::dot_mu`]).
+    pub dot_mu_summed: f64,
     /// `None` when the part's gradient with respect to mu is exactly zero.
     pub cosine: Option<f64>,
     pub inward_fraction: Option<f64>,
     pub mean_log_std: f64,
 }
 
-pub fn part_stats(g_mu: &[f64], mu: &[f64], g_log_std: &[f64]) -> PartStats {
+/// The statistics of one part's gradient `g_mu` (`N x d`, with the loss's `1/N`) against the means
+/// `mu`, for a `d`-dimensional policy.
+pub fn part_stats(g_mu: &[f64], mu: &[f64], g_log_std: &[f64], d: usize) -> PartStats {
     let (mut dot, mut gg, mut mm, mut inward, mut nonzero) = (0.0, 0.0, 0.0, 0usize, 0usize);
     for (&g, &m) in g_mu.iter().zip(mu) {
         dot += g * m;
@@ -158,7 +167,7 @@ pub fn part_stats(g_mu: &[f64], mu: &[f64], g_log_std: &[f64]) -> PartStats {
     let cosine = (gg > 0.0 && mm > 0.0).then(|| dot / (gg.sqrt() * mm.sqrt()));
     let inward_fraction = (nonzero > 0).then(|| inward as f64 / nonzero as f64);
     let mean_log_std = if g_log_std.is_empty() { 0.0 } else { g_log_std.iter().sum::<f64>() / g_log_std.len() as f64 };
-    PartStats { dot_mu: dot, cosine, inward_fraction, mean_log_std }
+    PartStats { dot_mu: dot / d as f64, dot_mu_summed: dot, cosine, inward_fraction, mean_log_std }
 }
 
 /// The run's loss settings as the audit evaluates them: always the exact f64 estimator (the f32
@@ -257,9 +266,10 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
     for (b, buf) in collected {
         let p = buffer_parts(run, buf, eval_seed, *b)?;
         let mu = &buf.actor_out;
-        let s = part_stats(&p.surrogate_out, mu, &p.surrogate_log_std);
-        let e = part_stats(&p.entropy_out, mu, &p.entropy_log_std);
-        let q = part_stats(&p.penalty_out, mu, &p.penalty_log_std);
+        let d = run.policy().action_dim();
+        let s = part_stats(&p.surrogate_out, mu, &p.surrogate_log_std, d);
+        let e = part_stats(&p.entropy_out, mu, &p.entropy_log_std, d);
+        let q = part_stats(&p.penalty_out, mu, &p.penalty_log_std, d);
         net_log_std.push(s.mean_log_std + e.mean_log_std + q.mean_log_std);
         per.entry("surrogate").or_default().push(s);
         per.entry("entropy").or_default().push(e);
@@ -268,13 +278,16 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
     let ci = |xs: &[f64]| -> Value { serde_json::to_value(t_interval(xs)).unwrap() };
     let summarize = |v: &[PartStats]| -> Value {
         let dots: Vec<f64> = v.iter().map(|s| s.dot_mu).collect();
+        let summed: Vec<f64> = v.iter().map(|s| s.dot_mu_summed).collect();
         let cos: Option<Vec<f64>> = v.iter().map(|s| s.cosine).collect();
         let inward: Option<Vec<f64>> = v.iter().map(|s| s.inward_fraction).collect();
         json!({
             "dot_mu": ci(&dots),
+            "dot_mu_summed": ci(&summed),
             "cosine": cos.map(|c| ci(&c)).unwrap_or(Value::Null),
             "inward_fraction": inward.map(|c| json!(c.iter().sum::<f64>() / c.len() as f64)).unwrap_or(Value::Null),
             "per_buffer_dot_mu": dots,
+            "per_buffer_dot_mu_summed": summed,
         })
     };
     let ls = |v: &[PartStats]| ci(&v.iter().map(|s| s.mean_log_std).collect::<Vec<_>>());
@@ -345,14 +358,33 @@ mod tests {
 
     #[test]
     fn zero_gradient_has_undefined_cosine_never_zero() {
-        let s = part_stats(&[0.0; 4], &[1.0, -2.0, 0.5, 0.0], &[0.0; 2]);
+        let s = part_stats(&[0.0; 4], &[1.0, -2.0, 0.5, 0.0], &[0.0; 2], 2);
         assert_eq!(s.cosine, None);
         assert_eq!(s.inward_fraction, None);
         assert_eq!(s.dot_mu, 0.0);
-        let s = part_stats(&[1.0, -2.0, 0.0, 0.0], &[1.0, -2.0, 0.5, 0.0], &[1.0, 3.0]);
+        let s = part_stats(&[1.0, -2.0, 0.0, 0.0], &[1.0, -2.0, 0.5, 0.0], &[1.0, 3.0], 2);
         assert!((s.cosine.unwrap() - 5.0 / (5f64.sqrt() * 5.25f64.sqrt())).abs() < 1e-12);
         assert_eq!(s.inward_fraction, Some(1.0));
         assert_eq!(s.mean_log_std, 2.0);
+    }
+
+    /// A hand-made buffer of N = 3 states and d = 4 dimensions: the summed `<g, mu>` is d times the
+    /// paper's per-component figure, which is the mean over dimensions of the state-mean of
+    /// `(d L / d mu_i) mu_i` (g carries the loss's 1/N).
+    #[test]
+    fn dot_mu_is_reported_per_component_and_summed() {
+        let (n, d) = (3usize, 4usize);
+        let dl_dmu: Vec<f64> = (0..n * d).map(|k| 0.1 * k as f64 - 0.4).collect();
+        let mu: Vec<f64> = (0..n * d).map(|k| (k as f64 * 0.7).sin()).collect();
+        let g: Vec<f64> = dl_dmu.iter().map(|x| x / n as f64).collect();
+        let s = part_stats(&g, &mu, &[], d);
+        let mut per_component = 0.0;
+        for i in 0..d {
+            let state_mean = (0..n).map(|k| dl_dmu[k * d + i] * mu[k * d + i]).sum::<f64>() / n as f64;
+            per_component += state_mean / d as f64;
+        }
+        assert!((s.dot_mu - per_component).abs() < 1e-15, "{} vs {per_component}", s.dot_mu);
+        assert!((s.dot_mu_summed / s.dot_mu - d as f64).abs() < 1e-12);
     }
 
     /// Every environment of every buffer has its own noise stream, distinct from every reset seed

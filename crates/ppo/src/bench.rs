@@ -96,9 +96,9 @@ pub fn bench_config(
         other => anyhow::bail!("unknown benchmark size {other:?}; expected \"dog\" or \"myoleg\""),
     };
     cfg.precision = precision;
-    cfg.update_threads = update_threads;
+    cfg.update_threads = crate::config::Threads::Count(update_threads);
     cfg.condition = condition;
-    cfg.env_threads = 1;
+    cfg.env_threads = crate::config::Threads::Count(1);
     cfg.task = TaskSpec::new("stand-in");
     cfg.total_steps = cfg.batch_size() as u64 * 1000;
     cfg.validate()?;
@@ -143,7 +143,7 @@ fn run<T: Real>(size: &str, cfg: TrainConfig, dims: StandInDims, repeats: usize)
     Ok(UpdateTiming {
         size: size.to_string(),
         precision: T::NAME.to_string(),
-        update_threads: cfg.update_threads,
+        update_threads: cfg.update_threads(),
         minibatches,
         minibatch_size: cfg.minibatch_size,
         condition: cfg.condition.name().to_string(),

@@ -65,6 +65,67 @@ geometry::named_enum! {
     }
 }
 
+/// A thread count: `"auto"` (what the machine allows, resolved when the run starts) or a number.
+/// Results never depend on it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Threads {
+    Count(usize),
+    Auto(AutoThreads),
+}
+
+geometry::named_enum! {
+    /// The one word a [`Threads`] setting takes besides a number.
+    pub enum AutoThreads: "thread count" {
+        Auto = "auto",
+    }
+}
+
+impl Threads {
+    pub const AUTO: Threads = Threads::Auto(AutoThreads::Auto);
+
+    /// The count to use, at most `useful` (e.g. the number of environments): an explicit count as
+    /// given, `auto` as [`available_cores`] capped at `useful`.
+    pub fn resolve(self, useful: usize) -> usize {
+        match self {
+            Threads::Count(n) => n,
+            Threads::Auto(_) => available_cores().min(useful).max(1),
+        }
+    }
+}
+
+impl std::str::FromStr for Threads {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s.parse::<usize>() {
+            Ok(0) => Err("0: expected at least 1, or \"auto\"".into()),
+            Ok(n) => Ok(Threads::Count(n)),
+            Err(_) => {
+                s.parse::<AutoThreads>().map(Threads::Auto).map_err(|_| format!("{s:?}: expected a count or \"auto\""))
+            }
+        }
+    }
+}
+
+impl std::fmt::Display for Threads {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Threads::Count(n) => write!(f, "{n}"),
+            Threads::Auto(a) => write!(f, "{a}"),
+        }
+    }
+}
+
+/// Cores this process may use: the scheduler's view (affinity masks such as `taskset`, and cgroup
+/// CPU quotas, through `std::thread::available_parallelism`), further limited by Slurm's
+/// `SLURM_CPUS_PER_TASK` when set.
+pub fn available_cores() -> usize {
+    let machine = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let slurm =
+        std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|v| v.trim().parse::<usize>().ok()).filter(|&n| n > 0);
+    slurm.map_or(machine, |s| s.min(machine))
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NetworkConfig {
@@ -121,10 +182,12 @@ pub struct TrainConfig {
     pub obs_clip: f64,
     pub reward_clip: f64,
     pub precision: Precision,
-    /// Threads stepping the environments (results do not depend on it).
-    pub env_threads: usize,
-    /// 1, or 2 to run actor and critic on separate threads in the update (results do not depend on it).
-    pub update_threads: usize,
+    /// Threads stepping the environments: `"auto"` uses the available cores, at most one per
+    /// environment (results do not depend on it).
+    pub env_threads: Threads,
+    /// 1, or 2 to run actor and critic on separate threads in the update; `"auto"` is 2 when two
+    /// cores are available (results do not depend on it).
+    pub update_threads: Threads,
     /// Environment-step counts at which to checkpoint (the first rollout boundary at or after each).
     pub checkpoint_steps: Vec<u64>,
     /// Also checkpoint every this many environment steps (0 = never).
@@ -181,8 +244,9 @@ impl TrainConfig {
             obs_clip: 10.0,
             reward_clip: 10.0,
             precision: Precision::F32,
-            env_threads: 1,
-            update_threads: 1,
+            env_threads: Threads::AUTO,
+            // The Dog-size networks (64-64) are too small for a second update thread to pay off.
+            update_threads: Threads::Count(1),
             checkpoint_steps: vec![2_015_232, 2_519_040, 3_000_320],
             checkpoint_every: 0,
             resume_every: 1,
@@ -216,8 +280,8 @@ impl TrainConfig {
             truncation: Truncation::Sb3,
             normalize_obs: false,
             normalize_reward: false,
-            env_threads: 2,
-            update_threads: 2,
+            env_threads: Threads::AUTO,
+            update_threads: Threads::AUTO,
             checkpoint_steps: vec![],
             checkpoint_every: 10_027_008,
             task: TaskSpec::new("myoleg-walk"),
@@ -247,6 +311,16 @@ impl TrainConfig {
             task: TaskSpec::new(envs::BoundedReach::NAME),
             ..Self::cleanrl_dog()
         }
+    }
+
+    /// Environment-stepping threads for this machine.
+    pub fn env_threads(&self) -> usize {
+        self.env_threads.resolve(self.num_envs)
+    }
+
+    /// Update threads for this machine (1 or 2).
+    pub fn update_threads(&self) -> usize {
+        self.update_threads.resolve(2)
     }
 
     pub fn batch_size(&self) -> usize {
@@ -296,7 +370,9 @@ impl TrainConfig {
         positive("num_envs", self.num_envs)?;
         positive("num_steps", self.num_steps)?;
         positive("update_epochs", self.update_epochs)?;
-        positive("env_threads", self.env_threads)?;
+        if self.env_threads == Threads::Count(0) {
+            bail!("env_threads = 0: expected at least 1, or \"auto\"");
+        }
         positive("resume_every", self.resume_every)?;
         let batch = self.batch_size();
         if self.minibatch_size == 0 || self.minibatch_size > batch {
@@ -350,8 +426,10 @@ impl TrainConfig {
         {
             bail!("penalty_coef = {l}: expected a finite value >= 0");
         }
-        if !(1..=2).contains(&self.update_threads) {
-            bail!("update_threads = {}: expected 1 or 2 (actor and critic)", self.update_threads);
+        if let Threads::Count(n) = self.update_threads
+            && !(1..=2).contains(&n)
+        {
+            bail!("update_threads = {n}: expected 1 or 2 (actor and critic), or \"auto\"");
         }
         self.objective()?;
         if let Some(b) = self.latent_box {
@@ -571,6 +649,30 @@ mod tests {
             c.validate().unwrap();
             assert_eq!(TrainConfig::from_toml(&c.to_toml().unwrap()).unwrap(), c);
         }
+    }
+
+    #[test]
+    fn thread_counts_are_a_number_or_auto() {
+        let c = resolve(
+            Preset::Sb3Myoleg,
+            None,
+            &["env_threads=3".into(), "update_threads=auto".into()],
+            &Flags::default(),
+        )
+        .unwrap();
+        assert_eq!((c.env_threads, c.update_threads), (Threads::Count(3), Threads::AUTO));
+        assert!(c.to_toml().unwrap().contains("update_threads = \"auto\""));
+        assert_eq!(TrainConfig::from_toml(&c.to_toml().unwrap()).unwrap(), c);
+        // auto: never more than the useful count, never more than the machine has.
+        assert_eq!(Threads::AUTO.resolve(1), 1);
+        assert!(Threads::AUTO.resolve(64) <= available_cores());
+        assert_eq!(Threads::Count(3).resolve(1), 3);
+        assert!(resolve(Preset::Quick, None, &["env_threads=0".into()], &Flags::default()).is_err());
+        assert!(resolve(Preset::Quick, None, &["update_threads=3".into()], &Flags::default()).is_err());
+        assert!(resolve(Preset::Quick, None, &["env_threads=\"many\"".into()], &Flags::default()).is_err());
+        assert_eq!("auto".parse::<Threads>(), Ok(Threads::AUTO));
+        assert_eq!("4".parse::<Threads>(), Ok(Threads::Count(4)));
+        assert!("0".parse::<Threads>().is_err());
     }
 
     #[test]

@@ -83,7 +83,7 @@ impl<T: Real> Trainer<T> {
     /// A fresh run: builds the environments, initialises the policy and resets every environment.
     pub fn new(cfg: TrainConfig, factory: &dyn EnvFactory) -> anyhow::Result<Self> {
         cfg.validate()?;
-        let vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, stream_seed(cfg.seed, "envs"), cfg.env_threads)?;
+        let vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, stream_seed(cfg.seed, "envs"), cfg.env_threads())?;
         let spec = vec_env.spec().clone();
         let mut rng_init = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "init"));
         let policy = Policy::<T>::new(&cfg, &spec, &mut rng_init)?;
@@ -108,7 +108,7 @@ impl<T: Real> Trainer<T> {
         vec_env: VecEnv,
         reward_norm: Option<RewardNormalizer>,
     ) -> anyhow::Result<Self> {
-        let threads = UpdateThreads::new(cfg.update_threads).context("cannot start the update thread")?;
+        let threads = UpdateThreads::new(cfg.update_threads()).context("cannot start the update thread")?;
         let n_actor = policy.actor.num_params();
         let n_critic = policy.critic.num_params();
         Ok(Self {
@@ -475,7 +475,7 @@ impl<T: Real> Trainer<T> {
     pub fn restore(file: &CheckpointFile, factory: &dyn EnvFactory) -> anyhow::Result<Self> {
         let meta = &file.meta;
         let cfg = meta.config.clone();
-        let mut vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, meta.env.base_seed, cfg.env_threads)?;
+        let mut vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, meta.env.base_seed, cfg.env_threads())?;
         let spec = vec_env.spec().clone();
         let policy = file.policy::<T>()?;
         let mut adam = Adam::new(policy.num_params(), meta.adam.eps);

@@ -44,8 +44,8 @@ fn results_do_not_depend_on_thread_counts() {
         let mut reference = None;
         for (env_threads, update_threads) in [(1, 1), (2, 1), (3, 2)] {
             let mut c = small(cond, head);
-            c.env_threads = env_threads;
-            c.update_threads = update_threads;
+            c.env_threads = ppo::config::Threads::Count(env_threads);
+            c.update_threads = ppo::config::Threads::Count(update_threads);
             let mut t = Trainer::<f32>::new(c, &BuiltinFactory).unwrap();
             let mut rows = Vec::new();
             while !t.is_done() {

@@ -94,7 +94,8 @@ impl Plan {
                     per_run(JobKind::Margins, spec.analyses.margins);
                     let grad_seed = spec.analyses.gradient_seeds.as_ref().is_none_or(|s| s.contains(&seed));
                     // The audit decomposes a Gaussian mean and log sigma (the rule it applies itself).
-                    let audited = c.head.has_latent_gaussian();
+                    let audited = c.head.has_latent_gaussian()
+                        && spec.analyses.gradient_conditions.as_ref().is_none_or(|l| l.contains(&c.label));
                     per_run(JobKind::Gradients, spec.analyses.gradient_buffers > 0 && grad_seed && audited);
                 }
             }
@@ -263,9 +264,72 @@ mod tests {
         assert!(args.contains("--task myoleg-walk"), "{args}");
         assert!(args.ends_with("--out /s/runs/motor-s1 --actuation motor"), "{args}");
         assert!(args.contains("--head clip"), "{args}");
-        assert!(args.contains("--steps 78000000"), "{args}");
-        assert!(args.contains("--set checkpoint_steps=[78000000]"), "{args}");
+        assert!(args.contains("--steps 78004224"), "{args}");
+        assert!(args.contains("--set checkpoint_steps=[78004224]"), "{args}");
         let resume = plan.command(&spec, job, Path::new("/s"), true).join(" ");
         assert_eq!(resume, "train --quiet --resume /s/runs/motor-s1");
+    }
+
+    /// Every built-in plan can run to its report: every analysis job asks for a checkpoint its run
+    /// writes (a whole number of rollouts, within the budget), gradient and common-state audits only
+    /// see heads they accept, and every common-state audit has at least two donors.
+    #[test]
+    fn every_builtin_plan_asks_only_for_what_its_runs_produce() {
+        for (name, _) in crate::spec::BUILTIN {
+            let spec = StudySpec::load(name).unwrap();
+            let plan = Plan::new(&spec);
+            for job in &plan.jobs {
+                let conditions: Vec<&ResolvedCondition> = job
+                    .runs
+                    .iter()
+                    .map(|r| plan.conditions.iter().find(|c| r.starts_with(&format!("runs/{}-s", c.label))).unwrap())
+                    .collect();
+                if let Some(step) = job.step {
+                    for c in &conditions {
+                        let batch = spec.rollout_steps(c).unwrap();
+                        assert!(c.checkpoints.contains(&step), "{name}: {} asks for {step}, not a checkpoint", job.id);
+                        assert_eq!(step % batch, 0, "{name}: {} asks for step {step}, not a rollout boundary", job.id);
+                        assert!(
+                            step <= c.steps / batch * batch,
+                            "{name}: {} asks for step {step} beyond the run",
+                            job.id
+                        );
+                    }
+                }
+                match job.kind {
+                    JobKind::Gradients | JobKind::CommonStates => {
+                        for c in &conditions {
+                            assert!(c.head.has_latent_gaussian(), "{name}: {} audits a {} head", job.id, c.head);
+                        }
+                    }
+                    _ => {}
+                }
+                if job.kind == JobKind::CommonStates {
+                    assert!(job.runs.len() >= 2, "{name}: {} has fewer than two donors", job.id);
+                }
+                for d in &job.deps {
+                    assert!(plan.job(d).is_some(), "{name}: {} depends on the unknown job {d}", job.id);
+                }
+            }
+        }
+        // paper-myoleg audits exactly the paper's three tanh conditions.
+        let spec = StudySpec::load("paper-myoleg").unwrap();
+        let audited: std::collections::BTreeSet<_> = Plan::new(&spec)
+            .jobs
+            .iter()
+            .filter(|j| j.kind == JobKind::Gradients)
+            .filter_map(|j| j.label.clone())
+            .collect();
+        assert_eq!(audited.into_iter().collect::<Vec<_>>(), vec!["executed", "latent", "none"]);
+    }
+
+    #[test]
+    fn unreachable_checkpoints_are_refused_with_the_nearest_reachable_steps() {
+        let mut spec = StudySpec::load("paper-myoleg").unwrap();
+        spec.conditions[0].steps = Some(78_000_000);
+        spec.conditions[0].checkpoints = Some(vec![78_000_000]);
+        spec.conditions[0].evaluate_at = Some(vec![78_000_000]);
+        let err = format!("{:#}", spec.validate().unwrap_err());
+        assert!(err.contains("78000000") && err.contains("77979648 and 78004224"), "{err}");
     }
 }

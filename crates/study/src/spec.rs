@@ -84,6 +84,10 @@ pub struct Analyses {
     /// Seeds whose checkpoints get the gradient audit (default: all).
     #[serde(default)]
     pub gradient_seeds: Option<Vec<u64>>,
+    /// Condition labels that get the gradient audit (default: every condition whose head has a
+    /// Gaussian mean and log sigma, the heads the audit decomposes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gradient_conditions: Option<Vec<String>>,
 }
 
 fn default_episodes() -> u32 {
@@ -106,6 +110,7 @@ impl Default for Analyses {
             common_state_episodes: default_donor_episodes(),
             gradient_buffers: 0,
             gradient_seeds: None,
+            gradient_conditions: None,
         }
     }
 }
@@ -190,12 +195,61 @@ impl StudySpec {
         if self.analyses.common_states && self.analyses.common_state_episodes == 0 {
             bail!("analyses.common_state_episodes is 0 while common_states is enabled");
         }
+        if let Some(labels) = &self.analyses.gradient_conditions {
+            let conditions = self.resolved_conditions();
+            for l in labels {
+                match conditions.iter().find(|c| &c.label == l) {
+                    None => bail!("gradient condition {l:?} is not one of the condition labels"),
+                    Some(c) if !c.head.has_latent_gaussian() => bail!(
+                        "gradient condition {l:?} has a {} head; the gradient audit decomposes a Gaussian mean and log sigma",
+                        c.head
+                    ),
+                    Some(_) => {}
+                }
+            }
+        }
+        for c in self.resolved_conditions() {
+            self.check_reachable(&c)?;
+        }
         if let Some(gs) = &self.analyses.gradient_seeds {
             for s in gs {
                 if !self.seeds.contains(s) {
                     bail!("gradient seed {s} is not one of the study seeds {:?}", self.seeds);
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// Environment steps per rollout of a condition's training runs (the preset with the overrides).
+    pub fn rollout_steps(&self, c: &ResolvedCondition) -> Result<u64> {
+        let sets: Vec<String> = c.overrides.iter().map(|(k, v)| format!("{k}={v}")).collect();
+        let cfg = ppo::config::resolve(self.preset, None, &sets, &ppo::config::Flags::default())
+            .with_context(|| format!("the trainer configuration of {:?}", c.label))?;
+        Ok(cfg.batch_size() as u64)
+    }
+
+    /// The step rule: a run trains `steps` rounded down to whole rollouts, and writes a checkpoint at
+    /// the end of the rollout that reaches each checkpoint step, named by that rollout's step. So
+    /// the step budget, every checkpoint and every evaluated step must be whole rollouts, or the
+    /// analysis jobs would ask for checkpoints that are never written.
+    fn check_reachable(&self, c: &ResolvedCondition) -> Result<()> {
+        let batch = self.rollout_steps(c)?;
+        let check = |what: &str, step: u64| -> Result<()> {
+            if !step.is_multiple_of(batch) {
+                let below = step / batch * batch;
+                bail!(
+                    "{what} {step} of {:?} is not a whole number of rollouts ({batch} steps each under preset {}); the nearest reachable steps are {below} and {}",
+                    c.label,
+                    self.preset,
+                    below + batch
+                );
+            }
+            Ok(())
+        };
+        check("steps", c.steps)?;
+        for &k in &c.checkpoints {
+            check("checkpoint", k)?;
         }
         Ok(())
     }
@@ -243,7 +297,7 @@ mod tests {
         let myo = StudySpec::load("paper-myoleg").unwrap();
         assert_eq!(myo.steps, 145_022_976);
         let motor = &myo.resolved_conditions()[0];
-        assert_eq!(motor.steps, 78_000_000);
+        assert_eq!(motor.steps, 78_004_224);
         assert_eq!(motor.task.options["actuation"], "motor");
     }
 

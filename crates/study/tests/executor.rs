@@ -13,9 +13,9 @@ name = "tiny"
 task = { name = "bounded-reach" }
 preset = "cleanrl-dog"
 seeds = [0, 1]
-steps = 100
-checkpoints = [50, 100]
-evaluate_at = [100]
+steps = 4096
+checkpoints = [2048, 4096]
+evaluate_at = [4096]
 [[conditions]]
 label = "latent"
 condition = "latent"
@@ -162,16 +162,16 @@ fn corrupt_and_unrecorded_files_are_named_not_used() {
     study.run_local(&fake, 2, |_| {}).unwrap();
     // Corrupt a checkpoint-like file of one run and truncate one result.
     std::fs::write(dir.join("runs/latent-s0/config.toml"), "tampered").unwrap();
-    std::fs::remove_file(dir.join("jobs/eval-executed-s1-100.done.json")).unwrap();
-    std::fs::write(dir.join("results/eval/executed-s1-100.json"), "{\"half\": ").unwrap();
+    std::fs::remove_file(dir.join("jobs/eval-executed-s1-4096.done.json")).unwrap();
+    std::fs::write(dir.join("results/eval/executed-s1-4096.json"), "{\"half\": ").unwrap();
     let st = study::status::status(&study).unwrap();
     let text = st.problems.join("\n");
     assert!(text.contains("runs/latent-s0/config.toml"), "{text}");
-    assert!(text.contains("results/eval/executed-s1-100.json"), "{text}");
+    assert!(text.contains("results/eval/executed-s1-4096.json"), "{text}");
     let rep = study::report::build_report(&study).unwrap();
     let text = rep.problems.join("\n");
     assert!(text.contains("runs/latent-s0/config.toml"), "{text}");
-    assert!(text.contains("executed-s1-100.json"), "{text}");
+    assert!(text.contains("executed-s1-4096.json"), "{text}");
     // The executor refuses to build on a corrupt run.
     let err = study.run_local(&fake, 1, |_| {}).unwrap_err();
     assert!(format!("{err:#}").contains("train-latent-s0"), "{err:#}");
@@ -188,9 +188,9 @@ fn second_runner_is_locked_out_and_other_spec_refused() {
     let err = other.lock().err().expect("second lock must fail");
     assert!(format!("{err:#}").contains("in use"), "{err:#}");
     let mut changed = spec.clone();
-    changed.steps = 200;
-    changed.checkpoints = vec![200];
-    changed.evaluate_at = vec![200];
+    changed.steps = 6144;
+    changed.checkpoints = vec![6144];
+    changed.evaluate_at = vec![6144];
     let err = StudyDir::create_or_open(&dir, &changed).err().expect("different spec must be refused");
     assert!(format!("{err:#}").contains("different spec"), "{err:#}");
     // A non-empty directory that is not a study is refused too.

@@ -3,8 +3,9 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::{Args, Subcommand, ValueEnum};
+use ppo::config::Threads;
 use study::StudyDir;
 use study::spec::StudySpec;
 
@@ -28,9 +29,10 @@ enum StudyCommand {
         spec: String,
         #[arg(long, value_enum, default_value = "local")]
         executor: Executor,
-        /// Jobs at a time for the local executor (default: available cores).
-        #[arg(long)]
-        jobs: Option<usize>,
+        /// Jobs at a time for the local executor: a number, or `auto` (the cores this process may use:
+        /// affinity, cgroup quota and SLURM_CPUS_PER_TASK respected).
+        #[arg(long, default_value = "auto")]
+        jobs: Threads,
         /// Study directory (default: studies/<spec name>).
         #[arg(long)]
         dir: Option<PathBuf>,
@@ -66,11 +68,7 @@ pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
             let _lock = study.lock()?;
             match executor {
                 Executor::Local => {
-                    let jobs =
-                        jobs.unwrap_or_else(|| std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1));
-                    if jobs == 0 {
-                        bail!("--jobs 0: expected at least one concurrent job");
-                    }
+                    let jobs = jobs.resolve(study.plan.jobs.len());
                     eprintln!(
                         "study {} in {} ({} jobs, {} at a time)",
                         spec.name,
