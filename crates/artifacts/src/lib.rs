@@ -152,8 +152,28 @@ impl DirLock {
         }
         file.set_len(0).map_err(ArtifactError::io("writing", &path))?;
         let mut f = &file;
-        writeln!(f, "pid {}", std::process::id()).map_err(ArtifactError::io("writing", &path))?;
+        writeln!(f, "{}", Self::this_process()).map_err(ArtifactError::io("writing", &path))?;
         Ok(DirLock { _file: file })
+    }
+
+    /// How this process names itself in a lock file: `pid N on HOST`, plus `(Slurm job J)` inside a
+    /// Slurm allocation.
+    pub fn this_process() -> String {
+        let host =
+            std::fs::read_to_string("/proc/sys/kernel/hostname").map(|h| h.trim().to_string()).unwrap_or_default();
+        let mut s = format!("pid {}", std::process::id());
+        if !host.is_empty() {
+            s += &format!(" on {host}");
+        }
+        if let Ok(job) = std::env::var("SLURM_JOB_ID") {
+            s += &format!(" (Slurm job {job})");
+        }
+        s
+    }
+
+    /// The last holder named in `dir`'s lock file, whether or not it still holds the lock.
+    pub fn last_holder(dir: &Path) -> Option<String> {
+        std::fs::read_to_string(dir.join(Self::FILE)).ok().map(|t| t.trim().to_string()).filter(|t| !t.is_empty())
     }
 
     /// The holder named in `dir`'s lock file when the lock is held by a live process, `None` when
@@ -226,9 +246,10 @@ mod tests {
         let lock = DirLock::acquire(d.path()).unwrap();
         let err = DirLock::acquire(d.path()).unwrap_err().to_string();
         assert!(err.contains(&format!("pid {}", std::process::id())), "{err}");
-        assert_eq!(DirLock::holder(d.path()), Some(format!("pid {}", std::process::id())));
+        assert_eq!(DirLock::holder(d.path()), Some(DirLock::this_process()));
         drop(lock);
         assert_eq!(DirLock::holder(d.path()), None);
+        assert_eq!(DirLock::last_holder(d.path()), Some(DirLock::this_process()));
         DirLock::acquire(d.path()).unwrap();
     }
 }

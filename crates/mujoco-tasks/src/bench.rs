@@ -44,7 +44,7 @@ pub struct Timing {
 }
 
 impl Timing {
-    fn measure(steps: usize, run: impl FnOnce() -> anyhow::Result<()>) -> anyhow::Result<Self> {
+    pub fn measure(steps: usize, run: impl FnOnce() -> anyhow::Result<()>) -> anyhow::Result<Self> {
         let (wall, cpu) = (Instant::now(), process_cpu_seconds());
         run()?;
         Ok(Self { steps, wall_s: wall.elapsed().as_secs_f64(), cpu_s: process_cpu_seconds() - cpu })
@@ -52,7 +52,7 @@ impl Timing {
 }
 
 /// CPU seconds used so far by every thread of this process (`/proc/self/task/*/schedstat`, ns).
-fn process_cpu_seconds() -> f64 {
+pub fn process_cpu_seconds() -> f64 {
     let mut ns = 0u64;
     if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
         for t in tasks.flatten() {
@@ -225,6 +225,29 @@ pub fn run(settings: &BenchSettings) -> anyhow::Result<BenchReport> {
         }
     }
     Ok(BenchReport { settings_steps: steps, repeats: settings.repeats, variants })
+}
+
+/// The raw-physics ceiling of a task in control steps per wall second (`steps` control steps of
+/// uniform random actions through a bare `mj_step` loop), for the MuJoCo tasks; `None` otherwise.
+pub fn ceiling_steps_per_second(task: &TaskSpec, steps: usize) -> anyhow::Result<Option<f64>> {
+    match task.name.as_str() {
+        DogStand::NAME => {
+            let actions = bench_actions(steps);
+            bench_raw(200.min(steps), &actions)?;
+            let t = bench_raw(steps, &actions)?;
+            Ok(Some(t.steps as f64 / t.wall_s))
+        }
+        crate::MyoLegWalk::NAME => {
+            use crate::myoleg::MyoLegOptions;
+            let options = MyoLegOptions::from_options(&task.options)?;
+            let dim = options.action_dim();
+            let lo = if dim == crate::myoleg::NUM_MOTORS { -1.0 } else { 0.0 };
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
+            let actions: Vec<f64> = (0..steps * dim).map(|_| lo + (1.0 - lo) * rng.random::<f64>()).collect();
+            Ok(Some(crate::myoleg::task_and_raw_steps_per_second(&options, steps, &actions)?.1))
+        }
+        _ => Ok(None),
+    }
 }
 
 /// The benchmark of a task by name, as the text `bppo env bench` prints.

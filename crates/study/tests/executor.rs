@@ -200,3 +200,29 @@ fn second_runner_is_locked_out_and_other_spec_refused() {
     assert!(StudyDir::create_or_open(&junk, &spec).is_err());
     assert_eq!(std::fs::read_to_string(junk.join("keep.txt")).unwrap(), "precious");
 }
+
+/// `study status` names a training run that a live trainer holds (pid, host), its progress, rate
+/// and ETA, the study's totals, and a runner lock whose holder is gone as stale.
+#[test]
+fn status_shows_running_trainings_and_stale_runner_locks() {
+    let spec = StudySpec::parse(SPEC, "test").unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("study");
+    let study = StudyDir::create_or_open(&dir, &spec).unwrap();
+    let run = dir.join("runs/latent-s0");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(run.join("metrics.csv"), "iteration,global_step,sps\n1,1024,512.0\n2,2048,512.0\n").unwrap();
+    let held = artifacts::DirLock::acquire(&run).unwrap();
+    // A runner lock file left by a process that no longer holds it.
+    std::fs::write(dir.join(".lock"), "pid 999999999 on nowhere\n").unwrap();
+    let rep = study::status::status(&study).unwrap();
+    let t = &rep.table;
+    let me = artifacts::DirLock::this_process();
+    assert!(t.contains(&format!("running ({me}): step 2048 of 4096, 512 steps/s, ETA 0h00m04s")), "{t}");
+    assert!(t.contains("stale lock of a runner that is no longer running: pid 999999999 on nowhere"), "{t}");
+    assert!(t.contains("training: 2048 of 16384 steps (12.5%), 512 steps/s in 1 running run(s), ETA 0h00m28s"), "{t}");
+    assert_eq!(rep.running.len(), 1);
+    drop(held);
+    let t = study::status::status(&study).unwrap().table;
+    assert!(t.contains("ready (will resume)") && !t.contains("running ("), "{t}");
+}

@@ -2,11 +2,16 @@
 //! tests). Other families add their own subcommand variant here.
 
 use std::process::ExitCode;
+use std::time::Instant;
 
+use anyhow::Context;
 use clap::{Args, Subcommand};
+use mujoco_tasks::TaskRegistry;
+use mujoco_tasks::bench::{ceiling_steps_per_second, process_cpu_seconds};
 use ppo::bench::bench_update;
-use ppo::config::Precision;
+use ppo::config::{Flags, Precision, Preset, resolve};
 use ppo::objective::Condition;
+use ppo::run_dir::{create_run_dir, train};
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -19,6 +24,35 @@ enum BenchCommand {
     /// PPO update phase of one rollout at Dog size (223-64-64-38 tanh, 320 minibatches of 64) and
     /// MyoLeg size (101-512-512-80 ReLU, 160 minibatches of 128).
     Update(UpdateArgs),
+    /// Training steps/s of a preset on a task (rollouts, updates, metrics, checkpoints: a real run
+    /// in a scratch directory) next to the raw-physics ceiling of the same task, measured in the
+    /// same process right after.
+    Train(TrainBenchArgs),
+}
+
+#[derive(Args)]
+struct TrainBenchArgs {
+    /// Task (default: the preset's).
+    #[arg(long)]
+    task: Option<String>,
+    #[arg(long, value_enum, default_value_t = Preset::CleanrlDog)]
+    preset: Preset,
+    #[arg(long, value_enum, default_value_t = Condition::Executed)]
+    condition: Condition,
+    /// Environment steps to train (rounded down to whole rollouts; at least one rollout).
+    #[arg(long, default_value_t = 8192)]
+    steps: u64,
+    #[arg(long)]
+    num_envs: Option<usize>,
+    /// Further trainer settings, `KEY=VALUE` as for `bppo train --set`.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
+    /// Control steps of the raw-physics ceiling measurement.
+    #[arg(long, default_value_t = 3000)]
+    ceiling_steps: usize,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    json: bool,
 }
 
 geometry::named_enum! {
@@ -53,6 +87,7 @@ struct UpdateArgs {
 pub fn run_bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
     match a.command {
         BenchCommand::Update(u) => update(u),
+        BenchCommand::Train(t) => train_bench(t),
     }
 }
 
@@ -98,6 +133,53 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
         println!(
             "PyTorch is not installed here; reference numbers for CleanRL (0.7-0.8 s Dog-size) and SB3 (1.1-1.3 s MyoLeg-size) are in BENCHMARKS.md."
         );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
+    let flags =
+        Flags { condition: Some(a.condition), total_steps: Some(a.steps), num_envs: a.num_envs, ..Flags::default() };
+    let mut cfg = resolve(a.preset, None, &a.set, &flags)?;
+    if let Some(t) = &a.task {
+        cfg.task = crate::cmd::env::task_spec(t, &[])?;
+    }
+    cfg.validate()?;
+    let scratch = std::env::temp_dir().join(format!("bppo-bench-train-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&scratch);
+    create_run_dir(&scratch, &cfg)?;
+    let (wall, cpu) = (Instant::now(), process_cpu_seconds());
+    let summary = train(&cfg, &TaskRegistry, &scratch, false, &mut |_| {});
+    let (wall_s, cpu_s) = (wall.elapsed().as_secs_f64(), process_cpu_seconds() - cpu);
+    let _ = std::fs::remove_dir_all(&scratch);
+    let summary = summary.context("the benchmark's training run")?;
+    let train_rate = summary.global_step as f64 / wall_s;
+    let ceiling = ceiling_steps_per_second(&cfg.task, a.ceiling_steps)?;
+    let row = serde_json::json!({
+        "task": cfg.task.name, "preset": cfg.preset, "condition": cfg.condition, "num_envs": cfg.num_envs,
+        "env_threads": cfg.env_threads(), "update_threads": cfg.update_threads(),
+        "steps": summary.global_step, "wall_s": wall_s, "cpu_percent": 100.0 * cpu_s / wall_s,
+        "train_steps_per_s": train_rate, "ceiling_steps_per_s": ceiling,
+        "train_over_ceiling": ceiling.map(|c| train_rate / c),
+    });
+    if a.json {
+        println!("{row}");
+    } else {
+        println!(
+            "{} / {} / {}: {} envs ({} env threads, {} update threads), {} steps in {wall_s:.2} s",
+            cfg.task.name,
+            cfg.preset,
+            cfg.condition,
+            cfg.num_envs,
+            cfg.env_threads(),
+            cfg.update_threads(),
+            summary.global_step
+        );
+        println!("  training        {train_rate:>10.1} steps/s   CPU {:.0}%", 100.0 * cpu_s / wall_s);
+        match ceiling {
+            Some(c) => println!("  raw ceiling     {c:>10.1} steps/s   training / ceiling {:.3}", train_rate / c),
+            None => println!("  raw ceiling     (not a MuJoCo task)"),
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
