@@ -8,12 +8,13 @@
 
 use anyhow::{Result, bail};
 use envs::EnvFactory;
-use serde_json::{Value, json};
+use serde_json::json;
 
 use crate::canonical::geometry_report;
 use crate::collect::{Mode, collect};
 use crate::protocol::Stream;
-use crate::run::{FrozenRun, header_map};
+use crate::results::{COMMON_STATES_SCHEMA, CommonStatesResult};
+use crate::run::{FrozenRun, header};
 
 pub fn audit(
     runs: &[FrozenRun],
@@ -22,7 +23,7 @@ pub fn audit(
     episodes: usize,
     eval_seed: u64,
     margin: f64,
-) -> Result<Value> {
+) -> Result<CommonStatesResult> {
     if runs.len() < 2 {
         bail!("the common-state audit needs at least two runs, got {}", runs.len());
     }
@@ -75,19 +76,21 @@ pub fn audit(
         p11.push(r11);
     }
     let settings = json!({ "episodes_per_donor": episodes, "eval_seed": eval_seed, "margin": margin });
-    let mut out = header_map("bppo.common_states/1", &settings);
-    out.insert("checkpoints".into(), json!(runs.iter().map(|r| r.checkpoint_json()).collect::<Vec<_>>()));
-    out.insert("runs".into(), json!(runs.iter().map(|r| r.run_json()).collect::<Vec<_>>()));
-    out.insert("episodes_per_donor".into(), json!(episodes));
-    out.insert("policies".into(), json!(labels));
-    out.insert("donors".into(), json!(sets.iter().map(|s| s.1.clone()).collect::<Vec<_>>()));
-    out.insert("p10".into(), json!(p10));
-    out.insert("p11".into(), json!(p11));
-    out.insert("n_states".into(), json!(n_states));
-    Ok(Value::Object(out))
+    Ok(CommonStatesResult {
+        header: header(COMMON_STATES_SCHEMA, &settings),
+        checkpoints: runs.iter().map(|r| r.checkpoint_ref()).collect(),
+        runs: runs.iter().map(|r| r.run_ref()).collect(),
+        episodes_per_donor: episodes,
+        policies: labels.to_vec(),
+        donors: sets.iter().map(|s| s.1.clone()).collect(),
+        p10,
+        p11,
+        n_states,
+    })
 }
 
-pub fn summary(v: &Value) -> String {
+pub fn summary(r: &CommonStatesResult) -> String {
+    let v = &crate::results::to_json_value(r);
     let policies: Vec<String> =
         v["policies"].as_array().into_iter().flatten().filter_map(|x| x.as_str().map(String::from)).collect();
     let mut s = String::new();

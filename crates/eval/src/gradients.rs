@@ -33,7 +33,8 @@ use rand_distr::{Distribution, StandardNormal};
 use serde_json::{Value, json};
 
 use crate::protocol::{Stream, mix, noise_rng, reset_seed};
-use crate::run::{FrozenRun, header_map};
+use crate::results::{GRADIENTS_SCHEMA, GradientsResult, LogStdParts, MuPart, MuParts};
+use crate::run::FrozenRun;
 use crate::stats::t_interval;
 
 /// One frozen on-policy buffer, `T x N` rows (row `t*N + k` is stream k at step t).
@@ -235,7 +236,7 @@ pub fn refuse_unless_audited(run: &FrozenRun) -> Result<()> {
 }
 
 /// Collects buffers `0..buffers` and runs [`audit_buffers`] on them.
-pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_seed: u64) -> Result<Value> {
+pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_seed: u64) -> Result<GradientsResult> {
     if buffers < 2 {
         bail!("--buffers {buffers}: expected at least 2 independent buffers for intervals");
     }
@@ -252,7 +253,7 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_see
 
 /// The `bppo.gradients/1` object of already collected buffers `(index, buffer)`. Their
 /// fingerprints are checked for uniqueness before anything else: a replayed buffer is an error.
-pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u64) -> Result<Value> {
+pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u64) -> Result<GradientsResult> {
     let fingerprints: Vec<String> = collected.iter().map(|(_, b)| b.fingerprint()).collect();
     check_unique(&fingerprints)?;
     let buffers = collected.len();
@@ -275,49 +276,44 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
         per.entry("entropy").or_default().push(e);
         per.entry("penalty").or_default().push(q);
     }
-    let ci = |xs: &[f64]| -> Value { serde_json::to_value(t_interval(xs)).unwrap() };
-    let summarize = |v: &[PartStats]| -> Value {
+    let summarize = |v: &[PartStats]| -> MuPart {
         let dots: Vec<f64> = v.iter().map(|s| s.dot_mu).collect();
         let summed: Vec<f64> = v.iter().map(|s| s.dot_mu_summed).collect();
         let cos: Option<Vec<f64>> = v.iter().map(|s| s.cosine).collect();
         let inward: Option<Vec<f64>> = v.iter().map(|s| s.inward_fraction).collect();
-        json!({
-            "dot_mu": ci(&dots),
-            "dot_mu_summed": ci(&summed),
-            "cosine": cos.map(|c| ci(&c)).unwrap_or(Value::Null),
-            "inward_fraction": inward.map(|c| json!(c.iter().sum::<f64>() / c.len() as f64)).unwrap_or(Value::Null),
-            "per_buffer_dot_mu": dots,
-            "per_buffer_dot_mu_summed": summed,
-        })
+        MuPart {
+            dot_mu: t_interval(&dots),
+            dot_mu_summed: t_interval(&summed),
+            cosine: cos.map(|c| t_interval(&c)),
+            inward_fraction: inward.map(|c| c.iter().sum::<f64>() / c.len() as f64),
+            per_buffer_dot_mu: dots,
+            per_buffer_dot_mu_summed: summed,
+        }
     };
-    let ls = |v: &[PartStats]| ci(&v.iter().map(|s| s.mean_log_std).collect::<Vec<_>>());
+    let ls = |v: &[PartStats]| t_interval(&v.iter().map(|s| s.mean_log_std).collect::<Vec<_>>());
     let settings = json!({ "buffers": buffers, "eval_seed": eval_seed, "num_envs": run.config().num_envs, "num_steps": run.config().num_steps });
-    let mut out = header_map("bppo.gradients/1", &settings);
-    out.insert("checkpoint".into(), run.checkpoint_json());
-    out.insert("run".into(), run.run_json());
-    out.insert("buffers".into(), json!(buffers));
-    out.insert("fingerprints".into(), json!(fingerprints));
-    out.insert(
-        "mu".into(),
-        json!({
-            "surrogate": summarize(&per["surrogate"]),
-            "entropy": summarize(&per["entropy"]),
-            "penalty": if has_penalty { summarize(&per["penalty"]) } else { Value::Null },
-        }),
-    );
-    out.insert(
-        "log_std".into(),
-        json!({
-            "surrogate": ls(&per["surrogate"]),
-            "entropy": ls(&per["entropy"]),
-            "penalty": if has_penalty { ls(&per["penalty"]) } else { Value::Null },
-            "net": ci(&net_log_std),
-        }),
-    );
-    Ok(Value::Object(out))
+    Ok(GradientsResult {
+        header: run.header(GRADIENTS_SCHEMA, &settings),
+        checkpoint: run.checkpoint_ref(),
+        run: run.run_ref(),
+        buffers,
+        fingerprints,
+        mu: MuParts {
+            surrogate: summarize(&per["surrogate"]),
+            entropy: summarize(&per["entropy"]),
+            penalty: has_penalty.then(|| summarize(&per["penalty"])),
+        },
+        log_std: LogStdParts {
+            surrogate: ls(&per["surrogate"]),
+            entropy: ls(&per["entropy"]),
+            penalty: has_penalty.then(|| ls(&per["penalty"])),
+            net: t_interval(&net_log_std),
+        },
+    })
 }
 
-pub fn summary(v: &Value) -> String {
+pub fn summary(r: &GradientsResult) -> String {
+    let v = &crate::results::to_json_value(r);
     let fmt = |p: &str| match v.pointer(p) {
         None => "n/a".to_string(),
         Some(Value::Null) => "undefined".to_string(),

@@ -10,8 +10,12 @@ use ppo::objective::Condition;
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
+use crate::stats::MeanCi;
+
 pub const EVAL_SCHEMA: &str = "bppo.eval/2";
 pub const MARGINS_SCHEMA: &str = "bppo.margins/2";
+pub const COMMON_STATES_SCHEMA: &str = "bppo.common_states/1";
+pub const GRADIENTS_SCHEMA: &str = "bppo.gradients/1";
 
 /// What produced a result: the evaluator's code revision and a hash of the settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -175,6 +179,70 @@ impl MarginsResult {
     pub fn rows(&self) -> Vec<(f64, Option<geometry::cells::FourCells>)> {
         self.margins.iter().enumerate().map(|(i, &m)| (m, self.geometry.as_ref().map(|g| g.margins[i].cells))).collect()
     }
+}
+
+/// `bppo audit common-states` (schema [`COMMON_STATES_SCHEMA`]): `p10[donor][policy]`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CommonStatesResult {
+    #[serde(flatten)]
+    pub header: Header,
+    /// One per policy, in column order.
+    pub checkpoints: Vec<CheckpointRef>,
+    pub runs: Vec<RunRef>,
+    pub episodes_per_donor: usize,
+    /// Column labels.
+    pub policies: Vec<String>,
+    /// Row labels: every policy's own states, then `pool`.
+    pub donors: Vec<String>,
+    pub p10: Vec<Vec<f64>>,
+    pub p11: Vec<Vec<f64>>,
+    /// States per donor row.
+    pub n_states: Vec<usize>,
+}
+
+/// One gradient part's statistics with respect to mu, across buffers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MuPart {
+    /// `<g_mu, mu>` on the paper's per-component scale (`docs/eval-schema.md`).
+    pub dot_mu: MeanCi,
+    /// The plain sum over all state-action components (`d` times `dot_mu`).
+    pub dot_mu_summed: MeanCi,
+    /// `None`: the part's mean gradient is exactly zero (undefined, never 0).
+    pub cosine: Option<MeanCi>,
+    pub inward_fraction: Option<f64>,
+    pub per_buffer_dot_mu: Vec<f64>,
+    pub per_buffer_dot_mu_summed: Vec<f64>,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MuParts {
+    pub surrogate: MuPart,
+    pub entropy: MuPart,
+    /// `None` for conditions without a mean penalty.
+    pub penalty: Option<MuPart>,
+}
+
+/// Mean per-dimension log-sigma gradient of each part, across buffers.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LogStdParts {
+    pub surrogate: MeanCi,
+    pub entropy: MeanCi,
+    pub penalty: Option<MeanCi>,
+    pub net: MeanCi,
+}
+
+/// `bppo audit gradients` (schema [`GRADIENTS_SCHEMA`]).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GradientsResult {
+    #[serde(flatten)]
+    pub header: Header,
+    pub checkpoint: CheckpointRef,
+    pub run: RunRef,
+    pub buffers: usize,
+    /// SHA-256 of every buffer (unique by construction and by check).
+    pub fingerprints: Vec<String>,
+    pub mu: MuParts,
+    pub log_std: LogStdParts,
 }
 
 /// Serialises a result as the JSON text written to disk (keys sorted, as every result file is).

@@ -1,10 +1,10 @@
 //! Summaries over statistical units (training seeds, frozen buffers).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use statrs::distribution::{ContinuousCDF, StudentsT};
 
 /// Mean with a two-sided 95% Student-t interval over independent units.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct MeanCi {
     pub mean: f64,
     pub sd: f64,

@@ -9,11 +9,11 @@ use eval::canonical::{EvalSettings, evaluate};
 use eval::collect::{Mode, collect};
 use eval::gradients::{audit_buffers, audit_loss_settings, buffer_parts, collect_buffer, entropy_eps, minibatch};
 use eval::protocol::Stream;
+use eval::results::to_json_value;
 use ppo::checkpoint::CheckpointFile;
 use ppo::config::{Precision, TrainConfig};
 use ppo::loss::{LossGrads, LossStats, minibatch_loss};
 use ppo::objective::Condition;
-use serde_json::Value;
 
 const ACTION_DIM: usize = 4;
 
@@ -314,7 +314,7 @@ fn a_replayed_buffer_is_rejected() {
         0,
     )
     .unwrap();
-    assert_eq!(v["fingerprints"][0], Value::from(fp1));
+    assert_eq!(v.fingerprints[0], fp1);
 }
 
 /// `eq:hamean` made checkable: the executed-entropy loss gradient on mu is `+c 2 E[tanh u] / n`, so
@@ -324,7 +324,7 @@ fn a_replayed_buffer_is_rejected() {
 fn entropy_mean_force_is_inward_only_under_executed_entropy() {
     let tmp = tempfile::tempdir().unwrap();
     let executed = with_pushed_means(run(tmp.path(), "x", Condition::Executed, 0), 2.0);
-    let v = eval::gradients::audit(&executed, &BuiltinFactory, 4, 0).unwrap();
+    let v = to_json_value(&eval::gradients::audit(&executed, &BuiltinFactory, 4, 0).unwrap());
     let cos = &v["mu"]["entropy"]["cosine"];
     assert!(cos["mean"].as_f64().unwrap() > 0.5, "{cos}");
     assert!(cos["ci95"][0].as_f64().unwrap() > 0.0, "{cos}");
@@ -337,7 +337,7 @@ fn entropy_mean_force_is_inward_only_under_executed_entropy() {
 
     for (name, condition) in [("l", Condition::Latent), ("n", Condition::None)] {
         let r = with_pushed_means(run(tmp.path(), name, condition, 0), 2.0);
-        let v = eval::gradients::audit(&r, &BuiltinFactory, 3, 0).unwrap();
+        let v = to_json_value(&eval::gradients::audit(&r, &BuiltinFactory, 3, 0).unwrap());
         let e = &v["mu"]["entropy"];
         assert_eq!(e["dot_mu"]["mean"].as_f64(), Some(0.0), "{condition:?}: {e}");
         assert!(e["per_buffer_dot_mu"].as_array().unwrap().iter().all(|x| x.as_f64() == Some(0.0)));
@@ -359,7 +359,7 @@ fn common_states_score_every_policy_on_every_donor() {
     let b = with_pushed_means(run(tmp.path(), "b", Condition::Latent, 1), 1.5);
     let labels = vec!["executed".to_string(), "pushed".to_string()];
     let runs = [a, b];
-    let v = eval::common_states::audit(&runs, &labels, &BuiltinFactory, 3, 0, 0.05).unwrap();
+    let v = to_json_value(&eval::common_states::audit(&runs, &labels, &BuiltinFactory, 3, 0, 0.05).unwrap());
     assert_eq!(v["donors"], serde_json::json!(["executed", "pushed", "pool"]));
     let n: Vec<u64> = v["n_states"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect();
     assert_eq!(n, vec![150, 150, 300]);

@@ -48,6 +48,10 @@ elif [ "$1" = eval ]; then
   mkdir -p "$(dirname "$json")"; cp "$FAKE_RESULTS/eval.json" "$json"
 elif [ "$2" = margins ]; then
   mkdir -p "$(dirname "$json")"; cp "$FAKE_RESULTS/margins.json" "$json"
+elif [ "$2" = gradients ]; then
+  mkdir -p "$(dirname "$json")"; cp "$FAKE_RESULTS/gradients.json" "$json"
+elif [ "$2" = common-states ]; then
+  mkdir -p "$(dirname "$json")"; cp "$FAKE_RESULTS/common-states.json" "$json"
 else
   mkdir -p "$(dirname "$json")"
   echo '{"schema":"fake","geometry":{"p11":0.5,"p10":0.4,"p01":0.1,"p00":0.0,"mean_log_std":-0.2},"stochastic":{"return_mean":1.0}}' > "$json"
@@ -71,9 +75,27 @@ fn write_fake_results(dir: &std::path::Path) {
         r#"{{"schema":"bppo.margins/2",{header},"n_states":10,"margins":[0.01,0.025,0.05,0.1],"realized":[0.5,0.5,0.5,0.5],"geometry":{{"n_states":10,"action_dim":1,"margins":[{}],{means}}},"regression":null}}"#,
         rows.join(",")
     );
-    // Both parse as the typed results the report reads.
+    let ci = r#"{"mean":0.001,"sd":0.0001,"n":3,"ci95":[0.0009,0.0011]}"#;
+    let part = format!(
+        r#"{{"dot_mu":{ci},"dot_mu_summed":{ci},"cosine":{ci},"inward_fraction":0.9,"per_buffer_dot_mu":[0.001],"per_buffer_dot_mu_summed":[0.001]}}"#
+    );
+    let gradients = format!(
+        r#"{{"schema":"bppo.gradients/1",{header},"buffers":3,"fingerprints":["a","b","c"],"mu":{{"surrogate":{part},"entropy":{part},"penalty":null}},"log_std":{{"surrogate":{ci},"entropy":{ci},"penalty":null,"net":{ci}}}}}"#
+    );
+    let (ck, run) = (
+        r#"{"run_dir":"r","step":1,"path":"p","sha256":"0"}"#,
+        r#"{"condition":"latent","head":"tanh","seed":0,"task":{"name":"bounded-reach"},"preset":"quick"}"#,
+    );
+    let common = format!(
+        r#"{{"schema":"bppo.common_states/1","protocol":"canonical-v1","seed_convention":"fake","evaluator_revision":{{"code":"fake","settings_hash":"0"}},"settings":{{}},"checkpoints":[{ck},{ck}],"runs":[{run},{run}],"episodes_per_donor":2,"policies":["latent","executed"],"donors":["latent","executed","pool"],"p10":[[0.4,0.3],[0.4,0.3],[0.4,0.3]],"p11":[[0.5,0.4],[0.5,0.4],[0.5,0.4]],"n_states":[10,10,20]}}"#
+    );
+    // All parse as the typed results the report reads.
     serde_json::from_str::<eval::results::EvalResult>(&eval).unwrap();
     serde_json::from_str::<eval::results::MarginsResult>(&margins).unwrap();
+    serde_json::from_str::<eval::results::GradientsResult>(&gradients).unwrap();
+    serde_json::from_str::<eval::results::CommonStatesResult>(&common).unwrap();
+    std::fs::write(dir.join("gradients.json"), gradients).unwrap();
+    std::fs::write(dir.join("common-states.json"), common).unwrap();
     std::fs::write(dir.join("eval.json"), eval).unwrap();
     std::fs::write(dir.join("margins.json"), margins).unwrap();
 }

@@ -5,7 +5,6 @@ use anyhow::{Context, Result, anyhow};
 use eval::results::EvalResult;
 use plotters::coord::Shift;
 use plotters::prelude::*;
-use serde_json::Value;
 
 use super::*;
 use crate::plan::run_dir_name;
@@ -123,8 +122,7 @@ pub fn all(dir: &StudyDir, inputs: &Inputs) -> Result<Vec<Figure>> {
         let rs = final_results(dir, inputs, JobKind::Eval, l);
         src.extend(rs.iter().map(|r| r.rel.clone()));
         let m = |k: fn(&geometry::cells::FourCells) -> f64| {
-            stat(&rs.iter().filter_map(|r| r.eval.as_deref()?.cells().map(k)).collect::<Vec<_>>())
-                .map(|s| 100.0 * s.mean)
+            stat(&rs.iter().filter_map(|r| r.eval()?.cells().map(k)).collect::<Vec<_>>()).map(|s| 100.0 * s.mean)
         };
         if let (Some(a), Some(b), Some(c), Some(d)) = (m(|c| c.p11), m(|c| c.p10), m(|c| c.p01), m(|c| c.p00)) {
             cells.push((l.clone(), [a, b, c, d]));
@@ -136,7 +134,7 @@ pub fn all(dir: &StudyDir, inputs: &Inputs) -> Result<Vec<Figure>> {
     let mut series: BTreeMap<(String, u64), Vec<(f64, f64)>> = BTreeMap::new();
     let mut src = Vec::new();
     for r in inputs.results.get(&JobKind::Eval).into_iter().flatten() {
-        let p11 = r.eval.as_deref().and_then(super::read::p11);
+        let p11 = r.eval().and_then(super::read::p11);
         if let (Some(l), Some(s), Some(step), Some(p)) = (&r.label, r.seed, r.step, p11) {
             series.entry((l.clone(), s)).or_default().push((step as f64, 100.0 * p));
             src.push(r.rel.clone());
@@ -161,8 +159,7 @@ pub fn all(dir: &StudyDir, inputs: &Inputs) -> Result<Vec<Figure>> {
             continue;
         }
         src.extend(rs.iter().map(|r| r.rel.clone()));
-        let vals: Vec<f64> =
-            rs.iter().filter_map(|r| r.json.pointer("/mu/entropy/cosine/mean").and_then(Value::as_f64)).collect();
+        let vals: Vec<f64> = rs.iter().filter_map(|r| r.gradients()?.mu.entropy.cosine.map(|c| c.mean)).collect();
         cos.push((l.clone(), stat(&vals).map(|s| s.mean)));
     }
     if !cos.is_empty() {
@@ -174,7 +171,7 @@ pub fn all(dir: &StudyDir, inputs: &Inputs) -> Result<Vec<Figure>> {
     let mut src = Vec::new();
     for l in &labels {
         for r in final_results(dir, inputs, JobKind::Eval, l) {
-            let Some(e) = r.eval.as_deref() else { continue };
+            let Some(e) = r.eval() else { continue };
             if let (Some(p10), Some(ls)) = (super::read::p10(e), super::read::mean_log_std(e)) {
                 pts.push((l.clone(), 100.0 * p10, ls, super::read::r_stoch(e)));
                 src.push(r.rel.clone());
@@ -190,7 +187,7 @@ pub fn all(dir: &StudyDir, inputs: &Inputs) -> Result<Vec<Figure>> {
         let rs = final_results(dir, inputs, JobKind::Eval, l);
         src.extend(rs.iter().map(|r| r.rel.clone()));
         let m = |f: fn(&EvalResult) -> Option<f64>| {
-            stat(&rs.iter().filter_map(|r| r.eval.as_deref().and_then(f)).collect::<Vec<_>>()).map(|s| s.mean)
+            stat(&rs.iter().filter_map(|r| r.eval().and_then(f)).collect::<Vec<_>>()).map(|s| s.mean)
         };
         if let (Some(a), Some(b), Some(c), Some(d)) = (
             m(|e| Some(e.stochastic.temporal.flip_rate_hz)),

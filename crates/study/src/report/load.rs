@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result, anyhow};
 use serde_json::Value;
 
-use eval::results::{EvalResult, MarginsResult};
+use eval::results::{CommonStatesResult, EvalResult, GradientsResult, MarginsResult};
 
 use crate::exec::{JobState, StudyDir};
 use crate::plan::JobKind;
@@ -18,11 +18,57 @@ pub struct Loaded {
     pub label: Option<String>,
     pub seed: Option<u64>,
     pub step: Option<u64>,
-    pub json: Value,
-    /// The typed result of an eval job.
-    pub eval: Option<Box<EvalResult>>,
-    /// The typed result of a margins job.
-    pub margins: Option<Box<MarginsResult>>,
+    pub result: ResultFile,
+}
+
+/// A result file, typed by the job kind that wrote it.
+#[derive(Clone, Debug)]
+pub enum ResultFile {
+    Eval(Box<EvalResult>),
+    Margins(Box<MarginsResult>),
+    CommonStates(Box<CommonStatesResult>),
+    Gradients(Box<GradientsResult>),
+}
+
+impl Loaded {
+    pub fn eval(&self) -> Option<&EvalResult> {
+        match &self.result {
+            ResultFile::Eval(r) => Some(r),
+            _ => None,
+        }
+    }
+    pub fn margins(&self) -> Option<&MarginsResult> {
+        match &self.result {
+            ResultFile::Margins(r) => Some(r),
+            _ => None,
+        }
+    }
+    pub fn common_states(&self) -> Option<&CommonStatesResult> {
+        match &self.result {
+            ResultFile::CommonStates(r) => Some(r),
+            _ => None,
+        }
+    }
+    pub fn gradients(&self) -> Option<&GradientsResult> {
+        match &self.result {
+            ResultFile::Gradients(r) => Some(r),
+            _ => None,
+        }
+    }
+}
+
+fn parse_result(kind: JobKind, text: &str) -> std::result::Result<ResultFile, String> {
+    fn typed<T: serde::de::DeserializeOwned>(json: Value, schema: &str) -> std::result::Result<Box<T>, String> {
+        serde_json::from_value(json).map(Box::new).map_err(|e| format!("not a {schema} result ({e})"))
+    }
+    let json: Value = serde_json::from_str(text).map_err(|e| format!("not valid JSON ({e})"))?;
+    Ok(match kind {
+        JobKind::Eval => ResultFile::Eval(typed(json, eval::results::EVAL_SCHEMA)?),
+        JobKind::Margins => ResultFile::Margins(typed(json, eval::results::MARGINS_SCHEMA)?),
+        JobKind::CommonStates => ResultFile::CommonStates(typed(json, eval::results::COMMON_STATES_SCHEMA)?),
+        JobKind::Gradients => ResultFile::Gradients(typed(json, eval::results::GRADIENTS_SCHEMA)?),
+        JobKind::Train => return Err("a training run is not a result file".into()),
+    })
 }
 
 /// What the report was built from: verified results by kind, plus problems found on the way.
@@ -68,33 +114,13 @@ pub fn load_inputs(dir: &StudyDir) -> Result<Inputs> {
             continue;
         }
         let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
-        let typed =
-            serde_json::from_str::<Value>(&text).map_err(|e| format!("not valid JSON ({e})")).and_then(|json| {
-                let eval = match job.kind {
-                    JobKind::Eval => Some(Box::new(
-                        serde_json::from_value::<EvalResult>(json.clone())
-                            .map_err(|e| format!("not a {} result ({e})", eval::results::EVAL_SCHEMA))?,
-                    )),
-                    _ => None,
-                };
-                let margins = match job.kind {
-                    JobKind::Margins => Some(Box::new(
-                        serde_json::from_value::<MarginsResult>(json.clone())
-                            .map_err(|e| format!("not a {} result ({e})", eval::results::MARGINS_SCHEMA))?,
-                    )),
-                    _ => None,
-                };
-                Ok((json, eval, margins))
-            });
-        match typed {
-            Ok((json, eval, margins)) => inputs.results.entry(job.kind).or_default().push(Loaded {
+        match parse_result(job.kind, &text) {
+            Ok(result) => inputs.results.entry(job.kind).or_default().push(Loaded {
                 rel: job.output.clone(),
                 label: job.label.clone(),
                 seed: job.seed,
                 step: job.step,
-                json,
-                eval,
-                margins,
+                result,
             }),
             Err(e) => inputs.problems.push(format!("{}: {e}; not used", job.output)),
         }
@@ -121,12 +147,4 @@ pub(super) fn read_curve(path: &Path) -> Result<Vec<(f64, f64)>> {
         }
     }
     Ok(out)
-}
-
-pub(super) fn get(v: &Value, path: &str) -> Option<f64> {
-    let mut cur = v;
-    for key in path.split('.') {
-        cur = cur.get(key)?;
-    }
-    cur.as_f64()
 }

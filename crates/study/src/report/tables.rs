@@ -3,10 +3,9 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use eval::results::EvalResult;
-use serde_json::Value;
+use eval::results::{EvalResult, GradientsResult};
+use eval::stats::MeanCi;
 
-use super::load::get;
 use super::*;
 
 /// Mean and sample SD of the values present.
@@ -134,7 +133,7 @@ pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (Strin
             .iter()
             .map(|c| {
                 let xs: Vec<f64> =
-                    results.iter().filter_map(|r| r.eval.as_deref().and_then(c.value).map(|x| x * c.scale)).collect();
+                    results.iter().filter_map(|r| r.eval().and_then(c.value).map(|x| x * c.scale)).collect();
                 stat(&xs)
             })
             .collect();
@@ -189,7 +188,7 @@ pub(super) fn margins_table(dir: &StudyDir, inputs: &Inputs, task: &str) -> (Str
                 if !sources.contains(&r.rel) {
                     sources.push(r.rel.clone());
                 }
-                let Some(mr) = r.margins.as_deref() else { continue };
+                let Some(mr) = r.margins() else { continue };
                 if mr.regression.as_ref().is_some_and(|g| !g.ok) && !regression_failures.contains(&r.rel) {
                     regression_failures.push(r.rel.clone());
                 }
@@ -247,30 +246,22 @@ pub(super) fn common_states_table(dir: &StudyDir, inputs: &Inputs) -> (String, S
     let mut sources = Vec::new();
     for r in results.iter().filter(|r| r.step == last) {
         sources.push(r.rel.clone());
-        let strs = |k: &str| -> Vec<String> {
-            r.json
-                .get(k)
-                .and_then(Value::as_array)
-                .map(|a| a.iter().filter_map(|x| x.as_str().map(String::from)).collect())
-                .unwrap_or_default()
-        };
-        let (donors, policies) = (strs("donors"), strs("policies"));
-        for d in &donors {
+        let Some(c) = r.common_states() else { continue };
+        let (donors, policies) = (&c.donors, &c.policies);
+        for d in donors {
             if !donors_order.contains(d) {
                 donors_order.push(d.clone());
             }
         }
-        for p in &policies {
+        for p in policies {
             if !policies_order.contains(p) {
                 policies_order.push(p.clone());
             }
         }
-        if let Some(m) = r.json.get("p10").and_then(Value::as_array) {
-            for (i, row) in m.iter().enumerate() {
-                for (j, v) in row.as_array().into_iter().flatten().enumerate() {
-                    if let (Some(d), Some(p), Some(v)) = (donors.get(i), policies.get(j), v.as_f64()) {
-                        acc.entry((d.clone(), p.clone())).or_default().push(100.0 * v);
-                    }
+        for (i, row) in c.p10.iter().enumerate() {
+            for (j, v) in row.iter().enumerate() {
+                if let (Some(d), Some(p)) = (donors.get(i), policies.get(j)) {
+                    acc.entry((d.clone(), p.clone())).or_default().push(100.0 * v);
                 }
             }
         }
@@ -319,30 +310,25 @@ pub(super) fn common_states_table(dir: &StudyDir, inputs: &Inputs) -> (String, S
     (md, tex, html, sources)
 }
 
-pub(super) fn fmt_ci(v: Option<&Value>) -> String {
-    let Some(v) = v else { return "missing".into() };
-    if v.is_null() {
-        return "undefined".into();
-    }
-    match (get(v, "mean"), v.get("ci95").and_then(Value::as_array)) {
-        (Some(m), Some(ci)) if ci.len() == 2 => format!(
-            "{m:+.3e} [{:+.3e}, {:+.3e}]",
-            ci[0].as_f64().unwrap_or(f64::NAN),
-            ci[1].as_f64().unwrap_or(f64::NAN)
-        ),
-        (Some(m), _) => format!("{m:+.3e}"),
-        _ => "missing".into(),
+/// A mean with its 95% interval; `undefined` where the statistic does not exist (a zero gradient's
+/// cosine), `missing` where the result does not have it.
+pub(super) fn fmt_ci(v: Option<Option<&MeanCi>>) -> String {
+    match v {
+        None => "missing".into(),
+        Some(None) => "undefined".into(),
+        Some(Some(c)) => format!("{:+.3e} [{:+.3e}, {:+.3e}]", c.mean, c.ci95[0], c.ci95[1]),
     }
 }
 
 pub(super) fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, String, Vec<String>) {
-    let cols = [
-        ("⟨g_μ,ent, μ⟩", "/mu/entropy/dot_mu"),
-        ("cos(g_μ,ent, μ)", "/mu/entropy/cosine"),
-        ("⟨g_μ,surr, μ⟩", "/mu/surrogate/dot_mu"),
-        ("log σ: entropy", "/log_std/entropy"),
-        ("log σ: surrogate", "/log_std/surrogate"),
-        ("log σ: net", "/log_std/net"),
+    type Read = fn(&GradientsResult) -> Option<&MeanCi>;
+    let cols: [(&str, Read); 6] = [
+        ("⟨g_μ,ent, μ⟩", |g| Some(&g.mu.entropy.dot_mu)),
+        ("cos(g_μ,ent, μ)", |g| g.mu.entropy.cosine.as_ref()),
+        ("⟨g_μ,surr, μ⟩", |g| Some(&g.mu.surrogate.dot_mu)),
+        ("log σ: entropy", |g| Some(&g.log_std.entropy)),
+        ("log σ: surrogate", |g| Some(&g.log_std.surrogate)),
+        ("log σ: net", |g| Some(&g.log_std.net)),
     ];
     let mut md = format!(
         "## Frozen-buffer gradient decomposition, per seed (95% t-intervals over buffers; positive log σ loss gradient lowers σ) (tab:grad-detail)\n\n| Condition | Seed | {} |\n|---|---|{}\n",
@@ -365,7 +351,7 @@ pub(super) fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, Strin
         }
         for r in rs {
             sources.push(r.rel.clone());
-            let cells: Vec<String> = cols.iter().map(|(_, p)| fmt_ci(r.json.pointer(p))).collect();
+            let cells: Vec<String> = cols.iter().map(|(_, read)| fmt_ci(r.gradients().map(read))).collect();
             let seed = r.seed.map(|s| s.to_string()).unwrap_or_default();
             let _ = writeln!(md, "| {} | {seed} | {} |", c.label, cells.join(" | "));
             let _ = writeln!(tex, "{} & {seed} & {} \\\\", c.label, cells.join(" & "));
