@@ -43,8 +43,16 @@ pub type Result<T> = std::result::Result<T, ArtifactError>;
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(ArtifactError::io("creating directory", dir))?;
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    let tmp = dir.join(format!(".{name}.{}.tmp", std::process::id()));
+    let Some(name) = path.file_name().map(|n| n.to_string_lossy().into_owned()) else {
+        return Err(ArtifactError::io("writing", path)(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            "the path has no file name",
+        )));
+    };
+    // Unique per process and per write, so concurrent writers never share a temporary file.
+    static WRITES: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+    let n = WRITES.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let tmp = dir.join(format!(".{name}.{}.{n}.tmp", std::process::id()));
     let result = (|| {
         let mut f = File::create(&tmp).map_err(ArtifactError::io("creating", &tmp))?;
         // The error names the target: that is the file the user asked for.
@@ -123,7 +131,15 @@ impl Sha256Record {
 /// Exclusive use of a directory by this process, until dropped (see the crate docs).
 #[derive(Debug)]
 pub struct DirLock {
-    _file: File,
+    file: File,
+}
+
+impl Drop for DirLock {
+    /// A holder that exits normally leaves an empty lock file, so a named holder in a free lock
+    /// file means that process died while holding it.
+    fn drop(&mut self) {
+        let _ = self.file.set_len(0);
+    }
 }
 
 impl DirLock {
@@ -140,20 +156,28 @@ impl DirLock {
             .write(true)
             .open(&path)
             .map_err(ArtifactError::io("opening lock", &path))?;
-        match file.try_lock() {
-            Ok(()) => {}
-            Err(std::fs::TryLockError::WouldBlock) => {
-                let holder = std::fs::read_to_string(&path).unwrap_or_default();
-                let holder =
-                    if holder.trim().is_empty() { "holder unknown".to_string() } else { holder.trim().to_string() };
-                return Err(ArtifactError::Locked { dir: dir.to_path_buf(), holder });
+        // A few short retries: `holder` takes a shared lock for an instant to look.
+        let mut attempts = 0;
+        loop {
+            match file.try_lock() {
+                Ok(()) => break,
+                Err(std::fs::TryLockError::WouldBlock) if attempts < 10 => {
+                    attempts += 1;
+                    std::thread::sleep(std::time::Duration::from_millis(20));
+                }
+                Err(std::fs::TryLockError::WouldBlock) => {
+                    let holder = std::fs::read_to_string(&path).unwrap_or_default();
+                    let holder =
+                        if holder.trim().is_empty() { "holder unknown".to_string() } else { holder.trim().to_string() };
+                    return Err(ArtifactError::Locked { dir: dir.to_path_buf(), holder });
+                }
+                Err(std::fs::TryLockError::Error(e)) => return Err(ArtifactError::io("locking", &path)(e)),
             }
-            Err(std::fs::TryLockError::Error(e)) => return Err(ArtifactError::io("locking", &path)(e)),
         }
         file.set_len(0).map_err(ArtifactError::io("writing", &path))?;
         let mut f = &file;
         writeln!(f, "{}", Self::this_process()).map_err(ArtifactError::io("writing", &path))?;
-        Ok(DirLock { _file: file })
+        Ok(DirLock { file })
     }
 
     /// How this process names itself in a lock file: `pid N on HOST`, plus `(Slurm job J)` inside a
@@ -180,13 +204,16 @@ impl DirLock {
     /// the directory is free (no lock file, or a lock file left by a process that has died).
     pub fn holder(dir: &Path) -> Option<String> {
         let path = dir.join(Self::FILE);
-        let file = std::fs::OpenOptions::new().read(true).write(true).open(&path).ok()?;
-        match file.try_lock() {
+        let file = File::open(&path).ok()?;
+        match file.try_lock_shared() {
             Ok(()) => {
                 let _ = file.unlock();
                 None
             }
-            Err(_) => Some(std::fs::read_to_string(&path).unwrap_or_default().trim().to_string()),
+            Err(std::fs::TryLockError::WouldBlock) => {
+                Some(std::fs::read_to_string(&path).unwrap_or_default().trim().to_string())
+            }
+            Err(std::fs::TryLockError::Error(_)) => None,
         }
     }
 }
@@ -249,7 +276,8 @@ mod tests {
         assert_eq!(DirLock::holder(d.path()), Some(DirLock::this_process()));
         drop(lock);
         assert_eq!(DirLock::holder(d.path()), None);
-        assert_eq!(DirLock::last_holder(d.path()), Some(DirLock::this_process()));
+        // A clean exit leaves no holder's name behind.
+        assert_eq!(DirLock::last_holder(d.path()), None);
         DirLock::acquire(d.path()).unwrap();
     }
 }

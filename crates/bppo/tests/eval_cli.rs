@@ -149,7 +149,7 @@ fn common_states_and_gradients_write_their_schemas() {
     let out = ok(&bppo(&["audit", "gradients", s(&b), "--buffers", "3", "--json", s(&g)]));
     assert!(out.contains("undefined"), "latent entropy's mean-gradient cosine should print as undefined:\n{out}");
     let v = read(&g);
-    assert_eq!(v["schema"], "bppo.gradients/1");
+    assert_eq!(v["schema"], "bppo.gradients/2");
     assert!(v["mu"]["entropy"]["cosine"].is_null());
     assert!(v["mu"]["penalty"].is_null());
     assert_eq!(v["fingerprints"].as_array().unwrap().len(), 3);

@@ -15,7 +15,7 @@ use crate::stats::MeanCi;
 pub const EVAL_SCHEMA: &str = "bppo.eval/2";
 pub const MARGINS_SCHEMA: &str = "bppo.margins/2";
 pub const COMMON_STATES_SCHEMA: &str = "bppo.common_states/1";
-pub const GRADIENTS_SCHEMA: &str = "bppo.gradients/1";
+pub const GRADIENTS_SCHEMA: &str = "bppo.gradients/2";
 
 /// What produced a result: the evaluator's code revision and a hash of the settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -177,7 +177,8 @@ pub struct MarginsResult {
 impl MarginsResult {
     /// `(margin, cells at it)` for every swept margin (Gaussian heads).
     pub fn rows(&self) -> Vec<(f64, Option<geometry::cells::FourCells>)> {
-        self.margins.iter().enumerate().map(|(i, &m)| (m, self.geometry.as_ref().map(|g| g.margins[i].cells))).collect()
+        let cells = |i: usize| self.geometry.as_ref().and_then(|g| g.margins.get(i)).map(|r| r.cells);
+        self.margins.iter().enumerate().map(|(i, &m)| (m, cells(i))).collect()
     }
 }
 

@@ -11,7 +11,7 @@ use serde_json::Value;
 use sha2::{Digest, Sha256};
 
 use crate::protocol::{PROTOCOL, SEED_CONVENTION};
-use crate::results::{CheckpointRef, Header, Revision, RunRef, to_json_value};
+use crate::results::{CheckpointRef, Header, Revision, RunRef};
 
 pub struct FrozenRun {
     pub run_dir: PathBuf,
@@ -95,14 +95,6 @@ impl FrozenRun {
         }
     }
 
-    pub fn checkpoint_json(&self) -> Value {
-        to_json_value(&self.checkpoint_ref())
-    }
-
-    pub fn run_json(&self) -> Value {
-        to_json_value(&self.run_ref())
-    }
-
     /// The header of a result about this checkpoint.
     pub fn header(&self, schema: &str, settings: &Value) -> Header {
         header(schema, settings)
@@ -126,13 +118,5 @@ pub fn header(schema: &str, settings: &Value) -> Header {
         seed_convention: SEED_CONVENTION.to_string(),
         evaluator_revision: Revision { code: ppo::checkpoint::CODE_REVISION.to_string(), settings_hash },
         settings: settings.clone(),
-    }
-}
-
-/// [`header`] as the first entries of a JSON object.
-pub fn header_map(schema: &str, settings: &Value) -> serde_json::Map<String, Value> {
-    match to_json_value(&header(schema, settings)) {
-        Value::Object(m) => m,
-        _ => unreachable!("a header is an object"),
     }
 }

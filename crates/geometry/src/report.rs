@@ -1,8 +1,9 @@
 //! The geometry report: the four cells (`eq:p11`) at one or more margins, the exact atom masses of
 //! clipping, and the statistics of the state-conditioned means, for a batch of Gaussian means and
 //! log sigmas under one bounded map. [`GeometryReport::compute`] is the one place where a map, a
-//! margin convention and a batch become these numbers; `bppo geometry`, the trainer's metrics, the
-//! canonical evaluator and the margins audit all call it.
+//! margin convention and a batch become these numbers; `bppo geometry`, the canonical evaluator and
+//! the margins and common-state audits call it, and the trainer's metrics call [`Boundary::cells`],
+//! its per-margin part.
 
 use serde::{Deserialize, Serialize};
 

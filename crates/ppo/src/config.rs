@@ -67,7 +67,7 @@ geometry::named_enum! {
 
 /// A thread count: `"auto"` (what the machine allows, resolved when the run starts) or a number.
 /// Results never depend on it.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(untagged)]
 pub enum Threads {
     Count(usize),
@@ -94,15 +94,33 @@ impl Threads {
     }
 }
 
+impl<'de> Deserialize<'de> for Threads {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Int(i64),
+            Text(String),
+        }
+        let text = match Raw::deserialize(d)? {
+            Raw::Int(n) if n > 0 => return Ok(Threads::Count(n as usize)),
+            Raw::Int(n) => n.to_string(),
+            Raw::Text(t) => t,
+        };
+        text.parse().map_err(serde::de::Error::custom)
+    }
+}
+
 impl std::str::FromStr for Threads {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
         match s.parse::<usize>() {
-            Ok(0) => Err("0: expected at least 1, or \"auto\"".into()),
+            Ok(0) => Err("thread count 0: expected a number >= 1 or \"auto\"".into()),
             Ok(n) => Ok(Threads::Count(n)),
-            Err(_) => {
-                s.parse::<AutoThreads>().map(Threads::Auto).map_err(|_| format!("{s:?}: expected a count or \"auto\""))
-            }
+            Err(_) => s
+                .parse::<AutoThreads>()
+                .map(Threads::Auto)
+                .map_err(|_| format!("thread count {s:?}: expected a number >= 1 or \"auto\"")),
         }
     }
 }
@@ -116,14 +134,16 @@ impl std::fmt::Display for Threads {
     }
 }
 
+/// Set by a study's local executor for each job it starts: that job's share of the cores.
+pub const CORES_ENV: &str = "BPPO_CORES";
+
 /// Cores this process may use: the scheduler's view (affinity masks such as `taskset`, and cgroup
 /// CPU quotas, through `std::thread::available_parallelism`), further limited by Slurm's
-/// `SLURM_CPUS_PER_TASK` when set.
+/// `SLURM_CPUS_PER_TASK` and by [`CORES_ENV`] when they are set.
 pub fn available_cores() -> usize {
     let machine = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    let slurm =
-        std::env::var("SLURM_CPUS_PER_TASK").ok().and_then(|v| v.trim().parse::<usize>().ok()).filter(|&n| n > 0);
-    slurm.map_or(machine, |s| s.min(machine))
+    let limit = |var: &str| std::env::var(var).ok().and_then(|v| v.trim().parse::<usize>().ok()).filter(|&n| n > 0);
+    [limit("SLURM_CPUS_PER_TASK"), limit(CORES_ENV)].into_iter().flatten().fold(machine, usize::min)
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -37,21 +37,26 @@ pub const TB_DIR: &str = "tensorboard";
 /// SHA-256 of every checkpoint file, `sha256sum` format, relative to the run directory.
 pub const CHECKPOINT_HASHES: &str = "checkpoints.sha256";
 
-/// Prepares a fresh run directory: it must not exist or be empty. Writes `config.toml`.
+/// Prepares a fresh run directory: it must not exist or be empty. Writes `config.toml`, holding the
+/// directory's lock while it checks and writes, so two fresh runs on one directory cannot both
+/// pass the emptiness check.
 pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<()> {
-    if dir.exists() {
-        if !dir.is_dir() {
-            bail!("output path {} exists and is not a directory", dir.display());
-        }
-        if std::fs::read_dir(dir).with_context(|| format!("reading {}", dir.display()))?.next().is_some() {
-            bail!(
-                "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
-                dir.display(),
-                dir.display()
-            );
-        }
+    if dir.exists() && !dir.is_dir() {
+        bail!("output path {} exists and is not a directory", dir.display());
     }
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    let _lock = DirLock::acquire(dir)?;
+    let occupied = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok())
+        .any(|e| e.file_name() != DirLock::FILE);
+    if occupied {
+        bail!(
+            "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
+            dir.display(),
+            dir.display()
+        );
+    }
     // config.toml first: once it exists the directory is a resumable run.
     write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())
         .with_context(|| format!("output directory {} is not writable", dir.display()))?;

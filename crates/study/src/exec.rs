@@ -167,6 +167,12 @@ impl StudyDir {
 
     /// Runs one job to completion and writes its done record. Used by both executors.
     pub fn run_job(&self, job: &Job, bppo: &Path) -> Result<()> {
+        self.run_job_on(job, bppo, None)
+    }
+
+    /// [`Self::run_job`] with the job's `auto` thread counts limited to `cores` (`BPPO_CORES`), so
+    /// that concurrent jobs share the machine instead of each taking all of it.
+    fn run_job_on(&self, job: &Job, bppo: &Path, cores: Option<usize>) -> Result<()> {
         let out = self.root.join(&job.output);
         let resume = job.kind == JobKind::Train && out.join("config.toml").exists();
         let args = self.plan.command(&self.spec, job, &self.root, resume);
@@ -175,6 +181,9 @@ impl StudyDir {
         let log = File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
         let mut cmd = Command::new(bppo);
         cmd.args(&args).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log);
+        if let Some(c) = cores {
+            cmd.env(ppo::config::CORES_ENV, c.to_string());
+        }
         die_with_parent(&mut cmd);
         let status = cmd.status().with_context(|| format!("starting {} for job {}", bppo.display(), job.id))?;
         if !status.success() {
@@ -209,6 +218,8 @@ impl StudyDir {
     /// dependencies failed are skipped and reported; finished jobs are never rerun.
     pub fn run_local(&self, bppo: &Path, jobs: usize, mut progress: impl FnMut(&str)) -> Result<()> {
         let jobs = jobs.max(1);
+        // Each concurrent job's `auto` thread counts get an equal share of the cores.
+        let share = (ppo::config::available_cores() / jobs).max(1);
         let states = self.states()?;
         if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
             bail!(
@@ -244,7 +255,7 @@ impl StudyDir {
                     progress(&format!("start {}", job.id));
                     let tx = tx.clone();
                     scope.spawn(move || {
-                        let r = self.run_job(job, bppo);
+                        let r = self.run_job_on(job, bppo, Some(share));
                         let _ = tx.send((job.id.clone(), r));
                     });
                 }

@@ -238,11 +238,15 @@ impl StudySpec {
         let check = |what: &str, step: u64| -> Result<()> {
             if !step.is_multiple_of(batch) {
                 let below = step / batch * batch;
+                let nearest = if below == 0 {
+                    format!("the nearest reachable step is {batch}")
+                } else {
+                    format!("the nearest reachable steps are {below} and {}", below + batch)
+                };
                 bail!(
-                    "{what} {step} of {:?} is not a whole number of rollouts ({batch} steps each under preset {}); the nearest reachable steps are {below} and {}",
+                    "{what} {step} of {:?} is not a whole number of rollouts ({batch} steps each under preset {}); {nearest}",
                     c.label,
-                    self.preset,
-                    below + batch
+                    self.preset
                 );
             }
             Ok(())

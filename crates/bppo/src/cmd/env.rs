@@ -5,7 +5,6 @@
 //! know (e.g. `bppo env info --task myoleg-walk --actuation motor`). [`task_spec`] is the shared
 //! parser for other subcommands that take a task.
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -241,15 +240,11 @@ fn prepare_out_dir(dir: &Path) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
 }
 
-/// Writes an array as `NAME.npy` via `NAME.npy.tmp` + fsync + rename.
+/// Writes an array as `NAME.npy` atomically.
 fn write_npy_atomic<T: WriteNpyExt>(dir: &Path, name: &str, array: &T) -> anyhow::Result<()> {
-    let path = dir.join(format!("{name}.npy"));
-    let tmp = dir.join(format!("{name}.npy.tmp"));
-    let mut file = std::fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    array.write_npy(&mut file).with_context(|| format!("cannot write {}", tmp.display()))?;
-    file.flush()?;
-    file.sync_all()?;
-    std::fs::rename(&tmp, &path).with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+    let mut bytes = Vec::new();
+    array.write_npy(&mut bytes).with_context(|| format!("encoding {name}.npy"))?;
+    Ok(artifacts::write_atomic(&dir.join(format!("{name}.npy")), &bytes)?)
 }
 
 fn rows(data: Vec<f64>, width: usize) -> Array2<f64> {

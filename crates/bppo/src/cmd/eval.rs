@@ -131,6 +131,14 @@ fn read_eval(p: &Path) -> Result<EvalResult> {
     let text = std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
     let json: serde_json::Value =
         serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", p.display()))?;
+    let schema = json.get("schema").and_then(|s| s.as_str()).unwrap_or("none");
+    if schema != eval::results::EVAL_SCHEMA {
+        bail!(
+            "{} has schema {schema}, expected {}; rerun `bppo eval` to write it in this version's layout",
+            p.display(),
+            eval::results::EVAL_SCHEMA
+        );
+    }
     serde_json::from_value(json).with_context(|| format!("{} is not a `bppo eval --json` result", p.display()))
 }
 

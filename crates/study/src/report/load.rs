@@ -1,4 +1,4 @@
-//! Loading a study's verified results (typed for eval and margins) and training curves.
+//! Loading a study's verified results (typed, by job kind) and training curves.
 
 use std::collections::BTreeMap;
 use std::path::Path;
