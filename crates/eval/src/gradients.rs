@@ -251,7 +251,7 @@ pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_see
     audit_buffers(run, &collected, eval_seed)
 }
 
-/// The `bppo.gradients/1` object of already collected buffers `(index, buffer)`. Their
+/// The `bppo.gradients/2` result of already collected buffers `(index, buffer)`. Their
 /// fingerprints are checked for uniqueness before anything else: a replayed buffer is an error.
 pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u64) -> Result<GradientsResult> {
     let fingerprints: Vec<String> = collected.iter().map(|(_, b)| b.fingerprint()).collect();

@@ -80,7 +80,7 @@ fn write_fake_results(dir: &std::path::Path) {
         r#"{{"dot_mu":{ci},"dot_mu_summed":{ci},"cosine":{ci},"inward_fraction":0.9,"per_buffer_dot_mu":[0.001],"per_buffer_dot_mu_summed":[0.001]}}"#
     );
     let gradients = format!(
-        r#"{{"schema":"bppo.gradients/1",{header},"buffers":3,"fingerprints":["a","b","c"],"mu":{{"surrogate":{part},"entropy":{part},"penalty":null}},"log_std":{{"surrogate":{ci},"entropy":{ci},"penalty":null,"net":{ci}}}}}"#
+        r#"{{"schema":"bppo.gradients/2",{header},"buffers":3,"fingerprints":["a","b","c"],"mu":{{"surrogate":{part},"entropy":{part},"penalty":null}},"log_std":{{"surrogate":{ci},"entropy":{ci},"penalty":null,"net":{ci}}}}}"#
     );
     let (ck, run) = (
         r#"{"run_dir":"r","step":1,"path":"p","sha256":"0"}"#,
