@@ -165,7 +165,7 @@ fn a_second_writer_of_a_run_directory_is_refused() {
     // Wait until the first writer holds the lock (it writes its pid into the lock file).
     let lock = run.join(".lock");
     let t0 = Instant::now();
-    while !std::fs::read_to_string(&lock).is_ok_and(|t| t.contains("pid")) {
+    while !(run.join("config.toml").exists() && std::fs::read_to_string(&lock).is_ok_and(|t| t.contains("pid"))) {
         assert!(t0.elapsed() < Duration::from_secs(60), "the first trainer never took the lock");
         std::thread::sleep(Duration::from_millis(20));
     }

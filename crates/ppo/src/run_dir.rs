@@ -37,31 +37,38 @@ pub const TB_DIR: &str = "tensorboard";
 /// SHA-256 of every checkpoint file, `sha256sum` format, relative to the run directory.
 pub const CHECKPOINT_HASHES: &str = "checkpoints.sha256";
 
-/// Prepares a fresh run directory: it must not exist or be empty. Writes `config.toml`, holding the
-/// directory's lock while it checks and writes, so two fresh runs on one directory cannot both
-/// pass the emptiness check.
-pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<()> {
+/// Prepares a fresh run directory: it must not exist or be empty. Writes `config.toml` and returns
+/// the directory's lock, for [`train_holding`] to keep (so no other writer can slip in between). A directory
+/// that is not empty is refused before anything is written to it; otherwise the check is repeated
+/// under the directory's lock, so two fresh runs on one directory cannot both start.
+pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<DirLock> {
     if dir.exists() && !dir.is_dir() {
         bail!("output path {} exists and is not a directory", dir.display());
     }
+    let refuse_unless_empty = || -> anyhow::Result<()> {
+        let occupied = dir.exists()
+            && std::fs::read_dir(dir)
+                .with_context(|| format!("reading {}", dir.display()))?
+                .filter_map(|e| e.ok())
+                .any(|e| e.file_name() != DirLock::FILE);
+        if occupied {
+            bail!(
+                "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
+                dir.display(),
+                dir.display()
+            );
+        }
+        Ok(())
+    };
+    refuse_unless_empty()?;
     std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
-    let _lock = DirLock::acquire(dir)?;
-    let occupied = std::fs::read_dir(dir)
-        .with_context(|| format!("reading {}", dir.display()))?
-        .filter_map(|e| e.ok())
-        .any(|e| e.file_name() != DirLock::FILE);
-    if occupied {
-        bail!(
-            "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
-            dir.display(),
-            dir.display()
-        );
-    }
+    let lock = DirLock::acquire(dir)?;
+    refuse_unless_empty()?;
     // config.toml first: once it exists the directory is a resumable run.
     write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())
         .with_context(|| format!("output directory {} is not writable", dir.display()))?;
     std::fs::create_dir_all(dir.join("checkpoints"))?;
-    Ok(())
+    Ok(lock)
 }
 
 /// Reads the resolved configuration of an existing run directory.
@@ -83,6 +90,20 @@ pub fn train(
     resume: bool,
     observer: &mut dyn FnMut(&IterationMetrics),
 ) -> anyhow::Result<RunSummary> {
+    let lock = DirLock::acquire(dir)?;
+    train_holding(lock, cfg, factory, dir, resume, observer)
+}
+
+/// [`train`] for a caller that already holds the run directory's lock (from [`create_run_dir`]).
+pub fn train_holding(
+    lock: DirLock,
+    cfg: &TrainConfig,
+    factory: &dyn EnvFactory,
+    dir: &Path,
+    resume: bool,
+    observer: &mut dyn FnMut(&IterationMetrics),
+) -> anyhow::Result<RunSummary> {
+    let _lock = lock;
     match cfg.precision {
         Precision::F32 => train_typed::<f32>(cfg, factory, dir, resume, observer),
         Precision::F64 => train_typed::<f64>(cfg, factory, dir, resume, observer),
@@ -102,7 +123,6 @@ fn train_typed<T: Real>(
     resume: bool,
     observer: &mut dyn FnMut(&IterationMetrics),
 ) -> anyhow::Result<RunSummary> {
-    let _lock = DirLock::acquire(dir)?;
     let metrics_path = dir.join(METRICS_FILE);
     let resume_path = dir.join(RESUME_FILE);
     std::fs::create_dir_all(dir.join("checkpoints"))

@@ -11,7 +11,7 @@ use mujoco_tasks::bench::{ceiling_steps_per_second, process_cpu_seconds};
 use ppo::bench::bench_update;
 use ppo::config::{Flags, Precision, Preset, resolve};
 use ppo::objective::Condition;
-use ppo::run_dir::{create_run_dir, train};
+use ppo::run_dir::{create_run_dir, train_holding};
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -147,9 +147,9 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     cfg.validate()?;
     let scratch = std::env::temp_dir().join(format!("bppo-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&scratch);
-    create_run_dir(&scratch, &cfg)?;
+    let lock = create_run_dir(&scratch, &cfg)?;
     let (wall, cpu) = (Instant::now(), process_cpu_seconds());
-    let summary = train(&cfg, &TaskRegistry, &scratch, false, &mut |_| {});
+    let summary = train_holding(lock, &cfg, &TaskRegistry, &scratch, false, &mut |_| {});
     let (wall_s, cpu_s) = (wall.elapsed().as_secs_f64(), process_cpu_seconds() - cpu);
     let _ = std::fs::remove_dir_all(&scratch);
     let summary = summary.context("the benchmark's training run")?;

@@ -17,7 +17,7 @@ use ppo::config::{Flags, Precision, Preset, TrainConfig, resolve};
 use ppo::head::HeadKind;
 use ppo::metrics::IterationMetrics;
 use ppo::objective::Condition;
-use ppo::run_dir::{create_run_dir, read_run_config, train};
+use ppo::run_dir::{create_run_dir, read_run_config, train, train_holding};
 
 #[derive(Args)]
 pub struct TrainArgs {
@@ -95,12 +95,12 @@ fn resolved_config(a: &TrainArgs) -> anyhow::Result<TrainConfig> {
 }
 
 pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
-    let (cfg, dir, resume) = match &a.resume {
+    let (cfg, dir, resume, lock) = match &a.resume {
         Some(dir) => {
             if !a.options.is_empty() {
                 bail!("--resume takes no task options (the run's config.toml fixes them)");
             }
-            (read_run_config(dir)?, dir.clone(), true)
+            (read_run_config(dir)?, dir.clone(), true, None)
         }
         None => {
             let cfg = resolved_config(&a)?;
@@ -108,8 +108,8 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
             // Build one environment first so a bad task or option fails before anything is written.
             use envs::EnvFactory;
             TaskRegistry.make(&cfg.task)?;
-            create_run_dir(&out, &cfg)?;
-            (cfg, out, false)
+            let lock = create_run_dir(&out, &cfg)?;
+            (cfg, out, false, Some(lock))
         }
     };
     let iterations = cfg.num_iterations();
@@ -136,7 +136,10 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
             bar.set_message(msg);
         }
     };
-    let summary = train(&cfg, &TaskRegistry, &dir, resume, &mut observer)?;
+    let summary = match lock {
+        Some(lock) => train_holding(lock, &cfg, &TaskRegistry, &dir, resume, &mut observer)?,
+        None => train(&cfg, &TaskRegistry, &dir, resume, &mut observer)?,
+    };
     bar.finish_and_clear();
     let last = summary.last.as_ref();
     println!(
