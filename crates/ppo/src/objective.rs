@@ -125,19 +125,26 @@ impl Objective {
         if executed_samples < 2 || !executed_samples.is_multiple_of(2) {
             return Err(ObjectiveError::OddSamples(executed_samples));
         }
+        Self::check(condition, head)?;
         let (entropy, entropy_bonus) = head.entropy_term(condition.entropy(), executed_samples)?;
-        let penalty = match condition.penalty() {
-            Some(_) if !head.has_latent_gaussian() => return Err(ObjectiveError::PenaltyOnBeta(condition.name())),
-            Some(p) => Some((
-                p,
-                penalty_coef.unwrap_or(match p {
-                    MeanPenalty::Tanh2 => matched_lambda_tanh2(ent_coef),
-                    MeanPenalty::L2 => matched_lambda_l2(ent_coef),
-                }),
-            )),
-            None => None,
-        };
+        let penalty = condition.penalty().map(|p| {
+            let matched = match p {
+                MeanPenalty::Tanh2 => matched_lambda_tanh2(ent_coef),
+                MeanPenalty::L2 => matched_lambda_l2(ent_coef),
+            };
+            (p, penalty_coef.unwrap_or(matched))
+        });
         Ok(Objective { entropy, entropy_bonus, ent_coef, penalty })
+    }
+
+    /// Whether a condition exists for a head at all (whatever the coefficients): a clip head has no
+    /// executed entropy, a Beta head no mean penalty.
+    pub fn check(condition: Condition, head: HeadKind) -> Result<(), ObjectiveError> {
+        head.entropy_term(condition.entropy(), 2)?;
+        if condition.penalty().is_some() && !head.has_latent_gaussian() {
+            return Err(ObjectiveError::PenaltyOnBeta(condition.name()));
+        }
+        Ok(())
     }
 
     /// Standard normals the entropy term needs per state.

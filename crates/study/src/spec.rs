@@ -173,8 +173,7 @@ impl StudySpec {
             if c.label.is_empty() || !c.label.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '-' || ch == '_') {
                 bail!("condition label {:?} must use only letters, digits, '-' and '_'", c.label);
             }
-            Objective::resolve(c.condition, c.head, 1e-3, 4, None)
-                .with_context(|| format!("condition {:?}", c.label))?;
+            Objective::check(c.condition, c.head).with_context(|| format!("condition {:?}", c.label))?;
             if c.steps == 0 {
                 bail!("steps of {:?} is 0; expected a positive step budget", c.label);
             }
