@@ -2,10 +2,12 @@
 //!
 //! - `setup`: the pinned Python environment (`.venv`, from `python/requirements.lock`) and the
 //!   directory `.mujoco/lib` that `mujoco-rs` links against (symlinks to the `mujoco==3.17.0`
-//!   wheel's `libmujoco.so.3.17.0`). Idempotent; a no-op in well under a second when done.
+//!   wheel's `libmujoco.so.3.17.0`), then the `bppo` Python package (`crates/bppo-py`, built with
+//!   `maturin develop` into `.venv`). Idempotent; a few seconds when done.
 //! - `test [ARGS...]`: `setup`, then `cargo test --workspace [ARGS...]` (without `--workspace`
 //!   when ARGS name a package with `-p`) with the environment the
-//!   Python parity tests need (`BPPO_PYTHON`, `MUJOCO_GL=disable`).
+//!   Python parity tests need (`BPPO_PYTHON`, `MUJOCO_GL=disable`), then the Python package's
+//!   pytest suite (`crates/bppo-py/tests`, against the CLI the same run built).
 //! - `lock`: re-resolves `python/requirements.in` in a scratch venv and rewrites
 //!   `python/requirements.lock` (a maintainer's command; commit the result).
 //!
@@ -22,6 +24,9 @@ const LOCK: &str = "python/requirements.lock";
 const REQUIREMENTS_IN: &str = "python/requirements.in";
 /// Copy of the lock that the venv was last installed from; setup skips pip when it matches.
 const STAMP: &str = ".venv/.bppo-installed.lock";
+/// The libraries the Python package's adapters are tested against (PyTorch, SB3), installed by `test`.
+const ML_LOCK: &str = "python/requirements-ml.lock";
+const ML_STAMP: &str = ".venv/.bppo-ml-installed.lock";
 
 type Result<T> = std::result::Result<T, String>;
 
@@ -35,7 +40,10 @@ fn main() -> ExitCode {
             eprintln!("xtask: {} and {} are ready", env.python.display(), env.mujoco_lib_dir.display());
             ExitCode::SUCCESS
         }),
-        Some("test") => setup(&root).and_then(|env| test(&root, &env, &rest)),
+        Some("test") => setup(&root).and_then(|env| {
+            install_ml(&root, &env)?;
+            test(&root, &env, &rest)
+        }),
         Some("lock") => lock(&root).map(|_| ExitCode::SUCCESS),
         Some("quickstart") => setup(&root).and_then(|env| quickstart(&root, &env, &rest)),
         other => Err(format!(
@@ -73,32 +81,7 @@ fn setup(root: &Path) -> Result<PythonEnv> {
         run_quiet(Command::new(&python3).args(["-m", "venv"]).arg(&venv))
             .map_err(|e| format!("`{python3} -m venv .venv` failed ({e}); on Debian/Ubuntu install python3-venv"))?;
     }
-    let lock_path = root.join(LOCK);
-    let lock = fs::read(&lock_path).map_err(|e| format!("cannot read {}: {e}", lock_path.display()))?;
-    let stamp_path = root.join(STAMP);
-    let up_to_date = fs::read(&stamp_path).map(|s| s == lock).unwrap_or(false);
-    if !up_to_date {
-        if Command::new(&python).args(["-m", "pip", "--version"]).output().map(|o| !o.status.success()).unwrap_or(true)
-        {
-            return Err(format!(
-                "pip is missing from {} (run `{} -m ensurepip`, or delete .venv and install python3-venv)",
-                venv.display(),
-                python.display()
-            ));
-        }
-        eprintln!("xtask: installing {LOCK} into .venv (pinned mujoco, dm_control, myosuite, ...)");
-        let status = Command::new(&python)
-            .args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", "-r"])
-            .arg(&lock_path)
-            .status()
-            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
-        if !status.success() {
-            return Err(format!(
-                "`pip install -r {LOCK}` failed ({status}); the lock was resolved for CPython 3.11 on linux x86_64"
-            ));
-        }
-        write_atomic(&stamp_path, &lock)?;
-    }
+    pip_install_lock(root, &python, LOCK, STAMP, "pinned mujoco, dm_control, myosuite, ...")?;
 
     let wheel_lib = find_wheel_libmujoco(&venv)?;
     let lib_dir = root.join(".mujoco/lib");
@@ -111,7 +94,106 @@ fn setup(root: &Path) -> Result<PythonEnv> {
     if !lib_dir.join("libmujoco.so").is_file() {
         return Err(format!("{} does not resolve to {}", lib_dir.join("libmujoco.so").display(), wheel_lib.display()));
     }
+    install_python_package(root, &venv)?;
     Ok(PythonEnv { python, mujoco_lib_dir: lib_dir })
+}
+
+/// Installs `lock` into the venv unless `stamp` holds the same bytes (the lock last installed).
+fn pip_install_lock(root: &Path, python: &Path, lock: &str, stamp: &str, what: &str) -> Result<()> {
+    let lock_path = root.join(lock);
+    let bytes = fs::read(&lock_path).map_err(|e| format!("cannot read {}: {e}", lock_path.display()))?;
+    let stamp_path = root.join(stamp);
+    if fs::read(&stamp_path).map(|s| s == bytes).unwrap_or(false) {
+        return Ok(());
+    }
+    if Command::new(python).args(["-m", "pip", "--version"]).output().map(|o| !o.status.success()).unwrap_or(true) {
+        return Err(format!(
+            "pip is missing from {} (run `{} -m ensurepip`, or delete .venv and install python3-venv)",
+            python.display(),
+            python.display()
+        ));
+    }
+    eprintln!("xtask: installing {lock} into .venv ({what})");
+    let status = Command::new(python)
+        .args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", "-r"])
+        .arg(&lock_path)
+        .status()
+        .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+    if !status.success() {
+        return Err(format!(
+            "`pip install -r {lock}` failed ({status}); the lock was resolved for CPython 3.11 on linux x86_64"
+        ));
+    }
+    write_atomic(&stamp_path, &bytes)
+}
+
+/// CleanRL's scripts from PyPI (the 1.2.0 wheel, the last release; it declares Python < 3.11 but
+/// its scripts run on 3.11), for the CleanRL adapter and runner tests. Its dependencies are not
+/// installed: the ML lock provides what the scripts import.
+const CLEANRL: &str = "cleanrl==1.2.0";
+
+/// PyTorch and SB3 for the Python package's adapter tests (large: see python/requirements-ml.in),
+/// then CleanRL's scripts.
+fn install_ml(root: &Path, env: &PythonEnv) -> Result<()> {
+    pip_install_lock(root, &env.python, ML_LOCK, ML_STAMP, "PyTorch and SB3 for the adapter tests, about 3 GB")?;
+    let have = Command::new(&env.python)
+        .args(["-m", "pip", "show", "--disable-pip-version-check", "cleanrl"])
+        .output()
+        .map(|o| {
+            o.status.success() && String::from_utf8_lossy(&o.stdout).contains(&format!("Version: {}", &CLEANRL[9..]))
+        })
+        .unwrap_or(false);
+    if have {
+        return Ok(());
+    }
+    eprintln!("xtask: installing {CLEANRL} (its scripts only, --no-deps) into .venv");
+    let status = Command::new(&env.python)
+        .args([
+            "-m",
+            "pip",
+            "install",
+            "--disable-pip-version-check",
+            "--quiet",
+            "--no-deps",
+            "--ignore-requires-python",
+        ])
+        .arg(CLEANRL)
+        .status()
+        .map_err(|e| format!("cannot run {}: {e}", env.python.display()))?;
+    if !status.success() {
+        return Err(format!("`pip install --no-deps {CLEANRL}` failed ({status})"));
+    }
+    Ok(())
+}
+
+/// Builds `crates/bppo-py` (dev profile, sharing `target/` with cargo) and installs it into the
+/// venv as the editable `bppo` package.
+fn install_python_package(root: &Path, venv: &Path) -> Result<()> {
+    let maturin = venv.join("bin/maturin");
+    if !maturin.exists() {
+        return Err(format!("{} is missing; it comes from {LOCK} (delete {STAMP} and rerun setup)", maturin.display()));
+    }
+    eprintln!("xtask: building the bppo Python package (crates/bppo-py) into .venv");
+    let out = Command::new(&maturin)
+        .current_dir(root.join("crates/bppo-py"))
+        .args(["develop", "--quiet"])
+        .env("VIRTUAL_ENV", venv)
+        .env("PATH", prepend_path(&venv.join("bin")))
+        .output()
+        .map_err(|e| format!("cannot run {}: {e}", maturin.display()))?;
+    if !out.status.success() {
+        eprint!("{}", String::from_utf8_lossy(&out.stderr));
+        return Err(format!("`maturin develop` in crates/bppo-py failed ({})", out.status));
+    }
+    Ok(())
+}
+
+fn prepend_path(dir: &Path) -> OsString {
+    let mut paths = vec![dir.to_path_buf()];
+    if let Some(p) = std::env::var_os("PATH") {
+        paths.extend(std::env::split_paths(&p));
+    }
+    std::env::join_paths(paths).unwrap_or_else(|_| dir.as_os_str().to_owned())
 }
 
 /// `MUJOCO_DYNAMIC_LINK_DIR` and the rpaths come from `.cargo/config.toml`; setting the variable
@@ -139,7 +221,18 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
         .env("MUJOCO_GL", "disable")
         .status()
         .map_err(|e| format!("cannot run cargo test: {e}"))?;
-    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    if narrowed {
+        return Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) });
+    }
+    eprintln!("xtask: pytest crates/bppo-py/tests (the Python package)");
+    let py_status = Command::new(&env.python)
+        .current_dir(root)
+        .args(["-m", "pytest", "crates/bppo-py/tests", "-q", "-p", "no:cacheprovider"])
+        .env("BPPO_BIN", root.join("target/debug/bppo"))
+        .env("MUJOCO_GL", "disable")
+        .status()
+        .map_err(|e| format!("cannot run pytest: {e}"))?;
+    Ok(if status.success() && py_status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 /// The whole suite starts with the checks reviewers expect: `cargo fmt --check` and clippy with
@@ -176,7 +269,7 @@ fn quickstart(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCod
         return Ok(ExitCode::from(1));
     }
     let bppo = root.join("target/release/bppo");
-    eprintln!("xtask: running `bppo study run quick --dir studies/quick` (about ten minutes on two cores)");
+    eprintln!("xtask: running `bppo study run quick --dir studies/quick` (about 12 minutes on two cores)");
     let status = Command::new(&bppo)
         .current_dir(root)
         .args(["study", "run", "quick", "--dir", "studies/quick"])

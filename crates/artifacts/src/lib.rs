@@ -18,20 +18,17 @@ use sha2::{Digest, Sha256};
 /// A file operation that failed, with the file it was about.
 #[derive(Debug, thiserror::Error)]
 pub enum ArtifactError {
-    #[error("{action} {}: {source}", path.display())]
-    Io {
-        action: &'static str,
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    // The message carries the I/O error itself, so it is not also chained as a source (a caller
+    // printing the chain would show it twice).
+    #[error("{action} {}: {error}", path.display())]
+    Io { action: &'static str, path: PathBuf, error: std::io::Error },
     #[error("{} is in use by another process ({holder}); wait for it to finish or stop it", dir.display())]
     Locked { dir: PathBuf, holder: String },
 }
 
 impl ArtifactError {
     fn io<'a>(action: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -> ArtifactError + 'a {
-        move |source| ArtifactError::Io { action, path: path.to_path_buf(), source }
+        move |error| ArtifactError::Io { action, path: path.to_path_buf(), error }
     }
 }
 
@@ -40,6 +37,36 @@ pub type Result<T> = std::result::Result<T, ArtifactError>;
 /// Writes `bytes` to `path` atomically: a temporary file (named after the target and this
 /// process, so two writers never share one) in the same directory, fsync, rename, fsync of the
 /// directory. Creates the directory when it is missing.
+/// Whether `name` is a temporary file of [`write_atomic`] (`.TARGET.PID.N.tmp`).
+pub fn is_temporary(name: &str) -> bool {
+    let Some(inner) = name.strip_prefix('.').and_then(|n| n.strip_suffix(".tmp")) else { return false };
+    let mut parts = inner.rsplitn(3, '.');
+    let (n, pid, target) = (parts.next(), parts.next(), parts.next());
+    matches!((n, pid, target), (Some(n), Some(p), Some(t)) if !t.is_empty()
+        && n.chars().all(|c| c.is_ascii_digit()) && p.chars().all(|c| c.is_ascii_digit()))
+}
+
+/// Removes the temporary files [`write_atomic`] left in `dir` (not recursive) when its process
+/// was killed between writing and renaming. Call it only while holding the directory's
+/// [`DirLock`], when no writer can be active. Returns how many were removed.
+pub fn remove_stale_temporaries(dir: &Path) -> Result<usize> {
+    let entries = match std::fs::read_dir(dir) {
+        Ok(e) => e,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(0),
+        Err(e) => return Err(ArtifactError::io("listing", dir)(e)),
+    };
+    let mut removed = 0;
+    for entry in entries {
+        let entry = entry.map_err(ArtifactError::io("listing", dir))?;
+        if is_temporary(&entry.file_name().to_string_lossy()) {
+            let path = entry.path();
+            std::fs::remove_file(&path).map_err(ArtifactError::io("removing", &path))?;
+            removed += 1;
+        }
+    }
+    Ok(removed)
+}
+
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let dir = path.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     std::fs::create_dir_all(dir).map_err(ArtifactError::io("creating directory", dir))?;
@@ -68,11 +95,6 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         let _ = d.sync_all();
     }
     Ok(())
-}
-
-/// Whether a file name is the temporary file of an unfinished [`write_atomic`].
-pub fn is_temporary(name: &str) -> bool {
-    name.ends_with(".tmp")
 }
 
 pub fn sha256_hex(bytes: &[u8]) -> String {
@@ -220,6 +242,19 @@ impl DirLock {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn stale_temporaries_are_recognised_and_removed() {
+        let dir = tempfile::tempdir().unwrap();
+        write_atomic(&dir.path().join("a.json"), b"{}").unwrap();
+        std::fs::write(dir.path().join(".a.json.4242.7.tmp"), b"partial").unwrap();
+        std::fs::write(dir.path().join(".hidden"), b"kept").unwrap();
+        assert!(is_temporary(".eval-s0.json.123.0.tmp") && !is_temporary(".a.tmp") && !is_temporary("a.json"));
+        assert_eq!(remove_stale_temporaries(dir.path()).unwrap(), 1);
+        let mut names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().map(|e| e.unwrap().file_name()).collect();
+        names.sort();
+        assert_eq!(names, [".hidden", "a.json"]);
+    }
+
     use super::*;
 
     #[test]

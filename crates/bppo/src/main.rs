@@ -35,6 +35,8 @@ enum Command {
     Train(cmd::train::TrainArgs),
     /// Performance measurements (PPO update phase, ...).
     Bench(cmd::bench::BenchArgs),
+    /// The paper's diagnostic of a saved Stable-Baselines3 model (runs the bppo Python package).
+    Diagnose(cmd::diagnose::DiagnoseArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,6 +53,17 @@ fn main() -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // A training run (alone or as a study job) stops after its current iteration on SIGTERM or
+    // SIGUSR1, with its resume state written: what a scheduler sends before a time limit.
+    if matches!(&cli.command, Command::Train(_)) || matches!(&cli.command, Command::Study(a) if a.is_run_job()) {
+        for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
+            // SAFETY: the handler is one atomic store, which is async-signal-safe.
+            if let Err(e) = unsafe { signal_hook::low_level::register(signal, ppo::run_dir::request_stop) } {
+                eprintln!("error: cannot install the stop handler for signal {signal}: {e}");
+                return ExitCode::from(1);
+            }
+        }
+    }
     let result = match cli.command {
         Command::Geometry(args) => cmd::geometry::run_geometry(args),
         Command::Entropy(args) => cmd::geometry::run_entropy(args),
@@ -60,12 +73,15 @@ fn main() -> ExitCode {
         Command::Env(args) => cmd::env::run_env(args),
         Command::Train(args) => cmd::train::run_train(args),
         Command::Bench(args) => cmd::bench::run_bench(args),
+        Command::Diagnose(args) => cmd::diagnose::run_diagnose(args),
     };
     match result {
         Ok(code) => code,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            let interrupted = matches!(e.downcast_ref::<ppo::PpoError>(), Some(ppo::PpoError::Interrupted { .. }))
+                || matches!(e.downcast_ref::<study::StudyError>(), Some(study::StudyError::Interrupted(_)));
+            ExitCode::from(if interrupted { ppo::run_dir::INTERRUPTED_EXIT } else { 2 })
         }
     }
 }

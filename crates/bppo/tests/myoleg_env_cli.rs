@@ -5,7 +5,6 @@
 use std::collections::BTreeMap;
 use std::process::Command;
 
-use envs::Env;
 use mujoco_tasks::MyoLegWalk;
 use ndarray::{Array1, Array2};
 use ndarray_npy::{read_npy, write_npy};

@@ -77,7 +77,12 @@ fn results(dir: &Path) -> Vec<(String, Value)> {
     let mut out = Vec::new();
     for kind in ["eval", "margins", "gradients", "common-states"] {
         let d = dir.join("results").join(kind);
-        let mut files: Vec<_> = std::fs::read_dir(&d).unwrap().map(|e| e.unwrap().path()).collect();
+        // Outputs kept aside from incomplete attempts (`*.incomplete`) are not results.
+        let mut files: Vec<_> = std::fs::read_dir(&d)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.extension().is_some_and(|x| x == "json"))
+            .collect();
         files.sort();
         for f in files {
             out.push((format!("{kind}/{}", f.file_name().unwrap().to_string_lossy()), numbers(&f)));
@@ -96,18 +101,24 @@ fn study_runs_to_a_report_and_status_is_clean() {
     let printed = String::from_utf8_lossy(&out.stdout);
     assert!(printed.trim().ends_with("report/index.html"), "prints the report path: {printed}");
     let md = std::fs::read_to_string(dir.join("report/report.md")).unwrap();
-    // The Dog-style five-condition table: three rows filled, the two penalty rows missing.
+    // The Dog-style five-condition table: the study's three rows filled; the penalty conditions it
+    // does not have are left out.
     assert!(md.contains("| H(u) |") && md.contains("| H(a) |"), "{md}");
     let ha_row = md.lines().find(|l| l.starts_with("| H(a) |")).unwrap();
     assert!(!ha_row.contains("missing"), "{ha_row}");
-    let pen_row = md.lines().find(|l| l.starts_with("| Tanh² mean penalty |")).unwrap();
-    assert!(pen_row.contains("missing"), "{pen_row}");
+    assert!(!md.contains("| Tanh² mean penalty |"), "{md}");
+    // tab:hyperparams and tab:networks, read back from the runs: bounded-reach's 33-dimensional
+    // observation and 16-dimensional action under the quick preset's 64-64 networks.
+    assert!(md.contains("| Actor mean | 33 → 64 → 64 → 16, tanh hidden layers |"), "{md}");
+    assert!(md.contains("| Trainable parameters | 13,793 |"), "{md}");
+    assert!(md.contains("| Entropy coefficient | 0.001; none: 0 |"), "{md}");
     for f in ["four-cells", "log-std-training", "operating-regime", "temporal", "entropy-cosine", "p11-checkpoints"] {
         assert!(dir.join(format!("report/figures/{f}.png")).exists(), "{f}.png");
         assert!(dir.join(format!("report/figures/{f}.svg")).exists(), "{f}.svg");
     }
     let manifest: Value = serde_json::from_str(&std::fs::read_to_string(dir.join("manifest.json")).unwrap()).unwrap();
     let arts = manifest["artifacts"].as_array().unwrap();
+    assert!(arts.iter().any(|a| a["name"] == "table:networks"), "the manifest lists tab:networks");
     let table = arts.iter().find(|a| a["name"] == "table:dog-five-condition").unwrap();
     let src = table["sources"].as_array().unwrap();
     assert_eq!(src.len(), 6, "3 conditions x 2 seeds at the final checkpoint");
@@ -117,6 +128,15 @@ fn study_runs_to_a_report_and_status_is_clean() {
     }
     let st = run(&["study", "status", dir.to_str().unwrap()]);
     assert!(st.status.success(), "{}", String::from_utf8_lossy(&st.stdout));
+    // A runner killed between an analysis command's write and its done record leaves the output
+    // without a record: the rerun keeps that file aside and recomputes the same numbers.
+    let eval_json = dir.join("results/eval/latent-s0-4096.json");
+    let first = std::fs::read(&eval_json).unwrap();
+    std::fs::remove_file(dir.join("jobs/eval-latent-s0-4096.done.json")).unwrap();
+    let out = run(&["study", "run", spec.to_str().unwrap(), "--dir", dir.to_str().unwrap(), "--jobs", "2"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert_eq!(std::fs::read(&eval_json).unwrap(), first);
+    assert_eq!(std::fs::read(dir.join("results/eval/latent-s0-4096.json.incomplete")).unwrap(), first);
     // Corrupt one checkpoint: status and report name it.
     let ck = dir.join("runs/none-s1/checkpoints/step-000000004096.safetensors");
     let mut bytes = std::fs::read(&ck).unwrap();
@@ -187,9 +207,20 @@ fn sigkill_mid_study_then_rerun_matches_an_uninterrupted_study() {
         assert_eq!(a, b, "checkpoints of {run_name} differ after kill and resume");
     }
     let (ra, rb) = (results(&reference), results(&dir));
-    assert_eq!(ra.len(), rb.len());
+    let names = |r: &[(String, Value)]| r.iter().map(|x| x.0.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&ra), names(&rb), "the result files differ");
     for ((na, va), (nb, vb)) in ra.iter().zip(&rb) {
         assert_eq!(na, nb);
         assert_eq!(va, vb, "{na} differs");
     }
+    // One combined tab:margins across two studies: both studies' margin rows, the other's result
+    // files named by its directory in the manifest.
+    let rep = run(&["study", "report", dir.to_str().unwrap(), "--with", reference.to_str().unwrap()]);
+    assert!(rep.status.success(), "{}", String::from_utf8_lossy(&rep.stderr));
+    let tex = std::fs::read_to_string(dir.join("report/tables/margins.tex")).unwrap();
+    assert_eq!(tex.lines().filter(|l| l.starts_with("bounded-reach &")).count(), 8, "{tex}");
+    let manifest = std::fs::read_to_string(dir.join("manifest.json")).unwrap();
+    assert!(manifest.contains(&format!("{}/results/margins/", reference.display())), "{manifest}");
+    let bad = run(&["study", "report", dir.to_str().unwrap(), "--with", tmp.path().join("nothing").to_str().unwrap()]);
+    assert_eq!(bad.status.code(), Some(2));
 }

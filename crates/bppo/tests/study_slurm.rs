@@ -1,7 +1,12 @@
 //! The Slurm executor against a real single-node Slurm (Debian's slurm-wlm and munge), started by
 //! this test through `tools/slurm-single-node.sh` (which installs the packages when missing). A tiny
 //! study goes from `sbatch` submission (training array, dependent analysis array, report job) to
-//! its report. If Slurm cannot be started the test fails; it never skips.
+//! its report, then a study of a `gym:` task (Pendulum, one Python worker per environment, started
+//! by the Slurm job) does the same. A third study trains longer than its one-minute time limit
+//! allows: Slurm signals the training task before the limit, the run stops with its resume state
+//! written, the task requeues itself and resumes, the analyses wait for the last attempt, and the
+//! checkpoints and results equal those of the same study run locally without interruption. If Slurm
+//! cannot be started the test fails; it never skips.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -94,4 +99,107 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
         "{}",
         String::from_utf8_lossy(&out.stdout)
     );
+
+    // A gym: task under Slurm: every job starts its own Python workers on the node.
+    let gym_spec = tmp.path().join("tiny-gym.toml");
+    // The same plan on a Gymnasium task through the gym: bridge.
+    let gym_text = SPEC
+        .replace("name = \"tiny-slurm\"", "name = \"tiny-slurm-gym\"")
+        .replace("task = { name = \"bounded-reach\" }", "task = { name = \"gym:Pendulum-v1\" }");
+    std::fs::write(&gym_spec, gym_text).unwrap();
+    let gym_dir = tmp.path().join("study-gym");
+    let out =
+        run(&["study", "run", gym_spec.to_str().unwrap(), "--executor", "slurm", "--dir", gym_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "submission failed: {}", String::from_utf8_lossy(&out.stderr));
+    let t0 = Instant::now();
+    while !gym_dir.join("manifest.json").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "no report of the gym: study after 10 minutes; logs in {}",
+            gym_dir.join("logs").display()
+        );
+        std::thread::sleep(Duration::from_millis(500));
+    }
+    let md = std::fs::read_to_string(gym_dir.join("report/report.md")).unwrap();
+    assert!(md.contains("gym:Pendulum-v1"), "{md}");
+    let ha = md.lines().find(|l| l.starts_with("| H(a) |")).unwrap();
+    assert!(!ha.contains("missing"), "{ha}");
+
+    // Longer than the time limit: about 37 s of training under a one-minute limit whose stop
+    // signal comes 45 s early (Slurm delivers it up to a minute early; measured 9 to 27 s in).
+    let long_spec = tmp.path().join("tiny-long.toml");
+    std::fs::write(&long_spec, LONG_SPEC).unwrap();
+    let reference = tmp.path().join("long-local");
+    let out = Command::new(BPPO)
+        .args(["study", "run", long_spec.to_str().unwrap(), "--dir", reference.to_str().unwrap(), "--jobs", "1"])
+        .env("RAYON_NUM_THREADS", "1")
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "local reference study failed: {}", String::from_utf8_lossy(&out.stderr));
+    let long_dir = tmp.path().join("long-slurm");
+    let out = run(&[
+        "study",
+        "run",
+        long_spec.to_str().unwrap(),
+        "--executor",
+        "slurm",
+        "--dir",
+        long_dir.to_str().unwrap(),
+        "--sbatch=--time=1",
+        "--stop-grace",
+        "45",
+    ]);
+    assert!(out.status.success(), "submission failed: {}", String::from_utf8_lossy(&out.stderr));
+    let script = std::fs::read_to_string(long_dir.join("slurm/train.sbatch")).unwrap();
+    assert!(script.contains("#SBATCH --signal=B:USR1@45") && script.contains("#SBATCH --requeue"), "{script}");
+    let t0 = Instant::now();
+    while !long_dir.join("manifest.json").exists() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(900),
+            "no report of the time-limited study after 15 minutes; logs in {}",
+            long_dir.join("logs").display()
+        );
+        std::thread::sleep(Duration::from_millis(1000));
+    }
+    let train_log: String = std::fs::read_dir(long_dir.join("logs"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.file_name().unwrap().to_string_lossy().starts_with("slurm-train-"))
+        .map(|p| std::fs::read_to_string(p).unwrap())
+        .collect();
+    let attempts = 1 + train_log.matches("requeueing it to resume").count();
+    assert!(attempts >= 2, "the run finished in one attempt, so nothing was tested: {train_log}");
+    assert_eq!(
+        std::fs::read_to_string(reference.join("runs/latent-s0/checkpoints.sha256")).unwrap(),
+        std::fs::read_to_string(long_dir.join("runs/latent-s0/checkpoints.sha256")).unwrap(),
+        "checkpoints after {attempts} attempts differ from an uninterrupted run's"
+    );
+    let numbers = |dir: &Path| -> serde_json::Value {
+        let mut v: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(dir.join("results/eval/latent-s0-1024000.json")).unwrap())
+                .unwrap();
+        for k in ["checkpoint", "run"] {
+            v.as_object_mut().unwrap().remove(k);
+        }
+        v
+    };
+    assert_eq!(numbers(&reference), numbers(&long_dir), "evaluation after {attempts} attempts differs");
 }
+
+const LONG_SPEC: &str = r#"
+name = "tiny-long"
+task = { name = "bounded-reach" }
+preset = "quick"
+seeds = [0]
+steps = 1024000
+checkpoints = [512000, 1024000]
+evaluate_at = [1024000]
+[[conditions]]
+label = "latent"
+condition = "latent"
+[analyses]
+episodes = 2
+margins = false
+common_states = false
+gradient_buffers = 0
+"#;

@@ -180,3 +180,38 @@ fn a_second_writer_of_a_run_directory_is_refused() {
     // Once the holder is gone (even killed), the lock is free again.
     assert_eq!(artifacts::DirLock::holder(&run), None);
 }
+
+/// SIGTERM (what a scheduler sends before a time limit) stops the run after its current
+/// iteration with exit status 75 and the resume state written; `--resume` finishes it bit for bit.
+#[test]
+fn sigterm_stops_after_an_iteration_and_resume_finishes_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let reference = dir.path().join("reference");
+    let st =
+        Command::new(BIN).args(train_args(&reference)).stdout(Stdio::null()).stderr(Stdio::null()).status().unwrap();
+    assert!(st.success());
+    let run = dir.path().join("stopped");
+    let child = Command::new(BIN).args(train_args(&run)).stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap();
+    // Wait for the first iteration's metrics row, then ask the run to stop.
+    let t0 = Instant::now();
+    while std::fs::read_to_string(run.join("metrics.csv")).map(|t| t.lines().count()).unwrap_or(0) < 2 {
+        assert!(t0.elapsed() < Duration::from_secs(60), "no iteration after 60 s");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGTERM) }, 0);
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(75), "{stderr}");
+    assert!(stderr.contains("with the resume state written") && stderr.contains("--resume"), "{stderr}");
+    assert!(!run.join("checkpoints/step-000000061440.safetensors").exists(), "stopped before the end");
+    let st = Command::new(BIN)
+        .args(["train", "--quiet", "--resume", run.to_str().unwrap()])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+    assert!(st.success());
+    assert!(final_checkpoint(&run) == final_checkpoint(&reference), "final checkpoint differs after the stop");
+    assert_eq!(metrics_without_sps(&run), metrics_without_sps(&reference));
+}

@@ -24,11 +24,11 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Context, bail};
+use crate::error::{EnvError, Result};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::{Env, EnvSpec, StepOutcome};
+use crate::{EnvSpec, StepOutcome};
 
 /// Rescaled coordinate of an out-of-box target on a bound dimension.
 const BOUND_TARGET: f64 = 1.25;
@@ -55,23 +55,30 @@ impl BoundedReach {
     pub const OPTIONS: [&'static str; 5] = ["action-dim", "bound-dims", "box", "max-steps", "rate"];
 
     /// The default instance: 16 dimensions, 8 of them bound, box [-1, 1], 200 steps.
-    pub fn new(action_dim: usize) -> anyhow::Result<Self> {
+    pub fn new(action_dim: usize) -> Result<Self> {
         Self::build(action_dim, action_dim / 2, false, 200, 0.5)
     }
 
-    pub fn from_options(options: &BTreeMap<String, String>) -> anyhow::Result<Self> {
+    pub fn from_options(options: &BTreeMap<String, String>) -> Result<Self> {
         for key in options.keys() {
             if !Self::OPTIONS.contains(&key.as_str()) {
-                bail!("unknown option {key:?} for task {}; expected one of {:?}", Self::NAME, Self::OPTIONS);
+                return Err(EnvError::unknown_option(Self::NAME, key, &Self::OPTIONS));
             }
         }
-        fn parse<T: std::str::FromStr>(options: &BTreeMap<String, String>, key: &str, default: T) -> anyhow::Result<T>
+        fn parse<T: std::str::FromStr>(options: &BTreeMap<String, String>, key: &str, default: T) -> Result<T>
         where
-            T::Err: std::error::Error + Send + Sync + 'static,
+            T::Err: std::fmt::Display,
         {
             match options.get(key) {
                 None => Ok(default),
-                Some(v) => v.parse::<T>().with_context(|| format!("option {key} = {v:?} of task bounded-reach")),
+                Some(v) => v.parse::<T>().map_err(|e| {
+                    EnvError::bad_option(
+                        BoundedReach::NAME,
+                        key,
+                        format!("{v:?}"),
+                        format!("a {} ({e})", std::any::type_name::<T>()),
+                    )
+                }),
             }
         }
         let action_dim: usize = parse(options, "action-dim", 16)?;
@@ -82,33 +89,34 @@ impl BoundedReach {
             None | Some("11") => false,
             Some("01") => true,
             Some(other) => {
-                bail!("option box = {other:?} of task {}: expected \"11\" ([-1, 1]) or \"01\" ([0, 1])", Self::NAME)
+                return Err(EnvError::bad_option(
+                    Self::NAME,
+                    "box",
+                    format!("{other:?}"),
+                    "\"11\" ([-1, 1]) or \"01\" ([0, 1])",
+                ));
             }
         };
         Self::build(action_dim, bound_dims, unit_box, max_steps, rate)
     }
 
-    fn build(
-        action_dim: usize,
-        bound_dims: usize,
-        unit_box: bool,
-        max_steps: usize,
-        rate: f64,
-    ) -> anyhow::Result<Self> {
+    fn build(action_dim: usize, bound_dims: usize, unit_box: bool, max_steps: usize, rate: f64) -> Result<Self> {
         if action_dim == 0 {
-            bail!("option action-dim = 0 of task {}: expected at least 1", Self::NAME);
+            return Err(EnvError::bad_option(Self::NAME, "action-dim", 0, "at least 1"));
         }
         if bound_dims > action_dim {
-            bail!(
-                "option bound-dims = {bound_dims} of task {}: expected at most action-dim = {action_dim}",
-                Self::NAME
-            );
+            return Err(EnvError::bad_option(
+                Self::NAME,
+                "bound-dims",
+                bound_dims,
+                format!("at most action-dim = {action_dim}"),
+            ));
         }
         if max_steps == 0 {
-            bail!("option max-steps = 0 of task {}: expected at least 1", Self::NAME);
+            return Err(EnvError::bad_option(Self::NAME, "max-steps", 0, "at least 1"));
         }
         if !(rate > 0.0 && rate <= 1.0) {
-            bail!("option rate = {rate} of task {}: expected a value in (0, 1]", Self::NAME);
+            return Err(EnvError::bad_option(Self::NAME, "rate", rate, "a value in (0, 1]"));
         }
         // Bound dimensions are spread out: the even indices first, then odd ones if more are asked for.
         let mut is_bound = vec![false; action_dim];
@@ -145,12 +153,9 @@ impl BoundedReach {
     }
 }
 
-impl Env for BoundedReach {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
-    fn reset(&mut self, seed: u64, obs: &mut [f64]) {
+impl BoundedReach {
+    /// [`crate::Env::reset`] of this task, which cannot fail.
+    pub fn reset(&mut self, seed: u64, obs: &mut [f64]) {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         for i in 0..self.spec.action_dim {
             self.position[i] = rng.random_range(-1.0..1.0);
@@ -164,7 +169,8 @@ impl Env for BoundedReach {
         self.write_obs(obs);
     }
 
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
+    /// [`crate::Env::step`] of this task, which cannot fail.
+    pub fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
         let d = self.spec.action_dim;
         assert_eq!(action.len(), d, "action length");
         let mut sq = 0.0;
@@ -189,9 +195,12 @@ impl Env for BoundedReach {
     }
 }
 
+crate::impl_infallible_env!(BoundedReach);
+
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::Env;
 
     #[test]
     fn reset_is_a_pure_function_of_the_seed() {

@@ -10,16 +10,20 @@
 //! - **Observations are raw** (no normalisation); normalisers live in `ppo` and are stored with
 //!   checkpoints.
 //! - **Instability is an outcome, not a panic**: a task whose physics diverges ends the episode with
-//!   [`StepOutcome::unstable`] set.
+//!   [`StepOutcome::unstable`] set. `reset` and `step` return `Err` only when the environment
+//!   itself fails (an exception in a bridged Python environment, a dead worker process); native
+//!   tasks never do, and also offer the same methods infallibly on their own types.
 
 use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
 pub mod bounded_reach;
+pub mod error;
 pub mod vec_env;
 
 pub use bounded_reach::BoundedReach;
+pub use error::{EnvError, Result};
 pub use vec_env::VecEnv;
 
 /// Static description of a task instance.
@@ -63,11 +67,36 @@ pub trait Env: Send {
     fn spec(&self) -> &EnvSpec;
 
     /// Resets to a state that is a pure function of `seed` and writes the first observation.
-    fn reset(&mut self, seed: u64, obs: &mut [f64]);
+    fn reset(&mut self, seed: u64, obs: &mut [f64]) -> Result<()>;
 
     /// Applies an executed action (inside the action box) for one control period and writes the
     /// next observation. After a step with `done()`, the caller must `reset` before stepping again.
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome;
+    ///
+    /// An `Err` is a failure of the environment itself (a bridged Python environment raised, its
+    /// worker died), never an outcome of the task: physics that diverges is `unstable`.
+    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> Result<StepOutcome>;
+}
+
+/// `impl Env for T` for a native task whose `spec` field and inherent `reset(seed, obs)` and
+/// `step(action, obs) -> StepOutcome` cannot fail: the trait methods wrap them in `Ok`.
+#[macro_export]
+macro_rules! impl_infallible_env {
+    ($ty:ty) => {
+        impl $crate::Env for $ty {
+            fn spec(&self) -> &$crate::EnvSpec {
+                &self.spec
+            }
+
+            fn reset(&mut self, seed: u64, obs: &mut [f64]) -> $crate::Result<()> {
+                <$ty>::reset(self, seed, obs);
+                Ok(())
+            }
+
+            fn step(&mut self, action: &[f64], obs: &mut [f64]) -> $crate::Result<$crate::StepOutcome> {
+                Ok(<$ty>::step(self, action, obs))
+            }
+        }
+    };
 }
 
 /// A task by name plus its options (`action-dim = "16"`, `actuation = "motor"`, ...), as written in
@@ -91,19 +120,34 @@ impl TaskSpec {
     }
 }
 
+/// `name`, then the options in key order: `bounded-reach (action-dim = 8, bound-dims = 4)`.
+impl std::fmt::Display for TaskSpec {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.name)?;
+        if !self.options.is_empty() {
+            let opts: Vec<String> = self.options.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            write!(f, " ({})", opts.join(", "))?;
+        }
+        Ok(())
+    }
+}
+
 /// Builds fresh task instances; shared by the trainer, the evaluator and the audits.
 pub trait EnvFactory: Send + Sync {
-    fn make(&self, task: &TaskSpec) -> anyhow::Result<Box<dyn Env>>;
+    fn make(&self, task: &TaskSpec) -> Result<Box<dyn Env>>;
 }
 
 /// The factory for the tasks this crate owns (`bounded-reach`).
 pub struct BuiltinFactory;
 
 impl EnvFactory for BuiltinFactory {
-    fn make(&self, task: &TaskSpec) -> anyhow::Result<Box<dyn Env>> {
+    fn make(&self, task: &TaskSpec) -> Result<Box<dyn Env>> {
         match task.name.as_str() {
             BoundedReach::NAME => Ok(Box::new(BoundedReach::from_options(&task.options)?)),
-            other => anyhow::bail!("unknown task {other:?}; built-in tasks: {}", BoundedReach::NAME),
+            other => Err(EnvError::UnknownTask {
+                name: other.into(),
+                known: format!("built-in tasks: {}", BoundedReach::NAME),
+            }),
         }
     }
 }

@@ -20,6 +20,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::error::{EnvError, Result};
 use crate::{Env, EnvFactory, EnvSpec, StepOutcome, TaskSpec};
 
 /// The SplitMix64 finaliser (Steele, Lea and Flood 2014), used to derive independent seeds.
@@ -103,9 +104,9 @@ struct Slot {
 }
 
 impl Slot {
-    fn step(&mut self, index: usize, base_seed: u64, action: &[f64]) {
+    fn step(&mut self, index: usize, base_seed: u64, action: &[f64]) -> Result<()> {
         self.actions.extend_from_slice(action);
-        let out = self.env.step(action, &mut self.obs);
+        let out = self.env.step(action, &mut self.obs)?;
         self.outcome = out;
         self.episode_return += out.reward;
         self.episode_length += 1;
@@ -123,15 +124,17 @@ impl Slot {
                 unstable: out.unstable,
             });
             self.episode += 1;
-            self.reset(index, base_seed);
+            self.reset(index, base_seed)?;
         }
+        Ok(())
     }
 
-    fn reset(&mut self, index: usize, base_seed: u64) {
-        self.env.reset(episode_seed(base_seed, index, self.episode), &mut self.obs);
+    fn reset(&mut self, index: usize, base_seed: u64) -> Result<()> {
+        self.env.reset(episode_seed(base_seed, index, self.episode), &mut self.obs)?;
         self.episode_return = 0.0;
         self.episode_length = 0;
         self.actions.clear();
+        Ok(())
     }
 }
 
@@ -152,28 +155,28 @@ impl VecEnv {
         num_envs: usize,
         base_seed: u64,
         threads: usize,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self> {
         if num_envs == 0 {
-            anyhow::bail!("number of environments = 0: expected at least 1");
+            return Err(EnvError::Vector("number of environments = 0: expected at least 1".into()));
         }
-        let envs = (0..num_envs).map(|_| factory.make(task)).collect::<anyhow::Result<Vec<_>>>()?;
+        let envs = (0..num_envs).map(|_| factory.make(task)).collect::<Result<Vec<_>>>()?;
         Self::from_envs(envs, base_seed, threads)
     }
 
     /// Wraps existing instances (all with the same spec) and resets each to episode 0.
-    pub fn from_envs(envs: Vec<Box<dyn Env>>, base_seed: u64, threads: usize) -> anyhow::Result<Self> {
+    pub fn from_envs(envs: Vec<Box<dyn Env>>, base_seed: u64, threads: usize) -> Result<Self> {
         let spec = envs
             .first()
-            .ok_or_else(|| anyhow::anyhow!("a vector environment needs at least one instance"))?
+            .ok_or_else(|| EnvError::Vector("a vector environment needs at least one instance".into()))?
             .spec()
             .clone();
         for e in &envs {
             if e.spec() != &spec {
-                anyhow::bail!(
+                return Err(EnvError::Vector(format!(
                     "instances of a vector environment differ in spec: {:?} vs {:?}",
                     e.spec().name,
                     spec.name
-                );
+                )));
             }
         }
         let pool = if threads > 1 { Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?) } else { None };
@@ -193,7 +196,7 @@ impl VecEnv {
             .collect();
         let mut v = Self { obs: vec![0.0; 0], slots, spec, base_seed, pool };
         for (i, s) in v.slots.iter_mut().enumerate() {
-            s.reset(i, base_seed);
+            s.reset(i, base_seed)?;
         }
         v.gather_obs();
         Ok(v)
@@ -224,17 +227,19 @@ impl VecEnv {
     }
 
     /// Steps every instance with its row of `actions` (`num_envs * action_dim` executed actions,
-    /// inside the box) and auto-resets the ones that finished. `out` is overwritten.
-    pub fn step(&mut self, actions: &[f64], out: &mut VecStep) {
+    /// inside the box) and auto-resets the ones that finished. `out` is overwritten. An error of
+    /// an instance (the lowest-numbered one, whatever the thread count) leaves the vector unusable.
+    pub fn step(&mut self, actions: &[f64], out: &mut VecStep) -> Result<()> {
         let (n, a_dim, o_dim) = (self.slots.len(), self.spec.action_dim, self.spec.obs_dim);
         assert_eq!(actions.len(), n * a_dim, "actions must be num_envs * action_dim");
         let base_seed = self.base_seed;
-        match &self.pool {
-            None => {
-                for (i, s) in self.slots.iter_mut().enumerate() {
-                    s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]);
-                }
-            }
+        let results: Vec<Result<()>> = match &self.pool {
+            None => self
+                .slots
+                .iter_mut()
+                .enumerate()
+                .map(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]))
+                .collect(),
             Some(pool) => {
                 use rayon::prelude::*;
                 let slots = &mut self.slots;
@@ -242,10 +247,12 @@ impl VecEnv {
                     slots
                         .par_iter_mut()
                         .enumerate()
-                        .for_each(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]));
-                });
+                        .map(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]))
+                        .collect()
+                })
             }
-        }
+        };
+        results.into_iter().collect::<Result<()>>()?;
         out.reward.clear();
         out.terminated.clear();
         out.truncated.clear();
@@ -264,6 +271,7 @@ impl VecEnv {
             }
         }
         self.gather_obs();
+        Ok(())
     }
 
     /// Everything needed to rebuild the current state of every instance (see the module docs).
@@ -279,7 +287,7 @@ impl VecEnv {
 
     /// Rebuilds the state of [`VecEnv::snapshot`] by resetting each instance with its episode seed and
     /// replaying its actions. Fails if the snapshot does not fit this vector.
-    pub fn restore(&mut self, state: &VecEnvState) -> anyhow::Result<()> {
+    pub fn restore(&mut self, state: &VecEnvState) -> Result<()> {
         let n = self.slots.len();
         let a_dim = self.spec.action_dim;
         if state.episode.len() != n
@@ -287,40 +295,40 @@ impl VecEnv {
             || state.episode_return.len() != n
             || state.episode_length.len() != n
         {
-            anyhow::bail!("environment snapshot holds {} instances; this vector has {n}", state.episode.len());
+            return Err(EnvError::Snapshot(format!(" holds {} instances; this vector has {n}", state.episode.len())));
         }
         for i in 0..n {
             if state.actions[i].len() != state.episode_length[i] * a_dim {
-                anyhow::bail!(
-                    "environment snapshot of instance {i}: {} action values for {} steps of {a_dim} dimensions",
+                return Err(EnvError::Snapshot(format!(
+                    " of instance {i}: {} action values for {} steps of {a_dim} dimensions",
                     state.actions[i].len(),
                     state.episode_length[i]
-                );
+                )));
             }
         }
         self.base_seed = state.base_seed;
         let base_seed = self.base_seed;
         for (i, s) in self.slots.iter_mut().enumerate() {
             s.episode = state.episode[i];
-            s.reset(i, base_seed);
+            s.reset(i, base_seed)?;
             let mut ret = 0.0;
             for a in state.actions[i].chunks(a_dim) {
-                let out = s.env.step(a, &mut s.obs);
+                let out = s.env.step(a, &mut s.obs)?;
                 ret += out.reward;
                 if out.done() {
-                    anyhow::bail!(
-                        "environment snapshot of instance {i}: the replayed episode ended early (is the task deterministic?)"
-                    );
+                    return Err(EnvError::Snapshot(format!(
+                        " of instance {i}: the replayed episode ended early (is the task deterministic?)",
+                    )));
                 }
             }
             s.actions.clone_from(&state.actions[i]);
             s.episode_length = state.episode_length[i];
             s.episode_return = state.episode_return[i];
             if ret.to_bits() != state.episode_return[i].to_bits() {
-                anyhow::bail!(
-                    "environment snapshot of instance {i}: replayed return {ret} differs from the recorded {} (is the task deterministic?)",
+                return Err(EnvError::Snapshot(format!(
+                    " of instance {i}: replayed return {ret} differs from the recorded {} (is the task deterministic?)",
                     state.episode_return[i]
-                );
+                )));
             }
         }
         self.gather_obs();
@@ -340,7 +348,7 @@ mod tests {
         let (mut rewards, mut finished) = (Vec::new(), Vec::new());
         for t in 0..steps {
             let actions: Vec<f64> = (0..15).map(|k| ((t * 15 + k) as f64 * 0.37).sin()).collect();
-            v.step(&actions, &mut out);
+            v.step(&actions, &mut out).unwrap();
             rewards.extend_from_slice(&out.reward);
             finished.extend(out.finished.iter().cloned());
         }
@@ -373,7 +381,7 @@ mod tests {
         assert_eq!(&v.obs()[5..], &obs[..]);
         let mut out = VecStep::default();
         for t in 0..3 {
-            v.step(&[0.5, -0.5, 0.5, -0.5], &mut out);
+            v.step(&[0.5, -0.5, 0.5, -0.5], &mut out).unwrap();
             reference.step(&[0.5, -0.5], &mut obs);
             assert_eq!(out.done(1), t == 2);
         }
@@ -393,7 +401,7 @@ mod tests {
         let mut out = VecStep::default();
         let act = |t: usize| -> Vec<f64> { (0..9).map(|k| ((t * 9 + k) as f64 * 0.71).cos()).collect() };
         for t in 0..13 {
-            a.step(&act(t), &mut out);
+            a.step(&act(t), &mut out).unwrap();
         }
         let snap = a.snapshot();
         let mut b = VecEnv::new(&BuiltinFactory, &task, 3, 99, 2).unwrap();
@@ -401,8 +409,8 @@ mod tests {
         assert_eq!(a.obs(), b.obs());
         let mut out_b = VecStep::default();
         for t in 13..40 {
-            a.step(&act(t), &mut out);
-            b.step(&act(t), &mut out_b);
+            a.step(&act(t), &mut out).unwrap();
+            b.step(&act(t), &mut out_b).unwrap();
             assert_eq!(out.reward, out_b.reward);
             assert_eq!(out.finished, out_b.finished);
         }

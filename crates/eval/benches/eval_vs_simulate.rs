@@ -42,7 +42,7 @@ fn simulate(factory: &dyn EnvFactory, run: &FrozenRun, episodes: usize, random: 
     for i in 0..2 * episodes as u64 {
         // Canonical reset seeds (each twice over, as eval's two modes).
         let e = i / 2;
-        env.reset(reset_seed(0, Stream::Canonical, e), &mut obs);
+        env.reset(reset_seed(0, Stream::Canonical, e), &mut obs).expect("a native task does not fail");
         let mut rng = noise_rng(0, Stream::Canonical, e);
         for _ in 0..spec.max_episode_steps {
             for (k, a) in action.iter_mut().enumerate() {
@@ -53,7 +53,7 @@ fn simulate(factory: &dyn EnvFactory, run: &FrozenRun, episodes: usize, random: 
                 };
             }
             steps += 1;
-            if env.step(&action, &mut obs).done() {
+            if env.step(&action, &mut obs).expect("a native task does not fail").done() {
                 break;
             }
         }
@@ -71,14 +71,14 @@ fn replay(factory: &dyn EnvFactory, run: &FrozenRun, episodes: &[(u64, Vec<f64>)
     let mut action = vec![0.0; d];
     let mut steps = 0;
     for (e, y) in episodes {
-        env.reset(reset_seed(0, Stream::Canonical, *e), &mut obs);
+        env.reset(reset_seed(0, Stream::Canonical, *e), &mut obs).expect("a native task does not fail");
         for row in y.chunks(d) {
             for k in 0..d {
                 let (lo, hi) = (spec.action_low[k], spec.action_high[k]);
                 action[k] = (lo + 0.5 * (row[k] + 1.0) * (hi - lo)).clamp(lo, hi);
             }
             steps += 1;
-            if env.step(&action, &mut obs).done() {
+            if env.step(&action, &mut obs).expect("a native task does not fail").done() {
                 break;
             }
         }
@@ -107,8 +107,17 @@ fn main() {
     });
     let mut own = Vec::new();
     for mode in [eval::collect::Mode::Stochastic, eval::collect::Mode::Deterministic] {
-        let c = eval::collect::collect(run.policy(), &TaskRegistry, run.task(), 0, Stream::Canonical, episodes, mode)
-            .unwrap();
+        let c = eval::collect::collect(
+            run.policy(),
+            &TaskRegistry,
+            run.task(),
+            0,
+            Stream::Canonical,
+            episodes,
+            mode,
+            eval::collect::Record::ACTIONS,
+        )
+        .unwrap();
         own.extend(c.episodes.into_iter().enumerate().map(|(i, ep)| (i as u64, ep.y)));
     }
     let p = measure(|| replay(&TaskRegistry, &run, &own));

@@ -11,7 +11,7 @@
 //! absolute distance d from either bound of their own box (the isolation battery's convention).
 //! Both default to 0.05. Temporal flips are always the paper's |y| >= 0.9 boundary sets.
 
-use anyhow::Result;
+use crate::error::Result;
 use envs::EnvFactory;
 use geometry::cells::PolicyBatch;
 use geometry::maps::ActionBox;
@@ -21,9 +21,11 @@ use geometry::temporal::TemporalCounts;
 use ppo::policy::{PolicyEval, mean_log_dispersion};
 use serde_json::{Value, json};
 
-use crate::collect::{Collected, Mode, collect};
+use crate::collect::{Collected, Mode, Record, collect};
 use crate::protocol::Stream;
-use crate::results::{Deterministic, EVAL_SCHEMA, EvalResult, LatentClip, Returns, Stochastic, Temporal};
+use crate::results::{
+    ActionTrace, Deterministic, EVAL_SCHEMA, EvalResult, LatentClip, Returns, Stochastic, TRACE_STEPS, Temporal,
+};
 use crate::run::FrozenRun;
 use crate::stats::mean_sd;
 
@@ -48,19 +50,32 @@ impl EvalSettings {
     }
 }
 
-/// The geometry report of a policy's actor outputs `mu` [n x d] at margins `margins` (each read in
+/// The geometry report of a policy's actor outputs (`n` rows) at margins `margins` (each read in
 /// the head's convention, [`ppo::head::HeadKind::margin`]); `None` for Beta heads.
 pub fn geometry_report(
     policy: &dyn PolicyEval,
-    mu: &[f64],
+    actor_out: &[f64],
     n: usize,
     margins: &[f64],
 ) -> Result<Option<GeometryReport>> {
     let head = policy.head();
     let Some(boundary) = head.boundary()? else { return Ok(None) };
     let margins = margins.iter().map(|&m| head.kind.margin(m)).collect::<Result<Vec<_>, _>>()?;
-    let batch = PolicyBatch::new(mu, policy.log_std(), n, policy.action_dim())?;
+    let (mu, log_std) = head.gaussian_rows(actor_out, policy.log_std(), n);
+    let batch = PolicyBatch::new(&mu, &log_std, n, policy.action_dim())?;
     Ok(Some(GeometryReport::compute(boundary, &batch, &margins)?))
+}
+
+/// The mean over `n` states and the dimensions of P(|u| > b) under each state's latent Gaussian:
+/// the clipping-atom mass of the latent box [-b, b] (`None` for heads without a latent Gaussian).
+fn latent_tail(policy: &dyn PolicyEval, actor_out: &[f64], n: usize, b: f64) -> Result<Option<f64>> {
+    let head = policy.head();
+    if !head.has_latent_gaussian() {
+        return Ok(None);
+    }
+    let (mu, log_std) = head.gaussian_rows(actor_out, policy.log_std(), n);
+    let batch = PolicyBatch::new(&mu, &log_std, n, policy.action_dim())?;
+    Ok(Some(geometry::cells::FourCells::clip_atoms(&batch, ActionBox::new(-b, b)?).p11))
 }
 
 /// The |y| threshold of margin `m` in the head's convention, in the normalized coordinate.
@@ -113,19 +128,37 @@ fn returns(c: &Collected) -> Returns {
 
 /// The canonical stochastic state set: what `bppo eval` and `bppo audit margins` both analyse.
 pub fn canonical_states(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<Collected> {
-    collect(run.policy(), factory, run.task(), s.eval_seed, Stream::Canonical, s.episodes, Mode::Stochastic)
+    collect(
+        run.policy(),
+        factory,
+        run.task(),
+        s.eval_seed,
+        Stream::Canonical,
+        s.episodes,
+        Mode::Stochastic,
+        Record::CANONICAL_STOCHASTIC,
+    )
 }
 
 /// Runs the canonical evaluation.
 pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<EvalResult> {
     let policy = run.policy();
     let threshold = occupancy_threshold(policy, s.margin)?;
-    let stoch = canonical_states(run, factory, s)?;
-    let det = collect(policy, factory, run.task(), s.eval_seed, Stream::Canonical, s.episodes, Mode::Deterministic)?;
+    let mut stoch = canonical_states(run, factory, s)?;
+    let actor_out = stoch.take_actor_out();
+    let det = collect(
+        policy,
+        factory,
+        run.task(),
+        s.eval_seed,
+        Stream::Canonical,
+        s.episodes,
+        Mode::Deterministic,
+        Record::ACTIONS,
+    )?;
     let control_dt = factory.make(run.task())?.spec().control_dt;
     let n = stoch.n_states();
     let d = stoch.action_dim;
-    let actor_out = stoch.actor_out();
     let geometry = geometry_report(policy, &actor_out, n, &[s.margin])?;
 
     let realized = occupancy(&stoch, threshold);
@@ -139,14 +172,21 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         realized_minus_p11: p11.map(|p| realized - p),
         realized_se: p11.map(|p| (p * (1.0 - p) / (n * d) as f64).sqrt()),
         temporal: temporal(&stoch, control_dt)?,
-        latent_clip: policy.head().latent_box.map(|b| LatentClip {
-            half_width: b,
-            component_rate: clip.latent_components as f64 / (n * d) as f64,
-            step_rate: clip.latent_steps as f64 / n as f64,
-            components: clip.latent_components,
-            steps: clip.latent_steps,
-        }),
+        latent_clip: match policy.head().latent_box {
+            Some(b) => Some(LatentClip {
+                half_width: b,
+                component_rate: clip.latent_components as f64 / (n * d) as f64,
+                step_rate: clip.latent_steps as f64 / n as f64,
+                components: clip.latent_components,
+                steps: clip.latent_steps,
+                analytic_component_rate: latent_tail(policy, &actor_out, n, b)?,
+            }),
+            None => None,
+        },
         beta_edge_clamps: clip.beta_edge_clamps,
+        near_boundary_realized_range: (policy.head().kind == ppo::head::HeadKind::Clip)
+            .then(|| -> Result<f64> { Ok(occupancy(&stoch, RangeMargin::new(s.margin)?.normalized_threshold())) })
+            .transpose()?,
     };
     let deterministic = Deterministic {
         returns: returns(&det),
@@ -164,6 +204,12 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         beta_log_dispersion: (!policy.head().has_latent_gaussian())
             .then(|| mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n)),
         geometry,
+        trace: stoch.episodes.first().map(|e| {
+            let steps = e.len.min(TRACE_STEPS);
+            let y = e.y[..steps * d].to_vec();
+            let near = y.iter().filter(|v| v.abs() >= threshold).count() as f64 / y.len().max(1) as f64;
+            ActionTrace { steps, action_dim: d, y, near_boundary: near }
+        }),
     })
 }
 
@@ -219,9 +265,17 @@ pub fn summary(r: &EvalResult) -> String {
     );
     if v.pointer("/stochastic/latent_clip/component_rate").is_some() {
         s += &format!(
-            "  latent-box clips: {} of components, {} of steps\n",
+            "  latent-box clips: {} of components (analytic tail {}), {} of steps\n",
             pct("/stochastic/latent_clip/component_rate"),
+            pct("/stochastic/latent_clip/analytic_component_rate"),
             pct("/stochastic/latent_clip/step_rate")
+        );
+    }
+    if v.pointer("/stochastic/near_boundary_realized_range").is_some() {
+        s += &format!(
+            "  realized near-bound at the margin as a fraction of the range (|y| >= {:.2}): {}\n",
+            1.0 - 2.0 * v.pointer("/settings/margin").and_then(Value::as_f64).unwrap_or(0.05),
+            pct("/stochastic/near_boundary_realized_range")
         );
     }
     s += &format!(

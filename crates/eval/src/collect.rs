@@ -2,9 +2,11 @@
 //!
 //! Episodes are independent (each builds its own task instance and draws from its own noise
 //! stream), so they run in parallel on the rayon pool and are gathered in episode order: the
-//! result does not depend on the thread count.
+//! result does not depend on the thread count. An episode record keeps only the arrays its caller
+//! asks for ([`Record`]): on Dog-Stand a full record is about 2.7 kB per step, most of it the raw
+//! observation, and the canonical evaluator needs none of that.
 
-use anyhow::{Result, bail};
+use crate::error::{EvalError, Result};
 use envs::{Env, EnvFactory, TaskSpec};
 use ppo::head::ClipCounts;
 use ppo::policy::PolicyEval;
@@ -20,7 +22,28 @@ pub enum Mode {
     Deterministic,
 }
 
-/// One episode's record.
+/// Which per-step arrays an episode record keeps; the others stay empty.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Record {
+    pub raw_obs: bool,
+    pub actor_out: bool,
+    pub samples: bool,
+    pub y: bool,
+}
+
+impl Record {
+    /// Everything (tests of the seed convention compare every array).
+    pub const ALL: Record = Record { raw_obs: true, actor_out: true, samples: true, y: true };
+    /// What the canonical evaluator reads off stochastic episodes: the actor outputs (four cells,
+    /// exact |mu| quantiles) and the executed actions (occupancy, temporal metrics).
+    pub const CANONICAL_STOCHASTIC: Record = Record { raw_obs: false, actor_out: true, samples: false, y: true };
+    /// What it reads off deterministic episodes.
+    pub const ACTIONS: Record = Record { raw_obs: false, actor_out: false, samples: false, y: true };
+    /// What a common-state donor gives: its raw observations.
+    pub const DONOR: Record = Record { raw_obs: true, actor_out: false, samples: false, y: false };
+}
+
+/// One episode's record; arrays its [`Record`] did not ask for are empty.
 #[derive(Clone, Debug, Default)]
 pub struct Episode {
     /// Raw observations at which actions were taken, `T x obs_dim`.
@@ -57,6 +80,14 @@ impl Collected {
     pub fn raw_obs(&self) -> Vec<f64> {
         self.episodes.iter().flat_map(|e| e.raw_obs.iter().copied()).collect()
     }
+    /// The actor outputs of every episode in order, freeing each episode's copy as it is moved.
+    pub fn take_actor_out(&mut self) -> Vec<f64> {
+        concat_taking(&mut self.episodes, |e| &mut e.actor_out)
+    }
+    /// The raw observations of every episode in order, freeing each episode's copy as it is moved.
+    pub fn take_raw_obs(&mut self) -> Vec<f64> {
+        concat_taking(&mut self.episodes, |e| &mut e.raw_obs)
+    }
     pub fn returns(&self) -> Vec<f64> {
         self.episodes.iter().map(|e| e.ret).collect()
     }
@@ -71,7 +102,17 @@ impl Collected {
     }
 }
 
-/// Runs `episodes` episodes (indices `0..episodes` of `stream`) of `policy` on `task`.
+fn concat_taking(episodes: &mut [Episode], field: impl Fn(&mut Episode) -> &mut Vec<f64>) -> Vec<f64> {
+    let total = episodes.iter_mut().map(|e| field(e).len()).sum();
+    let mut out = Vec::with_capacity(total);
+    for e in episodes {
+        out.extend_from_slice(&std::mem::take(field(e)));
+    }
+    out
+}
+
+/// Runs `episodes` episodes (indices `0..episodes` of `stream`) of `policy` on `task`, keeping
+/// the arrays `record` names.
 ///
 /// Each rayon worker builds one task instance and reuses it for the episodes it runs (building a
 /// MuJoCo task compiles its model, which costs about as much as a few hundred control steps). This
@@ -86,9 +127,10 @@ pub fn collect(
     stream: Stream,
     episodes: usize,
     mode: Mode,
+    record: Record,
 ) -> Result<Collected> {
     if episodes == 0 {
-        bail!("episodes = 0: expected at least one episode");
+        return Err(EvalError::Input("episodes = 0: expected at least one episode".into()));
     }
     let eps: Vec<Episode> = (0..episodes as u64)
         .into_par_iter()
@@ -98,7 +140,7 @@ pub fn collect(
                 if env.is_none() {
                     *env = Some(factory.make(task)?);
                 }
-                run_episode_on(env.as_deref_mut().expect("built above"), policy, eval_seed, stream, i, mode)
+                run_episode_on(env.as_deref_mut().expect("built above"), policy, eval_seed, stream, i, mode, record)
             },
         )
         .collect::<Result<_>>()?;
@@ -119,9 +161,10 @@ pub fn run_episode(
     stream: Stream,
     index: u64,
     mode: Mode,
+    record: Record,
 ) -> Result<Episode> {
     let mut env = factory.make(task)?;
-    run_episode_on(env.as_mut(), policy, eval_seed, stream, index, mode)
+    run_episode_on(env.as_mut(), policy, eval_seed, stream, index, mode, record)
 }
 
 /// Episode `index` on `env` (whatever it did before: the reset determines the episode).
@@ -132,21 +175,22 @@ pub fn run_episode_on(
     stream: Stream,
     index: u64,
     mode: Mode,
+    record: Record,
 ) -> Result<Episode> {
     let spec = env.spec().clone();
     if spec.obs_dim != policy.obs_dim() || spec.action_dim != policy.action_dim() {
-        bail!(
+        return Err(EvalError::Input(format!(
             "task {} has obs/action dims {}/{} but the policy expects {}/{}",
             spec.name,
             spec.obs_dim,
             spec.action_dim,
             policy.obs_dim(),
             policy.action_dim()
-        );
+        )));
     }
     let d = spec.action_dim;
     let mut obs = vec![0.0; spec.obs_dim];
-    env.reset(reset_seed(eval_seed, stream, index), &mut obs);
+    env.reset(reset_seed(eval_seed, stream, index), &mut obs)?;
     let mut rng = noise_rng(eval_seed, stream, index);
     let mut sample = vec![0.0; d];
     let mut action = vec![0.0; d];
@@ -154,29 +198,49 @@ pub fn run_episode_on(
     // Full-length episodes are the common case; reserving avoids regrowing (and re-faulting) the
     // arrays, which otherwise shows up as ~10% kernel time on Dog-Stand.
     let t = spec.max_episode_steps.max(1);
-    ep.raw_obs.reserve_exact(t * spec.obs_dim);
-    ep.actor_out.reserve_exact(t * policy.head().actor_outputs());
-    ep.y.reserve_exact(t * d);
-    if mode == Mode::Stochastic {
+    let keep_samples = record.samples && mode == Mode::Stochastic;
+    if record.raw_obs {
+        ep.raw_obs.reserve_exact(t * spec.obs_dim);
+    }
+    if record.actor_out {
+        ep.actor_out.reserve_exact(t * policy.head().actor_outputs());
+    }
+    if record.y {
+        ep.y.reserve_exact(t * d);
+    }
+    if keep_samples {
         ep.samples.reserve_exact(t * d);
     }
-    for _ in 0..spec.max_episode_steps.max(1) {
+    let gsde = policy.head().gsde.is_some();
+    let (mut norm, mut noise) = (vec![0.0; spec.obs_dim], Vec::new());
+    for t in 0..spec.max_episode_steps.max(1) {
         let out = policy.actor_outputs_raw(&obs, 1);
-        ep.raw_obs.extend_from_slice(&obs);
-        ep.actor_out.extend_from_slice(&out);
+        if record.raw_obs {
+            ep.raw_obs.extend_from_slice(&obs);
+        }
+        if record.actor_out {
+            ep.actor_out.extend_from_slice(&out);
+        }
         match mode {
             Mode::Stochastic => {
-                policy.sample(&out, &mut rng, &mut sample, &mut ep.clip)?;
+                if gsde {
+                    policy.normalize_obs(&obs, &mut norm);
+                }
+                policy.sample_step(&norm, &out, t, &mut noise, &mut rng, &mut sample, &mut ep.clip)?;
                 policy.execute(&sample, &mut action, &mut ep.clip);
-                ep.samples.extend_from_slice(&sample);
+                if keep_samples {
+                    ep.samples.extend_from_slice(&sample);
+                }
             }
             Mode::Deterministic => policy.deterministic_action(&out, &mut action)?,
         }
-        for i in 0..d {
-            let (lo, hi) = (spec.action_low[i], spec.action_high[i]);
-            ep.y.push(2.0 * (action[i] - lo) / (hi - lo) - 1.0);
+        if record.y {
+            for i in 0..d {
+                let (lo, hi) = (spec.action_low[i], spec.action_high[i]);
+                ep.y.push(2.0 * (action[i] - lo) / (hi - lo) - 1.0);
+            }
         }
-        let o = env.step(&action, &mut obs);
+        let o = env.step(&action, &mut obs)?;
         ep.ret += o.reward;
         ep.len += 1;
         if o.unstable {
@@ -185,6 +249,10 @@ pub fn run_episode_on(
         if o.done() {
             break;
         }
+    }
+    // Episodes that end early give back what was reserved for a full-length one.
+    for v in [&mut ep.raw_obs, &mut ep.actor_out, &mut ep.y, &mut ep.samples] {
+        v.shrink_to_fit();
     }
     Ok(ep)
 }

@@ -6,12 +6,14 @@
 //! *own* frozen observation normaliser. The pool holds the first `min_d n_d` states of every donor,
 //! so each donor contributes equally.
 
-use anyhow::{Result, bail};
+use crate::error::{EvalError, Result};
 use envs::EnvFactory;
 use serde_json::json;
 
-use crate::canonical::geometry_report;
-use crate::collect::{Mode, collect};
+use geometry::cells::{FourCells, PolicyBatch};
+use ppo::policy::PolicyEval;
+
+use crate::collect::{Mode, Record, collect};
 use crate::protocol::Stream;
 use crate::results::{COMMON_STATES_SCHEMA, CommonStatesResult};
 use crate::run::{FrozenRun, header};
@@ -25,52 +27,59 @@ pub fn audit(
     margin: f64,
 ) -> Result<CommonStatesResult> {
     if runs.len() < 2 {
-        bail!("the common-state audit needs at least two runs, got {}", runs.len());
+        return Err(EvalError::Refused(format!("the common-state audit needs at least two runs, got {}", runs.len())));
     }
     if labels.len() != runs.len() {
-        bail!("{} labels for {} runs", labels.len(), runs.len());
+        return Err(EvalError::Refused(format!("{} labels for {} runs", labels.len(), runs.len())));
     }
     let obs_dim = runs[0].policy().obs_dim();
     for r in runs {
         if r.policy().obs_dim() != obs_dim || r.task().name != runs[0].task().name {
-            bail!(
+            return Err(EvalError::Refused(format!(
                 "run {} is on task {} (obs dim {}), not {} (obs dim {obs_dim}); common states need one task",
                 r.run_dir.display(),
                 r.task().name,
                 r.policy().obs_dim(),
                 runs[0].task().name
-            );
+            )));
         }
         if !r.policy().head().has_latent_gaussian() {
-            bail!("run {} has a Beta head; the common-state audit scores the Gaussian four cells", r.run_dir.display());
+            return Err(EvalError::Refused(format!(
+                "run {} has a Beta head; the common-state audit scores the Gaussian four cells",
+                r.run_dir.display()
+            )));
         }
     }
+    // Only the donors' raw observations are held; the pool is scored from slices of them.
     let mut donors: Vec<Vec<f64>> = Vec::new();
     for r in runs {
-        donors.push(
-            collect(r.policy(), factory, r.task(), eval_seed, Stream::Donor, episodes, Mode::Stochastic)?.raw_obs(),
-        );
+        let mut c = collect(
+            r.policy(),
+            factory,
+            r.task(),
+            eval_seed,
+            Stream::Donor,
+            episodes,
+            Mode::Stochastic,
+            Record::DONOR,
+        )?;
+        donors.push(c.take_raw_obs());
     }
     let n_min = donors.iter().map(|d| d.len() / obs_dim).min().unwrap();
-    let mut pool = Vec::with_capacity(n_min * obs_dim * donors.len());
-    for d in &donors {
-        pool.extend_from_slice(&d[..n_min * obs_dim]);
-    }
-    let mut sets: Vec<(&Vec<f64>, String)> = donors.iter().zip(labels).map(|(d, l)| (d, l.clone())).collect();
-    sets.push((&pool, "pool".into()));
+    let mut sets: Vec<(Vec<&[f64]>, String)> =
+        donors.iter().zip(labels).map(|(d, l)| (vec![d.as_slice()], l.clone())).collect();
+    sets.push((donors.iter().map(|d| &d[..n_min * obs_dim]).collect(), "pool".into()));
     let mut p10 = Vec::new();
     let mut p11 = Vec::new();
     let mut n_states = Vec::new();
-    for (set, _) in &sets {
-        let n = set.len() / obs_dim;
-        n_states.push(n);
+    for (parts, _) in &sets {
+        n_states.push(parts.iter().map(|p| p.len() / obs_dim).sum());
         let mut r10 = Vec::new();
         let mut r11 = Vec::new();
         for r in runs {
-            let mu = r.policy().actor_outputs_raw(set, n);
-            let report = geometry_report(r.policy(), &mu, n, &[margin])?.expect("Gaussian heads have cells");
-            r10.push(report.cells().p10);
-            r11.push(report.cells().p11);
+            let cells = score(r.policy(), parts, margin)?;
+            r10.push(cells.p10);
+            r11.push(cells.p11);
         }
         p10.push(r10);
         p11.push(r11);
@@ -87,6 +96,30 @@ pub fn audit(
         p11,
         n_states,
     })
+}
+
+/// States per forward pass when scoring a set: bounds the network's activations however many
+/// states the set holds.
+const SCORE_CHUNK: usize = 2048;
+
+/// The four cells of `policy` at `margin` (its head's convention) on the states of `parts`, in
+/// order. Scored chunk by chunk; the actor's outputs for a state do not depend on the other states
+/// of its forward pass, and the cell sums run in state order, so the numbers equal one pass over
+/// the whole set.
+fn score(policy: &dyn PolicyEval, parts: &[&[f64]], margin: f64) -> Result<FourCells> {
+    let head = policy.head();
+    let boundary = head.boundary()?.expect("the audit refuses heads without a latent Gaussian");
+    let d = policy.action_dim();
+    let mut cells = boundary.chunked_cells(&head.kind.margin(margin)?, d)?;
+    for part in parts {
+        for chunk in part.chunks(SCORE_CHUNK * policy.obs_dim()) {
+            let n = chunk.len() / policy.obs_dim();
+            let out = policy.actor_outputs_raw(chunk, n);
+            let (mu, log_std) = head.gaussian_rows(&out, policy.log_std(), n);
+            cells.add(&PolicyBatch::new(&mu, &log_std, n, d)?)?;
+        }
+    }
+    Ok(cells.finish()?.cells)
 }
 
 pub fn summary(r: &CommonStatesResult) -> String {

@@ -21,7 +21,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Result, bail};
+use crate::error::{EvalError, Result};
 use envs::{EnvFactory, StepOutcome};
 use ppo::config::Truncation;
 use ppo::head::ClipCounts;
@@ -70,7 +70,10 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
     let mut rngs = Vec::new();
     for k in 0..n_envs {
         let mut env = factory.make(run.task())?;
-        env.reset(reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, 0)), &mut obs[k * od..(k + 1) * od]);
+        env.reset(
+            reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, 0)),
+            &mut obs[k * od..(k + 1) * od],
+        )?;
         envs.push(env);
         rngs.push(noise_rng(eval_seed, Stream::GradientBuffer, noise_index(b, k as u64)));
     }
@@ -80,15 +83,16 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
     let mut action = vec![0.0; d];
     let mut counts = ClipCounts::default();
     let mut next = vec![0.0; od];
-    for _t in 0..steps {
+    let mut noise = vec![Vec::new(); n_envs];
+    for t in 0..steps {
         for k in 0..n_envs {
             let o = &obs[k * od..(k + 1) * od];
             policy.normalize_obs(o, &mut norm);
             let out = policy.actor_outputs_normalized(&norm, 1);
             let v = policy.values_normalized(&norm, 1)[0];
-            let logp = policy.sample(&out, &mut rngs[k], &mut sample, &mut counts)?;
+            let logp = policy.sample_step(&norm, &out, t, &mut noise[k], &mut rngs[k], &mut sample, &mut counts)?;
             policy.execute(&sample, &mut action, &mut counts);
-            let StepOutcome { reward, terminated, truncated, .. } = envs[k].step(&action, &mut next);
+            let StepOutcome { reward, terminated, truncated, .. } = envs[k].step(&action, &mut next)?;
             let r = match &reward_scale {
                 Some(scale) => scale.apply(reward),
                 None => reward,
@@ -109,7 +113,7 @@ pub fn collect_buffer(run: &FrozenRun, factory: &dyn EnvFactory, eval_seed: u64,
                 envs[k].reset(
                     reset_seed(eval_seed, Stream::GradientBuffer, index(b, k as u64, episode[k])),
                     &mut obs[k * od..(k + 1) * od],
-                );
+                )?;
             } else {
                 obs[k * od..(k + 1) * od].copy_from_slice(&next);
             }
@@ -129,7 +133,9 @@ pub fn check_unique(fingerprints: &[String]) -> Result<()> {
     let mut seen: BTreeMap<&str, usize> = BTreeMap::new();
     for (i, f) in fingerprints.iter().enumerate() {
         if let Some(j) = seen.insert(f.as_str(), i) {
-            bail!("buffers {j} and {i} are identical (SHA-256 {f}); refusing to compute statistics over replayed data");
+            return Err(EvalError::Refused(format!(
+                "buffers {j} and {i} are identical (SHA-256 {f}); refusing to compute statistics over replayed data"
+            )));
         }
     }
     Ok(())
@@ -227,10 +233,10 @@ pub fn buffer_parts(run: &FrozenRun, buf: &Buffer, eval_seed: u64, b: u64) -> Re
 pub fn refuse_unless_audited(run: &FrozenRun) -> Result<()> {
     let head = run.policy().head().kind;
     if !head.has_latent_gaussian() {
-        bail!(
+        return Err(EvalError::Refused(format!(
             "run {} has a {head} head; the gradient audit decomposes the Gaussian mean and log sigma",
             run.run_dir.display()
-        );
+        )));
     }
     Ok(())
 }
@@ -238,7 +244,9 @@ pub fn refuse_unless_audited(run: &FrozenRun) -> Result<()> {
 /// Collects buffers `0..buffers` and runs [`audit_buffers`] on them.
 pub fn audit(run: &FrozenRun, factory: &dyn EnvFactory, buffers: usize, eval_seed: u64) -> Result<GradientsResult> {
     if buffers < 2 {
-        bail!("--buffers {buffers}: expected at least 2 independent buffers for intervals");
+        return Err(EvalError::Refused(format!(
+            "--buffers {buffers}: expected at least 2 independent buffers for intervals"
+        )));
     }
     refuse_unless_audited(run)?;
     let collected: Vec<(u64, Buffer)> = {
@@ -258,7 +266,9 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
     check_unique(&fingerprints)?;
     let buffers = collected.len();
     if buffers < 2 {
-        bail!("{buffers} buffers: expected at least 2 independent buffers for intervals");
+        return Err(EvalError::Refused(format!(
+            "{buffers} buffers: expected at least 2 independent buffers for intervals"
+        )));
     }
     refuse_unless_audited(run)?;
     let has_penalty = run.config().objective()?.penalty.is_some();
@@ -266,11 +276,13 @@ pub fn audit_buffers(run: &FrozenRun, collected: &[(u64, Buffer)], eval_seed: u6
     let mut net_log_std = Vec::new();
     for (b, buf) in collected {
         let p = buffer_parts(run, buf, eval_seed, *b)?;
-        let mu = &buf.actor_out;
+        let head = run.policy().head();
+        let n = buf.len();
+        let mu = head.mean_columns(&buf.actor_out, n);
         let d = run.policy().action_dim();
-        let s = part_stats(&p.surrogate_out, mu, &p.surrogate_log_std, d);
-        let e = part_stats(&p.entropy_out, mu, &p.entropy_log_std, d);
-        let q = part_stats(&p.penalty_out, mu, &p.penalty_log_std, d);
+        let s = part_stats(&head.mean_columns(&p.surrogate_out, n), &mu, &p.surrogate_log_std, d);
+        let e = part_stats(&head.mean_columns(&p.entropy_out, n), &mu, &p.entropy_log_std, d);
+        let q = part_stats(&head.mean_columns(&p.penalty_out, n), &mu, &p.penalty_log_std, d);
         net_log_std.push(s.mean_log_std + e.mean_log_std + q.mean_log_std);
         per.entry("surrogate").or_default().push(s);
         per.entry("entropy").or_default().push(e);

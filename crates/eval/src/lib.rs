@@ -13,6 +13,7 @@
 pub mod canonical;
 pub mod collect;
 pub mod common_states;
+pub mod error;
 pub mod gradients;
 pub mod margins;
 pub mod protocol;
@@ -20,4 +21,5 @@ pub mod results;
 pub mod run;
 pub mod stats;
 
+pub use error::{EvalError, Result};
 pub use run::FrozenRun;

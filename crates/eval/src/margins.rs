@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use anyhow::{Result, bail};
+use crate::error::{EvalError, Result};
 use envs::EnvFactory;
 
 use crate::canonical::{EvalSettings, canonical_states, geometry_report, occupancy, occupancy_threshold};
@@ -32,22 +32,22 @@ pub fn audit(
             // The 5% row is compared with eval's cells, so eval must have used the 5% margin.
             && setting("margin").as_f64() == Some(CHECKED_MARGIN);
         if e.checkpoint.sha256 != run.sha256 {
-            bail!(
+            return Err(EvalError::Input(format!(
                 "the eval result given for the regression check is of another checkpoint (its sha256 differs from {})",
                 run.sha256
-            );
+            )));
         }
         if !same_settings {
-            bail!(
+            return Err(EvalError::Input(format!(
                 "the eval result given for the regression check used other settings ({}); rerun eval with matching --episodes/--eval-seed and --margin 0.05",
                 e.header.settings
-            );
+            )));
         }
     }
     let policy = run.policy();
-    let states = canonical_states(run, factory, s)?;
+    let mut states = canonical_states(run, factory, s)?;
     let n = states.n_states();
-    let geometry = geometry_report(policy, &states.actor_out(), n, &MARGINS)?;
+    let geometry = geometry_report(policy, &states.take_actor_out(), n, &MARGINS)?;
     let realized =
         MARGINS.iter().map(|&m| Ok(occupancy(&states, occupancy_threshold(policy, m)?))).collect::<Result<Vec<_>>>()?;
     let regression = eval.map(|e| {

@@ -83,6 +83,10 @@ pub struct LatentClip {
     pub step_rate: f64,
     pub components: u64,
     pub steps: u64,
+    /// The analytic counterpart of `component_rate`: the mean over the visited states and
+    /// dimensions of P(|u| > box) under each state's latent Gaussian.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub analytic_component_rate: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -99,6 +103,11 @@ pub struct Stochastic {
     pub temporal: Temporal,
     pub latent_clip: Option<LatentClip>,
     pub beta_edge_clamps: u64,
+    /// Clip heads, whose margin is a distance from the bounds: the realized occupancy at the same
+    /// margin read as a fraction of the range (|y| >= 1 - 2m in the normalized coordinate; for the
+    /// motor box [-1, 1] at 0.05, |a| >= 0.90), the like-for-like comparison with tanh heads.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub near_boundary_realized_range: Option<f64>,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -108,6 +117,23 @@ pub struct Deterministic {
     pub near_boundary: f64,
     pub temporal: Temporal,
 }
+
+/// The executed actions of the first stochastic evaluation episode over its first steps
+/// (fig:phenomenon A): a fixed-reset-seed trace, not selected after inspection.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ActionTrace {
+    /// Steps kept: the episode's first `TRACE_STEPS`, or all of a shorter episode.
+    pub steps: usize,
+    pub action_dim: usize,
+    /// Executed actions in the normalized coordinate y in [-1, 1], `steps x action_dim`.
+    pub y: Vec<f64>,
+    /// Share of the trace's components within the evaluation margin (this trace only, not the
+    /// canonical aggregate).
+    pub near_boundary: f64,
+}
+
+/// Steps of the trace kept in an evaluation result (the paper's figure shows 300).
+pub const TRACE_STEPS: usize = 300;
 
 /// `bppo eval` (schema [`EVAL_SCHEMA`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -124,6 +150,9 @@ pub struct EvalResult {
     pub geometry: Option<GeometryReport>,
     /// Beta heads: the state- and dimension-averaged log of the Beta standard deviation.
     pub beta_log_dispersion: Option<f64>,
+    /// The first stochastic episode's executed actions over its first steps.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub trace: Option<ActionTrace>,
 }
 
 impl EvalResult {

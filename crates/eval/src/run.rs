@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use crate::error::{EvalError, Result};
 use envs::TaskSpec;
 use ppo::checkpoint::{LoadedPolicy, list_checkpoints, load_policy};
 use ppo::config::TrainConfig;
@@ -27,39 +27,46 @@ impl FrozenRun {
     /// run's `checkpoints.sha256`; a mismatch is an error naming the file.
     pub fn open(run_dir: &Path, step: Option<u64>) -> Result<Self> {
         if !run_dir.is_dir() {
-            bail!("run directory {} does not exist", run_dir.display());
+            return Err(EvalError::Run(format!("run directory {} does not exist", run_dir.display())));
         }
-        let cks =
-            list_checkpoints(run_dir).with_context(|| format!("{} is not a bppo run directory", run_dir.display()))?;
+        let cks = list_checkpoints(run_dir)
+            .map_err(|e| EvalError::Run(format!("{} is not a bppo run directory: {e}", run_dir.display())))?;
         if cks.is_empty() {
-            bail!("run directory {} has no checkpoints yet", run_dir.display());
+            return Err(EvalError::Run(format!("run directory {} has no checkpoints yet", run_dir.display())));
         }
         let (step, path) = match step {
             None => cks.last().cloned().unwrap(),
             Some(s) => cks.iter().find(|(k, _)| *k == s).cloned().ok_or_else(|| {
                 let have: Vec<String> = cks.iter().map(|(k, _)| k.to_string()).collect();
-                anyhow::anyhow!(
+                EvalError::Run(format!(
                     "run {} has no checkpoint at step {s}; it has steps {}",
                     run_dir.display(),
                     have.join(", ")
-                )
+                ))
             })?,
         };
-        let bytes = std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+        let bytes = std::fs::read(&path).map_err(EvalError::io(format!("reading {}", path.display())))?;
         let sha256 = hex::encode(Sha256::digest(&bytes));
         let recorded = recorded_sha256(run_dir, &path)?;
         match recorded {
             Some(r) if r == sha256 => {}
-            Some(r) => bail!(
-                "checkpoint {} has SHA-256 {sha256} but {} records {r}: the file is corrupt or was modified",
-                path.display(),
-                run_dir.join("checkpoints.sha256").display()
-            ),
+            Some(r) => {
+                return Err(EvalError::Run(format!(
+                    "checkpoint {} has SHA-256 {sha256} but {} records {r}: the file is corrupt or was modified",
+                    path.display(),
+                    run_dir.join("checkpoints.sha256").display()
+                )));
+            }
             None => {
-                bail!("checkpoint {} is not listed in {}", path.display(), run_dir.join("checkpoints.sha256").display())
+                return Err(EvalError::Run(format!(
+                    "checkpoint {} is not listed in {}",
+                    path.display(),
+                    run_dir.join("checkpoints.sha256").display()
+                )));
             }
         }
-        let loaded = load_policy(&path).with_context(|| format!("loading checkpoint {}", path.display()))?;
+        let loaded =
+            load_policy(&path).map_err(|e| EvalError::Run(format!("loading checkpoint {}: {e}", path.display())))?;
         Ok(Self { run_dir: run_dir.to_path_buf(), step, path, sha256, loaded })
     }
 
@@ -103,7 +110,7 @@ impl FrozenRun {
 
 fn recorded_sha256(run_dir: &Path, path: &Path) -> Result<Option<String>> {
     let manifest = run_dir.join("checkpoints.sha256");
-    let text = std::fs::read_to_string(&manifest).with_context(|| format!("reading {}", manifest.display()))?;
+    let text = std::fs::read_to_string(&manifest).map_err(EvalError::io(format!("reading {}", manifest.display())))?;
     let rel = path.strip_prefix(run_dir).unwrap_or(path).to_string_lossy().replace('\\', "/");
     Ok(text.lines().find_map(|l| l.split_once("  ").filter(|(_, p)| *p == rel).map(|(h, _)| h.to_string())))
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 use envs::{BuiltinFactory, TaskSpec};
 use eval::FrozenRun;
 use eval::canonical::{EvalSettings, evaluate};
-use eval::collect::{Mode, collect};
+use eval::collect::{Mode, Record, collect};
 use eval::gradients::{audit_buffers, audit_loss_settings, buffer_parts, collect_buffer, entropy_eps, minibatch};
 use eval::protocol::Stream;
 use eval::results::to_json_value;
@@ -76,13 +76,14 @@ fn two_evaluations_of_one_checkpoint_are_identical() {
     assert_eq!(serde_json::to_string(&a).unwrap(), serde_json::to_string(&b).unwrap());
     // And the visited states themselves, bit for bit, in both modes.
     for mode in [Mode::Stochastic, Mode::Deterministic] {
-        let x = collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 6, mode).unwrap();
-        let y = collect(r2.policy(), &BuiltinFactory, r2.task(), 7, Stream::Canonical, 6, mode).unwrap();
+        let x = collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 6, mode, Record::ALL).unwrap();
+        let y = collect(r2.policy(), &BuiltinFactory, r2.task(), 7, Stream::Canonical, 6, mode, Record::ALL).unwrap();
         assert_eq!(bits(&x.raw_obs()), bits(&y.raw_obs()));
         assert_eq!(bits(&x.actor_out()), bits(&y.actor_out()));
     }
     // Task instances reused across episodes (collect) give exactly what fresh ones do.
-    let x = collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 6, Mode::Stochastic).unwrap();
+    let x =
+        collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 6, Mode::Stochastic, Record::ALL).unwrap();
     for i in 0..6 {
         let fresh = eval::collect::run_episode(
             r.policy(),
@@ -92,6 +93,7 @@ fn two_evaluations_of_one_checkpoint_are_identical() {
             Stream::Canonical,
             i as u64,
             Mode::Stochastic,
+            Record::ALL,
         )
         .unwrap();
         assert_eq!(bits(&fresh.raw_obs), bits(&x.episodes[i].raw_obs), "episode {i}");
@@ -112,10 +114,23 @@ fn different_policies_see_the_same_resets_and_noise() {
     let b = run(tmp.path(), "b", Condition::Latent, 1);
     assert_ne!(a.sha256, b.sha256);
     let episodes = 5;
-    let ca = collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Canonical, episodes, Mode::Stochastic).unwrap();
-    let cb = collect(b.policy(), &BuiltinFactory, b.task(), 3, Stream::Canonical, episodes, Mode::Stochastic).unwrap();
-    let da =
-        collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Canonical, episodes, Mode::Deterministic).unwrap();
+    let ca =
+        collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Canonical, episodes, Mode::Stochastic, Record::ALL)
+            .unwrap();
+    let cb =
+        collect(b.policy(), &BuiltinFactory, b.task(), 3, Stream::Canonical, episodes, Mode::Stochastic, Record::ALL)
+            .unwrap();
+    let da = collect(
+        a.policy(),
+        &BuiltinFactory,
+        a.task(),
+        3,
+        Stream::Canonical,
+        episodes,
+        Mode::Deterministic,
+        Record::ALL,
+    )
+    .unwrap();
     let od = a.policy().obs_dim();
     let d = ACTION_DIM;
     let (sa, sb) = (a.policy().log_std().to_vec(), b.policy().log_std().to_vec());
@@ -146,7 +161,8 @@ fn different_policies_see_the_same_resets_and_noise() {
     first_obs.sort();
     first_obs.dedup();
     assert_eq!(first_obs.len(), episodes);
-    let donor = collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Donor, 1, Mode::Stochastic).unwrap();
+    let donor =
+        collect(a.policy(), &BuiltinFactory, a.task(), 3, Stream::Donor, 1, Mode::Stochastic, Record::ALL).unwrap();
     assert_ne!(bits(&donor.episodes[0].raw_obs[..od]), bits(&ca.episodes[0].raw_obs[..od]));
 }
 
@@ -365,7 +381,8 @@ fn common_states_score_every_policy_on_every_donor() {
     assert_eq!(n, vec![150, 150, 300]);
     // Policy j on donor j's states equals the four cells of its own donor-stream episodes.
     for (j, r) in runs.iter().enumerate() {
-        let own = collect(r.policy(), &BuiltinFactory, r.task(), 0, Stream::Donor, 3, Mode::Stochastic).unwrap();
+        let own =
+            collect(r.policy(), &BuiltinFactory, r.task(), 0, Stream::Donor, 3, Mode::Stochastic, Record::ALL).unwrap();
         let report =
             eval::canonical::geometry_report(r.policy(), &own.actor_out(), own.n_states(), &[0.05]).unwrap().unwrap();
         let c = report.cells();
@@ -376,4 +393,138 @@ fn common_states_score_every_policy_on_every_donor() {
     for row in 0..3 {
         assert!(v["p11"][row][1].as_f64().unwrap() > v["p11"][row][0].as_f64().unwrap());
     }
+}
+
+/// A per-state log sigma (`network.log_std = "state-tanh"`) goes through training, the evaluator and
+/// the gradient audit: the evaluator's four cells equal `FourCells` of the means and log sigmas
+/// computed here from the actor's outputs, and the audit's log sigma parts equal, per state,
+/// central differences of each loss part with respect to the log sigma outputs divided by the
+/// map's derivative.
+#[test]
+fn a_per_state_log_sigma_runs_through_the_evaluator_and_the_audits() {
+    use geometry::cells::{FourCells, PolicyBatch};
+    use geometry::margin::RangeMargin;
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = small_config(Condition::Executed, 3, Precision::F64);
+    cfg.network.log_std = ppo::head::LogStdKind::StateTanh;
+    cfg.network.log_std_init = -0.5;
+    cfg.validate().unwrap();
+    let r = train_run(&tmp.path().join("state"), &cfg);
+    let d = ACTION_DIM;
+    assert_eq!(r.policy().head().actor_outputs(), 2 * d);
+    assert!(r.policy().log_std().is_empty());
+    // log sigma = -5 + 7 (tanh z + 1) / 2 (CleanRL's SAC map, its default range).
+    let log_sigma = |z: f64| -5.0 + 3.5 * (z.tanh() + 1.0);
+
+    let s = settings(3);
+    let e = evaluate(&r, &BuiltinFactory, &s).unwrap();
+    let c =
+        collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 3, Mode::Stochastic, Record::ALL).unwrap();
+    let out = c.actor_out();
+    let n = out.len() / (2 * d);
+    let mu: Vec<f64> = out.chunks(2 * d).flat_map(|row| row[..d].to_vec()).collect();
+    let ls: Vec<f64> =
+        out.chunks(2 * d).flat_map(|row| row[d..].iter().map(|&z| log_sigma(z)).collect::<Vec<_>>()).collect();
+    let direct = FourCells::tanh(&PolicyBatch::new(&mu, &ls, n, d).unwrap(), RangeMargin::new(0.05).unwrap());
+    let g = e.geometry.as_ref().unwrap();
+    assert_eq!(g.n_states, n);
+    assert_eq!(serde_json::to_value(g.cells()).unwrap(), serde_json::to_value(direct).unwrap());
+    let mean_ls = ls.iter().sum::<f64>() / ls.len() as f64;
+    assert!((g.mean_log_std - mean_ls).abs() < 1e-12, "{} vs {mean_ls}", g.mean_log_std);
+    // The log sigmas really vary over states (the head is not a shared vector in disguise).
+    let spread = ls.iter().fold(f64::NEG_INFINITY, |a, &b| a.max(b)) - ls.iter().fold(f64::INFINITY, |a, &b| a.min(b));
+    assert!(spread > 1e-3, "per-state log sigma spread {spread}");
+
+    let b = 0;
+    let buf = collect_buffer(&r, &BuiltinFactory, 0, b).unwrap();
+    let parts = buffer_parts(&r, &buf, 0, b).unwrap();
+    let eps = entropy_eps(&r, buf.len(), 0, b).unwrap();
+    let head = r.policy().head().clone();
+    let settings = audit_loss_settings(&r).unwrap();
+    let loss_at = |actor_out: &[f64]| -> LossStats {
+        let mut mb = minibatch(&r, &buf, &eps);
+        mb.actor_out = actor_out;
+        minibatch_loss(&head, &settings, &mb, &mut LossGrads::default(), None).unwrap()
+    };
+    let h = 1e-6;
+    let mut x = buf.actor_out.clone();
+    let analytic = [&parts.surrogate_log_std, &parts.entropy_log_std, &parts.penalty_log_std];
+    for i in 0..d {
+        let mut through_map = [0.0; 3];
+        for k in 0..buf.len() {
+            let j = k * 2 * d + d + i;
+            let z = x[j];
+            x[j] = z + h;
+            let lp = loss_at(&x);
+            x[j] = z - h;
+            let lm = loss_at(&x);
+            x[j] = z;
+            let t = z.tanh();
+            let derivative = 3.5 * (1.0 - t * t);
+            for part in 0..3 {
+                through_map[part] += (part_loss(&lp, part) - part_loss(&lm, part)) / (2.0 * h) / derivative;
+            }
+        }
+        for part in 0..3 {
+            let an = analytic[part][i];
+            assert!(
+                (through_map[part] - an).abs() <= 1e-8 + 1e-5 * an.abs(),
+                "part {part} d/dlog sigma[{i}]: finite differences {} vs split {an}",
+                through_map[part]
+            );
+        }
+        assert!(parts.entropy_log_std[i] != 0.0 && parts.surrogate_log_std[i] != 0.0);
+    }
+    let collected: Vec<(u64, _)> = (0..2).map(|b| (b, collect_buffer(&r, &BuiltinFactory, 0, b).unwrap())).collect();
+    let audit = audit_buffers(&r, &collected, 0).unwrap();
+    assert!(audit.mu.entropy.cosine.is_some());
+}
+
+/// A clip head with SB3's latent interface box: the analytic latent-clip tail agrees with the
+/// counted clips within sampling error, and the range-margin occupancy (the like-for-like reading
+/// of a clip head's absolute margin) is the share of executed components with |y| >= 0.9.
+#[test]
+fn latent_clip_tail_and_range_occupancy_of_a_clip_head() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut cfg = small_config(Condition::Latent, 5, Precision::F64);
+    cfg.head = ppo::head::HeadKind::Clip;
+    cfg.latent_box = Some(0.8);
+    cfg.validate().unwrap();
+    let r = train_run(&tmp.path().join("clip"), &cfg);
+    let e = evaluate(&r, &BuiltinFactory, &settings(20)).unwrap();
+    let clip = e.stochastic.latent_clip.unwrap();
+    let analytic = clip.analytic_component_rate.unwrap();
+    let n = (clip.components as f64 / clip.component_rate).round();
+    let se = (analytic * (1.0 - analytic) / n).sqrt();
+    assert!(clip.component_rate > 0.05, "the box clips: {}", clip.component_rate);
+    assert!(
+        (clip.component_rate - analytic).abs() < 5.0 * se,
+        "counted {} vs analytic {analytic} (se {se})",
+        clip.component_rate
+    );
+    let c = collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 20, Mode::Stochastic, Record::ALL)
+        .unwrap();
+    let y: Vec<f64> = c.episodes.iter().flat_map(|ep| ep.y.iter().copied()).collect();
+    let direct = y.iter().filter(|v| v.abs() >= 0.9).count() as f64 / y.len() as f64;
+    assert_eq!(e.stochastic.near_boundary_realized_range, Some(direct));
+    // Tanh heads have no such reading.
+    let t = run(tmp.path(), "tanh", Condition::Latent, 5);
+    assert!(evaluate(&t, &BuiltinFactory, &settings(2)).unwrap().stochastic.near_boundary_realized_range.is_none());
+}
+
+/// The evaluation keeps the first stochastic episode's executed actions over its first steps
+/// (fig:phenomenon A): exactly the collected episode's, and their near-boundary share.
+#[test]
+fn the_trace_is_the_first_stochastic_episode() {
+    let tmp = tempfile::tempdir().unwrap();
+    let r = run(tmp.path(), "t", Condition::Executed, 2);
+    let e = evaluate(&r, &BuiltinFactory, &settings(3)).unwrap();
+    let t = e.trace.as_ref().unwrap();
+    let c =
+        collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 1, Mode::Stochastic, Record::ALL).unwrap();
+    let ep = &c.episodes[0];
+    assert_eq!((t.steps, t.action_dim), (ep.len.min(eval::results::TRACE_STEPS), ACTION_DIM));
+    assert_eq!(bits(&t.y), bits(&ep.y[..t.steps * ACTION_DIM]));
+    let near = t.y.iter().filter(|y| y.abs() >= 0.9).count() as f64 / t.y.len() as f64;
+    assert_eq!(t.near_boundary, near);
 }

@@ -124,23 +124,117 @@ impl FourCells {
 
     /// Near-boundary set {u <= lo_t} U {u >= hi_t} with lo_t < centre < hi_t.
     fn interval(batch: &PolicyBatch<'_>, lo_t: f64, hi_t: f64, centre: f64) -> FourCells {
-        let tail = |m: f64, inv_sigma: f64| normal_cdf((lo_t - m) * inv_sigma) + normal_cdf((m - hi_t) * inv_sigma);
+        let mut sums = IntervalSums::new(lo_t, hi_t, centre, batch.action_dim);
+        sums.add(batch).expect("one batch has one dimension and one log sigma");
+        sums.finish().expect("a policy batch has at least one state")
+    }
+}
+
+/// The sums behind [`FourCells`] for a near-boundary set {u <= lo_t} U {u >= hi_t}, fed with
+/// consecutive chunks of states. The sums run over the components in state order exactly as one
+/// pass over the concatenated batch would, so the cells of the chunks equal the cells of the whole
+/// batch bit for bit; callers that cannot hold every state at once (the common-state audit) score
+/// in chunks.
+#[derive(Debug, Clone)]
+pub struct IntervalSums {
+    lo_t: f64,
+    hi_t: f64,
+    centre: f64,
+    action_dim: usize,
+    /// A state-independent log sigma seen so far ([d]); every chunk must carry the same one.
+    shared_log_std: Option<Vec<f64>>,
+    s11: f64,
+    s10: f64,
+    /// Per-state log sigma: the running P01 sum over every (state, dimension) entry.
+    s01: f64,
+    entries01: usize,
+    components: usize,
+}
+
+impl IntervalSums {
+    pub fn new(lo_t: f64, hi_t: f64, centre: f64, action_dim: usize) -> Self {
+        IntervalSums {
+            lo_t,
+            hi_t,
+            centre,
+            action_dim,
+            shared_log_std: None,
+            s11: 0.0,
+            s10: 0.0,
+            s01: 0.0,
+            entries01: 0,
+            components: 0,
+        }
+    }
+
+    fn tail(&self, m: f64, inv_sigma: f64) -> f64 {
+        normal_cdf((self.lo_t - m) * inv_sigma) + normal_cdf((m - self.hi_t) * inv_sigma)
+    }
+
+    /// Adds the next chunk of states. Chunks must share the action dimension and, when log sigma
+    /// is state-independent, the log sigma vector. With per-state log sigma the first chunk must
+    /// hold at least two states (one state's row reads as a shared vector).
+    pub fn add(&mut self, batch: &PolicyBatch<'_>) -> Result<(), GeometryError> {
+        let d = self.action_dim;
+        if batch.action_dim != d {
+            return Err(GeometryError::value("action dimension of a chunk", batch.action_dim, format!("d = {d}")));
+        }
         // 1/sigma once per entry of log_std (d of them when it is shared across states).
         let inv_sigma: Vec<f64> = batch.log_std.iter().map(|l| (-l).exp()).collect();
-        let n = (batch.n_states * batch.action_dim) as f64;
-        let (mut s11, mut s10) = (0.0, 0.0);
-        let d = batch.action_dim;
-        let shared = inv_sigma.len() == d;
-        for (k, &m) in batch.mu.iter().enumerate() {
-            let is = if shared { inv_sigma[k % d] } else { inv_sigma[k] };
-            s11 += tail(m, is);
-            if m <= lo_t || m >= hi_t {
-                s10 += 1.0;
+        // A one-state chunk cannot tell a shared [d] vector from its own row; once the chunks have
+        // been per state, it is read as a row.
+        let shared = !batch.state_dependent_std() && self.entries01 == 0;
+        if shared {
+            match &self.shared_log_std {
+                None => self.shared_log_std = Some(batch.log_std.to_vec()),
+                Some(prev) if prev.iter().zip(batch.log_std).all(|(a, b)| a.to_bits() == b.to_bits()) => {}
+                Some(_) => {
+                    return Err(GeometryError::value(
+                        "log_std of a chunk",
+                        "a different state-independent vector",
+                        "the same log sigma in every chunk",
+                    ));
+                }
             }
         }
-        let p01 = inv_sigma.iter().map(|&is| tail(centre, is)).sum::<f64>() / inv_sigma.len() as f64;
-        let p00 = if centre <= lo_t || centre >= hi_t { 1.0 } else { 0.0 };
-        Self::from_cells(s11 / n, s10 / n, p01, p00)
+        for (k, &m) in batch.mu.iter().enumerate() {
+            let is = if shared { inv_sigma[k % d] } else { inv_sigma[k] };
+            self.s11 += self.tail(m, is);
+            if m <= self.lo_t || m >= self.hi_t {
+                self.s10 += 1.0;
+            }
+        }
+        if !shared {
+            for &is in &inv_sigma {
+                self.s01 += self.tail(self.centre, is);
+            }
+            self.entries01 += inv_sigma.len();
+        }
+        self.components += batch.mu.len();
+        Ok(())
+    }
+
+    /// The cells of every state added so far.
+    pub fn finish(&self) -> Result<FourCells, GeometryError> {
+        if self.components == 0 {
+            return Err(GeometryError::value("number of states N", 0, "N >= 1"));
+        }
+        let n = self.components as f64;
+        let p01 = match &self.shared_log_std {
+            Some(ls) if self.entries01 == 0 => {
+                ls.iter().map(|l| self.tail(self.centre, (-l).exp())).sum::<f64>() / ls.len() as f64
+            }
+            Some(_) => {
+                return Err(GeometryError::value(
+                    "log_std of the chunks",
+                    "a mix of shared and per-state vectors",
+                    "one kind for every chunk",
+                ));
+            }
+            None => self.s01 / self.entries01 as f64,
+        };
+        let p00 = if self.centre <= self.lo_t || self.centre >= self.hi_t { 1.0 } else { 0.0 };
+        Ok(FourCells::from_cells(self.s11 / n, self.s10 / n, p01, p00))
     }
 }
 

@@ -232,3 +232,100 @@ pub fn executed_entropy_quadrature(
     }
     ExecutedEntropyEstimate { value, grad_mu, grad_log_std }
 }
+
+/// Batch means of H(u), H(a) and dH(a)/d(mu, log sigma) by adaptive quadrature and by the
+/// K-sample estimator: what `bppo entropy --json` prints and the Python package returns.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EntropySummary {
+    pub map: SquashMap,
+    pub n_states: usize,
+    pub action_dim: usize,
+    /// 1 (one plain draw) or an even K (K/2 antithetic pairs).
+    pub samples: usize,
+    pub seed: u64,
+    pub latent_entropy: f64,
+    pub executed_entropy_quadrature: f64,
+    pub executed_entropy_estimate: f64,
+    pub grad_mu_quadrature: Vec<f64>,
+    pub grad_mu_estimate: Vec<f64>,
+    pub grad_log_std_quadrature: Vec<f64>,
+    pub grad_log_std_estimate: Vec<f64>,
+}
+
+impl EntropySummary {
+    /// The summary of `batch` under `map`. The estimator's noise is one ChaCha8 stream seeded with
+    /// `seed`, `rows * d` standard normals per state in state order (`rows` = 1 for K = 1, K/2
+    /// antithetic pairs otherwise). Quadrature runs per cell in parallel and is summed in cell
+    /// order, so the result does not depend on the thread count.
+    pub fn compute(
+        map: SquashMap,
+        batch: &crate::cells::PolicyBatch<'_>,
+        samples: usize,
+        seed: u64,
+    ) -> Result<EntropySummary, crate::GeometryError> {
+        use rand::{RngExt, SeedableRng};
+        use rayon::prelude::*;
+        let k = samples;
+        if !(k == 1 || (k >= 2 && k.is_multiple_of(2))) {
+            return Err(crate::GeometryError::value("samples", k, "1 or an even number >= 2 (antithetic pairs)"));
+        }
+        let (n, d) = (batch.n_states(), batch.action_dim());
+        let (mu, ls) = (batch.mu(), batch.log_std());
+        let shared_ls = ls.len() == d;
+        let ls_of = |s: usize| if shared_ls { ls } else { &ls[s * d..(s + 1) * d] };
+        let quad: Vec<(f64, f64, f64)> = (0..n * d)
+            .into_par_iter()
+            .map(|c| {
+                let e = executed_entropy_component(map, mu[c], ls_of(c / d)[c % d], QuadratureMethod::Adaptive);
+                (e.entropy, e.grad_mu, e.grad_log_std)
+            })
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let rows = if k == 1 { 1 } else { k / 2 };
+        let mut eps = vec![0.0; rows * d];
+        let (mut gm, mut gs) = (vec![0.0; d], vec![0.0; d]);
+        let (mut h_u, mut h_quad, mut h_est) = (0.0, 0.0, 0.0);
+        let (mut gm_q, mut gs_q, mut gm_e, mut gs_e) = (vec![0.0; d], vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+        for s in 0..n {
+            let m = &mu[s * d..(s + 1) * d];
+            let l = ls_of(s);
+            h_u += latent_entropy(l);
+            for i in 0..d {
+                let (h, g_mu, g_ls) = quad[s * d + i];
+                h_quad += h;
+                gm_q[i] += g_mu;
+                gs_q[i] += g_ls;
+            }
+            for e in eps.iter_mut() {
+                *e = rng.sample(rand_distr::StandardNormal);
+            }
+            h_est += if k == 1 {
+                sampled_executed_entropy_into(map, m, l, &eps, &mut gm, &mut gs)
+            } else {
+                antithetic_executed_entropy_into(map, m, l, &eps, &mut gm, &mut gs)
+            };
+            for i in 0..d {
+                gm_e[i] += gm[i];
+                gs_e[i] += gs[i];
+            }
+        }
+        let nf = n as f64;
+        for v in [&mut gm_q, &mut gs_q, &mut gm_e, &mut gs_e] {
+            v.iter_mut().for_each(|x| *x /= nf);
+        }
+        Ok(EntropySummary {
+            map,
+            n_states: n,
+            action_dim: d,
+            samples: k,
+            seed,
+            latent_entropy: h_u / nf,
+            executed_entropy_quadrature: h_quad / nf,
+            executed_entropy_estimate: h_est / nf,
+            grad_mu_quadrature: gm_q,
+            grad_mu_estimate: gm_e,
+            grad_log_std_quadrature: gs_q,
+            grad_log_std_estimate: gs_e,
+        })
+    }
+}

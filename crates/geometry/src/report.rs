@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use crate::GeometryError;
-use crate::cells::{FourCells, MeanStatistics, PolicyBatch};
+use crate::cells::{FourCells, IntervalSums, MeanStatistics, PolicyBatch};
 use crate::maps::{ActionBox, ActionMap};
 use crate::margin::{AbsoluteMargin, RangeMargin};
 
@@ -27,6 +27,14 @@ pub enum Boundary {
 impl Boundary {
     /// The four cells of `batch` at `margin`, with the thresholds they were computed at.
     pub fn cells(&self, batch: &PolicyBatch<'_>, margin: &Margin) -> Result<CellsAtMargin, GeometryError> {
+        let mut chunked = self.chunked_cells(margin, batch.action_dim())?;
+        chunked.add(batch)?;
+        chunked.finish()
+    }
+
+    /// [`Boundary::cells`] for a batch given in consecutive chunks of states: the same numbers, bit
+    /// for bit, without holding every state at once.
+    pub fn chunked_cells(&self, margin: &Margin, action_dim: usize) -> Result<ChunkedCells, GeometryError> {
         margin.check_fits(self)?;
         let (range, absolute) = match margin {
             Margin::Range(r) => (Some(r.fraction()), None),
@@ -35,13 +43,14 @@ impl Boundary {
         Ok(match *self {
             Boundary::Tanh { executed } => {
                 let r = margin.to_range(&executed)?;
-                CellsAtMargin {
+                let u = r.latent_threshold();
+                ChunkedCells {
                     margin: range,
                     absolute_margin: absolute,
                     range_fraction: absolute.map(|_| r.fraction()),
-                    latent_threshold: Some(r.latent_threshold()),
+                    latent_threshold: Some(u),
                     thresholds: None,
-                    cells: FourCells::tanh(batch, r),
+                    sums: IntervalSums::new(-u, u, 0.0, action_dim),
                 }
             }
             Boundary::Clip { executed } => {
@@ -49,14 +58,15 @@ impl Boundary {
                     Margin::Range(r) => r.to_absolute(&executed),
                     Margin::Absolute(a) => *a,
                 };
+                a.check_fits(&executed)?;
                 let (lo, hi) = a.thresholds(&executed);
-                CellsAtMargin {
+                ChunkedCells {
                     margin: range,
                     absolute_margin: absolute,
                     range_fraction: None,
                     latent_threshold: None,
                     thresholds: Some([lo, hi]),
-                    cells: FourCells::clip(batch, executed, a)?,
+                    sums: IntervalSums::new(lo, hi, executed.centre(), action_dim),
                 }
             }
         })
@@ -140,6 +150,36 @@ pub struct CellsAtMargin {
     pub thresholds: Option<[f64; 2]>,
     #[serde(flatten)]
     pub cells: FourCells,
+}
+
+/// The cells at one margin under construction from chunks of states ([`Boundary::chunked_cells`]).
+#[derive(Debug, Clone)]
+pub struct ChunkedCells {
+    margin: Option<f64>,
+    absolute_margin: Option<f64>,
+    range_fraction: Option<f64>,
+    latent_threshold: Option<f64>,
+    thresholds: Option<[f64; 2]>,
+    sums: IntervalSums,
+}
+
+impl ChunkedCells {
+    /// Adds the next chunk of states (in the order of the whole batch).
+    pub fn add(&mut self, batch: &PolicyBatch<'_>) -> Result<(), GeometryError> {
+        self.sums.add(batch)
+    }
+
+    /// The cells of every state added so far.
+    pub fn finish(&self) -> Result<CellsAtMargin, GeometryError> {
+        Ok(CellsAtMargin {
+            margin: self.margin,
+            absolute_margin: self.absolute_margin,
+            range_fraction: self.range_fraction,
+            latent_threshold: self.latent_threshold,
+            thresholds: self.thresholds,
+            cells: self.sums.finish()?,
+        })
+    }
 }
 
 /// |mu| quantiles (NumPy's linear interpolation).

@@ -290,3 +290,43 @@ proptest! {
         prop_assert!(a.flip_rate_hz <= 1.0 / 0.015 + 1e-9);
     }
 }
+
+#[test]
+fn cells_from_chunks_equal_the_whole_batch_bit_for_bit() {
+    use geometry::report::{Boundary, Margin};
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let (n, d) = (97, 4);
+    let mu: Vec<f64> = (0..n * d).map(|_| 1.3 * rng.sample::<f64, _>(StandardNormal)).collect();
+    let per_state: Vec<f64> = (0..n * d).map(|_| -1.0 + 0.4 * rng.sample::<f64, _>(StandardNormal)).collect();
+    let shared: Vec<f64> = vec![-0.7, -1.1, 0.2, -0.3];
+    let boundaries = [
+        (Boundary::Tanh { executed: ActionBox::UNIT }, Margin::Range(RangeMargin::new(0.05).unwrap())),
+        (Boundary::Clip { executed: ActionBox::SYMMETRIC }, Margin::Absolute(AbsoluteMargin::new(0.1).unwrap())),
+    ];
+    let bits = |c: &FourCells| [c.p11, c.p10, c.p01, c.p00, c.interaction].map(f64::to_bits);
+    for (boundary, margin) in boundaries {
+        for ls in [&shared, &per_state] {
+            let whole = boundary.cells(&batch(&mu, ls, n, d), &margin).unwrap();
+            // Chunks of 3 end with a one-state chunk (97 = 32 * 3 + 1).
+            let sizes: &[usize] = if ls.len() == d { &[1, 7, 50, 97] } else { &[3, 7, 50, 97] };
+            for &chunk in sizes {
+                let mut acc = boundary.chunked_cells(&margin, d).unwrap();
+                for start in (0..n).step_by(chunk) {
+                    let rows = chunk.min(n - start);
+                    let ls_part = if ls.len() == d { &ls[..] } else { &ls[start * d..(start + rows) * d] };
+                    acc.add(&batch(&mu[start * d..(start + rows) * d], ls_part, rows, d)).unwrap();
+                }
+                let got = acc.finish().unwrap();
+                assert_eq!(bits(&got.cells), bits(&whole.cells), "{boundary:?}, chunks of {chunk}");
+                assert_eq!(got.latent_threshold, whole.latent_threshold);
+                assert_eq!(got.thresholds, whole.thresholds);
+            }
+        }
+        // A chunk with another shared log sigma, or no chunk at all, is an error.
+        let mut acc = boundary.chunked_cells(&margin, d).unwrap();
+        assert!(acc.finish().is_err());
+        acc.add(&batch(&mu[..d], &shared, 1, d)).unwrap();
+        let other = vec![0.0; d];
+        assert!(acc.add(&batch(&mu[d..2 * d], &other, 1, d)).is_err());
+    }
+}

@@ -9,14 +9,14 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use crate::error::{Result, TaskError};
 
 /// The `site-packages` directory of the project's Python environment.
-pub fn site_packages() -> anyhow::Result<PathBuf> {
+pub fn site_packages() -> Result<PathBuf> {
     if let Some(dir) = std::env::var_os("BPPO_SITE_PACKAGES") {
         let dir = PathBuf::from(dir);
         if !dir.is_dir() {
-            bail!("BPPO_SITE_PACKAGES={} is not a directory", dir.display());
+            return Err(TaskError::Assets(format!("BPPO_SITE_PACKAGES={} is not a directory", dir.display())));
         }
         return Ok(dir);
     }
@@ -34,17 +34,20 @@ pub fn site_packages() -> anyhow::Result<PathBuf> {
             }
         }
     }
-    bail!(
+    Err(TaskError::Assets(format!(
         "no Python environment found (looked in {}); run `cargo xtask setup` or set BPPO_SITE_PACKAGES",
         tried.join(", ")
-    )
+    )))
 }
 
 /// A file inside an installed package, e.g. `package_file("dm_control", "suite/dog.xml")`.
-pub fn package_file(package: &str, relative: &str) -> anyhow::Result<PathBuf> {
+pub fn package_file(package: &str, relative: &str) -> Result<PathBuf> {
     let path = site_packages()?.join(package).join(relative);
     if !path.is_file() {
-        bail!("{} not found (is {package} installed in the project's .venv? run `cargo xtask setup`)", path.display());
+        return Err(TaskError::Assets(format!(
+            "{} not found (is {package} installed in the project's .venv? run `cargo xtask setup`)",
+            path.display()
+        )));
     }
-    path.canonicalize().with_context(|| format!("cannot resolve {}", path.display()))
+    path.canonicalize().map_err(|e| TaskError::io(&path, e))
 }

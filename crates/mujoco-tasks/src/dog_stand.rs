@@ -35,8 +35,8 @@
 
 use std::sync::OnceLock;
 
-use anyhow::{Context, bail};
-use envs::{Env, EnvSpec, StepOutcome};
+use crate::error::{Result, TaskError};
+use envs::{EnvSpec, StepOutcome};
 use mujoco_rs::prelude::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -48,7 +48,9 @@ use crate::tolerance::{DEFAULT_VALUE_AT_MARGIN, Sigmoid, tolerance};
 /// DeepMind Control dog-stand.
 pub struct DogStand {
     spec: EnvSpec,
-    data: MjData<Box<MjModel>>,
+    /// Every instance steps its own data against the one compiled model of the process: the model
+    /// (about 73 MB, most of it meshes) is read-only during simulation.
+    data: MjData<&'static MjModel>,
     layout: Layout,
     /// `0.9 * [z_torso, z_pelvis]` at the default pose (dm_control `_stand_height`).
     stand_height: [f64; 2],
@@ -109,23 +111,22 @@ impl DogStand {
         (30.0f64 * (std::f64::consts::PI / 180.0)).cos()
     }
 
-    /// A new instance (the model is compiled once per process and copied).
-    pub fn new() -> anyhow::Result<Self> {
-        let model = dog_stand_model()?.clone();
-        Self::from_model(model)
+    /// A new instance (the model is compiled once per process and shared by every instance).
+    pub fn new() -> Result<Self> {
+        Self::from_model(dog_stand_model()?)
     }
 
     /// Builds the task from a task spec's options; dog-stand has none.
-    pub fn from_options(options: &std::collections::BTreeMap<String, String>) -> anyhow::Result<Self> {
+    pub fn from_options(options: &std::collections::BTreeMap<String, String>) -> Result<Self> {
         if let Some((key, value)) = options.iter().next() {
-            bail!("task {} takes no options, got {key:?} = {value:?}", Self::NAME);
+            return Err(TaskError::Input(format!("task {} takes no options, got {key:?} = {value:?}", Self::NAME)));
         }
         Self::new()
     }
 
-    fn from_model(model: MjModel) -> anyhow::Result<Self> {
-        let layout = Layout::resolve(&model)?;
-        let data = MjData::new(Box::new(model));
+    fn from_model(model: &'static MjModel) -> Result<Self> {
+        let layout = Layout::resolve(model)?;
+        let data = MjData::new(model);
         let spec = EnvSpec {
             name: Self::NAME.to_string(),
             obs_dim: Self::OBS_DIM,
@@ -163,7 +164,7 @@ impl DogStand {
     }
 
     /// The MuJoCo model and data (read-only), for diagnostics and benchmarks.
-    pub fn data(&self) -> &MjData<Box<MjModel>> {
+    pub fn data(&self) -> &MjData<&'static MjModel> {
         &self.data
     }
 
@@ -203,29 +204,36 @@ impl DogStand {
     }
 
     /// `with physics.model.disable('actuation'): physics.forward()`.
+    ///
+    /// The shared model cannot be toggled while other instances step it, so the forward pass runs
+    /// against a by-value copy of the model's C struct with the flag set: the same arrays, other
+    /// options. `mj_forward` only reads the model.
     fn forward_without_actuation(&mut self) {
-        let flag = MjtDisableBit::mjDSBL_ACTUATION as i32;
-        let saved = self.data.model_opt().disableflags;
-        self.data.model_opt_mut().disableflags = saved | flag;
-        self.data.forward();
-        self.data.model_opt_mut().disableflags = saved;
+        let model: &MjModel = self.data.model();
+        // SAFETY: `view` is a bitwise copy of a live `mjModel` (plain data, no destructor), used
+        // only for this call while `model` (the owner of every array it points to) is borrowed.
+        let mut view: mujoco_rs::mujoco_c::mjModel = unsafe { std::ptr::read(model.ffi()) };
+        view.opt.disableflags |= MjtDisableBit::mjDSBL_ACTUATION as i32;
+        unsafe { mujoco_rs::mujoco_c::mj_forward(&view, self.data.ffi_mut()) }
     }
 
     /// Resets to the default pose, then sets `qpos`, `qvel`, `act` (e.g. a state captured from
     /// dm_control right after its reset) and recomputes derived quantities exactly as dm_control's
     /// `after_reset` does. Writes the first observation.
-    pub fn reset_to_state(&mut self, qpos: &[f64], qvel: &[f64], act: &[f64], obs: &mut [f64]) -> anyhow::Result<()> {
+    pub fn reset_to_state(&mut self, qpos: &[f64], qvel: &[f64], act: &[f64], obs: &mut [f64]) -> Result<()> {
         let (nq, nv, na) = (self.data.qpos().len(), self.data.qvel().len(), self.data.act().len());
         if qpos.len() != nq || qvel.len() != nv || act.len() != na {
-            bail!(
+            return Err(TaskError::Input(format!(
                 "initial state has qpos {}, qvel {}, act {} values; dog-stand expects {nq}, {nv}, {na}",
                 qpos.len(),
                 qvel.len(),
                 act.len()
-            );
+            )));
         }
         if let Some(bad) = qpos.iter().chain(qvel).chain(act).find(|v| !v.is_finite()) {
-            bail!("initial state contains a non-finite value ({bad}); expected finite qpos, qvel, act");
+            return Err(TaskError::Input(format!(
+                "initial state contains a non-finite value ({bad}); expected finite qpos, qvel, act"
+            )));
         }
         self.reset_to_default_pose();
         self.data.qpos_mut().copy_from_slice(qpos);
@@ -299,12 +307,9 @@ impl DogStand {
     }
 }
 
-impl Env for DogStand {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
-    fn reset(&mut self, seed: u64, obs: &mut [f64]) {
+impl DogStand {
+    /// [`Env::reset`] of this task, which cannot fail.
+    pub fn reset(&mut self, seed: u64, obs: &mut [f64]) {
         self.reset_to_default_pose();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let azimuth = rng.random::<f64>() * (2.0 * std::f64::consts::PI);
@@ -324,7 +329,8 @@ impl Env for DogStand {
         self.write_observation(obs);
     }
 
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
+    /// [`Env::step`] of this task, which cannot fail.
+    pub fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
         assert_eq!(action.len(), Self::ACTION_DIM, "dog-stand takes 38 actions");
         assert!(!self.needs_reset, "dog-stand stepped after the episode ended; call reset first");
         self.data.ctrl_mut().copy_from_slice(action);
@@ -354,16 +360,23 @@ impl Env for DogStand {
     }
 }
 
+envs::impl_infallible_env!(DogStand);
+
 impl Layout {
-    fn resolve(model: &MjModel) -> anyhow::Result<Self> {
+    fn resolve(model: &MjModel) -> Result<Self> {
         let id = |kind: MjtObjBase, name: &str| {
-            model.name_to_id(kind, name).with_context(|| format!("dog model has no {kind:?} named {name:?}"))
+            model
+                .name_to_id(kind, name)
+                .ok_or_else(|| TaskError::Model(format!("dog model has no {kind:?} named {name:?}")))
         };
         let body = |name: &str| id(MjtObjBase::mjOBJ_BODY, name);
-        let sensor = |name: &str, dim: i32| -> anyhow::Result<usize> {
+        let sensor = |name: &str, dim: i32| -> Result<usize> {
             let s = id(MjtObjBase::mjOBJ_SENSOR, name)?;
             if model.sensor_dim()[s] != dim {
-                bail!("dog sensor {name:?} has dimension {}, expected {dim}", model.sensor_dim()[s]);
+                return Err(TaskError::Model(format!(
+                    "dog sensor {name:?} has dimension {}, expected {dim}",
+                    model.sensor_dim()[s]
+                )));
             }
             Ok(model.sensor_adr()[s] as usize)
         };
@@ -377,7 +390,7 @@ impl Layout {
         }
         let root = id(MjtObjBase::mjOBJ_JOINT, "root")?;
         if model.jnt_type()[root] != MjtJoint::mjJNT_FREE {
-            bail!("dog joint \"root\" is not a free joint");
+            return Err(TaskError::Model("dog joint \"root\" is not a free joint".into()));
         }
         let layout = Layout {
             hinge_qpos,
@@ -395,41 +408,66 @@ impl Layout {
         let f = model.ffi();
         let sizes = (f.nq, f.nv, f.nu, f.na, layout.hinge_qpos.len());
         if sizes != (80, 79, 38, 38, 73) {
-            bail!("dog-stand model has (nq, nv, nu, na, hinges) = {sizes:?}, expected (80, 79, 38, 38, 73)");
+            return Err(TaskError::Model(format!(
+                "dog-stand model has (nq, nv, nu, na, hinges) = {sizes:?}, expected (80, 79, 38, 38, 73)"
+            )));
         }
         if f.opt.timestep != DogStand::PHYSICS_TIMESTEP {
-            bail!("dog-stand timestep is {}, expected {}", f.opt.timestep, DogStand::PHYSICS_TIMESTEP);
+            return Err(TaskError::Model(format!(
+                "dog-stand timestep is {}, expected {}",
+                f.opt.timestep,
+                DogStand::PHYSICS_TIMESTEP
+            )));
         }
         Ok(layout)
     }
 }
 
 /// The edited, compiled dog-stand model, built once per process from the installed dm_control wheel.
-pub fn dog_stand_model() -> anyhow::Result<&'static MjModel> {
+pub fn dog_stand_model() -> Result<&'static MjModel> {
     static MODEL: OnceLock<Result<MjModel, String>> = OnceLock::new();
     MODEL
-        .get_or_init(|| build_dog_stand_model().map_err(|e| format!("{e:#}")))
+        .get_or_init(|| cached_dog_stand_model().map_err(|e| format!("{e:#}")))
         .as_ref()
-        .map_err(|e| anyhow::anyhow!("{e}"))
+        .map_err(|e| TaskError::Model(e.to_string()))
+}
+
+/// [`build_dog_stand_model`] through the model cache ([`crate::model_cache`]): the inputs are
+/// `dog.xml`, the suite's shared `common/` XML and `dog_assets/`. Bump `recipe` when
+/// [`build_dog_stand_model`] edits the model differently.
+fn cached_dog_stand_model() -> Result<MjModel> {
+    let xml = crate::assets::package_file("dm_control", "suite/dog.xml")?;
+    let suite = xml.parent().expect("a file has a parent").to_path_buf();
+    let inputs = crate::model_cache::ModelInputs {
+        name: "dog-stand",
+        recipe: 1,
+        paths: vec![xml, suite.join("common"), suite.join("dog_assets")],
+    };
+    crate::model_cache::load_or_build(crate::model_cache::cache_dir().as_deref(), &inputs, build_dog_stand_model)
 }
 
 /// dm_control `dog.make_model(floor_size=15, remove_ball=True)`, on an MjSpec.
-pub fn build_dog_stand_model() -> anyhow::Result<MjModel> {
+pub fn build_dog_stand_model() -> Result<MjModel> {
     let xml = crate::assets::package_file("dm_control", "suite/dog.xml")?;
-    let mut spec = MjSpec::from_xml(&xml).map_err(|e| anyhow::anyhow!("cannot parse {}: {e}", xml.display()))?;
+    let mut spec =
+        MjSpec::from_xml(&xml).map_err(|e| TaskError::Model(format!("cannot parse {}: {e}", xml.display())))?;
     // floor_size = _WALK_SPEED * _DEFAULT_TIME_LIMIT = 1 * 15.
-    spec.geom_mut("floor").context("dog.xml has no geom \"floor\"")?.with_size([15.0, 15.0, 0.1]);
+    spec.geom_mut("floor")
+        .ok_or_else(|| TaskError::Model("dog.xml has no geom \"floor\"".into()))?
+        .with_size([15.0, 15.0, 0.1]);
     // SAFETY: each element is looked up afresh and deleted once; no handle outlives its deletion.
     unsafe {
-        spec.body_mut("ball").context("dog.xml has no body \"ball\"")?.delete()?;
+        spec.body_mut("ball").ok_or_else(|| TaskError::Model("dog.xml has no body \"ball\"".into()))?.delete()?;
         for geom in ["target", "wall_px", "wall_nx", "wall_py", "wall_ny"] {
-            spec.geom_mut(geom).with_context(|| format!("dog.xml has no geom {geom:?}"))?.delete()?;
+            spec.geom_mut(geom).ok_or_else(|| TaskError::Model(format!("dog.xml has no geom {geom:?}")))?.delete()?;
         }
         for camera in ["ball", "head"] {
-            spec.camera_mut(camera).with_context(|| format!("dog.xml has no camera {camera:?}"))?.delete()?;
+            spec.camera_mut(camera)
+                .ok_or_else(|| TaskError::Model(format!("dog.xml has no camera {camera:?}")))?
+                .delete()?;
         }
     }
-    spec.compile().map_err(|e| anyhow::anyhow!("cannot compile the dog-stand model: {e}"))
+    spec.compile().map_err(|e| TaskError::Model(format!("cannot compile the dog-stand model: {e}")))
 }
 
 impl crate::task::MujocoTask for DogStand {
@@ -462,7 +500,7 @@ impl crate::task::MujocoTask for DogStand {
     fn act(&self) -> &[f64] {
         DogStand::act(self)
     }
-    fn reset_to_state(&mut self, qpos: &[f64], qvel: &[f64], act: &[f64], obs: &mut [f64]) -> anyhow::Result<()> {
+    fn reset_to_state(&mut self, qpos: &[f64], qvel: &[f64], act: &[f64], obs: &mut [f64]) -> Result<()> {
         DogStand::reset_to_state(self, qpos, qvel, act, obs)
     }
 }

@@ -6,8 +6,9 @@
 //! repository.
 
 pub mod assets;
-pub mod bench;
 pub mod dog_stand;
+pub mod error;
+pub mod model_cache;
 pub mod myoleg;
 mod physics;
 pub mod registry;
@@ -15,6 +16,7 @@ pub mod task;
 pub mod tolerance;
 
 pub use dog_stand::DogStand;
+pub use error::TaskError;
 pub use myoleg::MyoLegWalk;
 pub use registry::{TaskInfo, TaskRegistry, task_list};
 pub use task::{MujocoTask, make_mujoco_task};

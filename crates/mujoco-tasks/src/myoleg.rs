@@ -21,7 +21,7 @@ pub mod reference;
 use std::collections::BTreeMap;
 use std::f64::consts::PI;
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Result, TaskError};
 use envs::{Env, EnvSpec, StepOutcome};
 use mujoco_rs::prelude::*;
 use mujoco_rs::wrappers::mj_editing::MjtLimited;
@@ -140,7 +140,9 @@ impl MyoLegOptions {
                         "muscle" => Actuation::Muscle,
                         "motor" => Actuation::Motor,
                         v => {
-                            bail!("myoleg-walk option actuation = {v:?}; expected muscle or motor")
+                            return Err(TaskError::Input(format!(
+                                "myoleg-walk option actuation = {v:?}; expected muscle or motor"
+                            )));
                         }
                     }
                 }
@@ -149,9 +151,11 @@ impl MyoLegOptions {
                         "filter" => MuscleDynamics::Filter,
                         "override" => MuscleDynamics::Override,
                         "symmetric-tau" => MuscleDynamics::SymmetricTau,
-                        v => bail!(
-                            "myoleg-walk option muscle-dynamics = {v:?}; expected filter, override or symmetric-tau"
-                        ),
+                        v => {
+                            return Err(TaskError::Input(format!(
+                                "myoleg-walk option muscle-dynamics = {v:?}; expected filter, override or symmetric-tau"
+                            )));
+                        }
                     }
                 }
                 "velocity-reward" => {
@@ -159,13 +163,19 @@ impl MyoLegOptions {
                         "off" | "false" => false,
                         "on" | "true" => true,
                         v => {
-                            bail!("myoleg-walk option velocity-reward = {v:?}; expected off or on")
+                            return Err(TaskError::Input(format!(
+                                "myoleg-walk option velocity-reward = {v:?}; expected off or on"
+                            )));
                         }
                     }
                 }
                 "cycle-period" => {
-                    let p: f64 = value.parse().ok().filter(|p: &f64| p.is_finite() && *p > 0.0).with_context(|| {
-                        format!("myoleg-walk option cycle-period = {value:?}; expected a positive number of seconds")
+                    let p: f64 = value.parse().ok().filter(|p: &f64| p.is_finite() && *p > 0.0).ok_or_else(|| {
+                        TaskError::Input({
+                            format!(
+                                "myoleg-walk option cycle-period = {value:?}; expected a positive number of seconds"
+                            )
+                        })
                     })?;
                     out.cycle_period = p;
                 }
@@ -173,10 +183,19 @@ impl MyoLegOptions {
                     out.reset_pose = match value.as_str() {
                         "reference" => ResetPose::Reference,
                         "standing" => ResetPose::Standing,
-                        v => bail!("myoleg-walk option reset-pose = {v:?}; expected reference or standing"),
+                        v => {
+                            return Err(TaskError::Input(format!(
+                                "myoleg-walk option reset-pose = {v:?}; expected reference or standing"
+                            )));
+                        }
                     }
                 }
-                k => bail!("unknown myoleg-walk option {k:?}; expected one of {}", Self::KEYS.join(", ")),
+                k => {
+                    return Err(TaskError::Input(format!(
+                        "unknown myoleg-walk option {k:?}; expected one of {}",
+                        Self::KEYS.join(", ")
+                    )));
+                }
             }
         }
         Ok(out)
@@ -240,7 +259,7 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
     let mut spec = assets.myosuite_spec()?;
     for joint in TRACKED_JOINTS {
         let act = spec.add_actuator().with_trntype(MjtTrn::mjTRN_JOINT);
-        act.set_name(&format!("motor_{joint}")).map_err(|e| anyhow::anyhow!("naming motor_{joint}: {e}"))?;
+        act.set_name(&format!("motor_{joint}")).map_err(|e| TaskError::Model(format!("naming motor_{joint}: {e}")))?;
         act.set_target(joint);
         act.set_to_motor();
         act.gear_mut()[0] = MOTOR_GEAR;
@@ -256,7 +275,7 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
             }
         }
     }
-    let mut model = spec.compile().map_err(|e| anyhow::anyhow!("compiling the MyoLeg task model: {e}"))?;
+    let mut model = spec.compile().map_err(|e| TaskError::Model(format!("compiling the MyoLeg task model: {e}")))?;
     model::hide_terrain(&mut model)?;
     check_model(&model)?;
     Ok(model)
@@ -267,14 +286,16 @@ fn check_model(model: &MjModel) -> Result<()> {
     let m = model.ffi();
     let (nq, nv, nu, na) = (m.nq, m.nv, m.nu, m.na);
     if (nq, nv, nu, na) != (35, 34, 94, 80) {
-        bail!("MyoLeg task model has nq {nq}, nv {nv}, nu {nu}, na {na}; expected 35, 34, 94, 80");
+        return Err(TaskError::Model(format!(
+            "MyoLeg task model has nq {nq}, nv {nv}, nu {nu}, na {na}; expected 35, 34, 94, 80"
+        )));
     }
     if (m.opt.timestep - TIMESTEP).abs() > 1e-15 {
-        bail!("MyoLeg model timestep {} s; expected {TIMESTEP}", m.opt.timestep);
+        return Err(TaskError::Model(format!("MyoLeg model timestep {} s; expected {TIMESTEP}", m.opt.timestep)));
     }
     for i in 0..NUM_MUSCLES {
         if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE || model.actuator_ctrlrange()[i] != [0.0, 1.0] {
-            bail!("actuator {i} is not a muscle with ctrlrange [0, 1]");
+            return Err(TaskError::Model(format!("actuator {i} is not a muscle with ctrlrange [0, 1]")));
         }
     }
     Ok(())
@@ -327,7 +348,9 @@ impl MyoLegWalk {
 
     pub fn with_assets(assets: &MyoSuiteAssets, options: MyoLegOptions) -> Result<Self> {
         let model = build_task_model(assets, &options)?;
-        let id = |t: MjtObjBase, n: &str| model.name_to_id(t, n).with_context(|| format!("MyoLeg model has no {n}"));
+        let id = |t: MjtObjBase, n: &str| {
+            model.name_to_id(t, n).ok_or_else(|| TaskError::Model(format!("MyoLeg model has no {n}")))
+        };
         let mut tracked_qpos = [0; 14];
         let mut tracked_dof = [0; 14];
         for (k, j) in TRACKED_JOINTS.iter().enumerate() {
@@ -498,11 +521,7 @@ impl MyoLegWalk {
     }
 }
 
-impl Env for MyoLegWalk {
-    fn spec(&self) -> &EnvSpec {
-        &self.spec
-    }
-
+impl MyoLegWalk {
     /// A fresh `ChaCha8Rng::seed_from_u64(seed)` per reset. MyoSuite's keyframe 0 (standing, zero
     /// velocity, zero activation) is the base. `reset-pose = reference` (default): draw the phase
     /// `phi0 ~ U[0, 1)`, pose the 14 tracked joints at q*(phi0) and the root at the CSV pelvis
@@ -512,7 +531,7 @@ impl Env for MyoLegWalk {
     /// tracked joints in [`TRACKED_JOINTS`] order and the knee couplings re-imposed; for
     /// `reference`, the root is lifted or lowered so the lowest collision geom is 1 mm above the
     /// floor (exact geom distances, `mj_geomDistance`).
-    fn reset(&mut self, seed: u64, obs: &mut [f64]) {
+    pub fn reset(&mut self, seed: u64, obs: &mut [f64]) {
         self.data.reset_keyframe(0).expect("the MyoLeg model has keyframe 0");
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let reference_start = self.options.reset_pose == ResetPose::Reference;
@@ -564,7 +583,8 @@ impl Env for MyoLegWalk {
         self.write_obs(&reference, obs);
     }
 
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
+    /// [`Env::step`] of this task, which cannot fail.
+    pub fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
         assert_eq!(
             action.len(),
             self.spec.action_dim,
@@ -613,60 +633,7 @@ impl Env for MyoLegWalk {
     }
 }
 
-/// The raw `mj_step` ceiling for the benchmark (`bppo env bench --task myoleg-walk`): the same
-/// physics workload as `steps` control steps of `myoleg-walk` under `actions` (row-major,
-/// `steps x action_dim`), i.e. the same episode starts and the same `ctrl`, but nothing besides
-/// `FRAME_SKIP` x `mj_step` per control step (no observation, reward, override write or checks).
-/// Returns (task control steps/s, raw control steps/s), both measured here on one thread.
-pub fn task_and_raw_steps_per_second(options: &MyoLegOptions, steps: usize, actions: &[f64]) -> Result<(f64, f64)> {
-    let mut env = MyoLegWalk::new(options.clone())?;
-    let dim = env.spec.action_dim;
-    if actions.len() != steps * dim {
-        bail!("{} action values for {steps} steps of {dim}", actions.len());
-    }
-    let mut obs = vec![0.0; OBS_DIM];
-    // Task loop, recording the state at every episode start and every ctrl vector.
-    // (control step, qpos, qvel, act) at each episode start.
-    type EpisodeStart = (usize, Vec<f64>, Vec<f64>, Vec<f64>);
-    let mut starts: Vec<EpisodeStart> = Vec::new();
-    let mut ctrl = Vec::with_capacity(steps * 94);
-    let mut episode = 0u64;
-    let start = std::time::Instant::now();
-    env.reset(episode, &mut obs);
-    let mut begin = 0;
-    for t in 0..steps {
-        if t == begin {
-            starts.push((t, env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec()));
-        }
-        let out = env.step(&actions[t * dim..(t + 1) * dim], &mut obs);
-        ctrl.extend_from_slice(env.ctrl());
-        if out.done() {
-            episode += 1;
-            env.reset(episode, &mut obs);
-            begin = t + 1;
-        }
-    }
-    let task_rate = steps as f64 / start.elapsed().as_secs_f64();
-    let mut data = MjData::new(Box::new(env.model().clone()));
-    let nu = data.ctrl().len();
-    let mut next = 0;
-    let start = std::time::Instant::now();
-    for t in 0..steps {
-        if next < starts.len() && starts[next].0 == t {
-            let (_, q, v, a) = &starts[next];
-            data.reset();
-            data.qpos_mut().copy_from_slice(q);
-            data.qvel_mut().copy_from_slice(v);
-            data.act_mut().copy_from_slice(a);
-            next += 1;
-        }
-        data.ctrl_mut().copy_from_slice(&ctrl[t * nu..(t + 1) * nu]);
-        for _ in 0..FRAME_SKIP {
-            data.step();
-        }
-    }
-    Ok((task_rate, steps as f64 / start.elapsed().as_secs_f64()))
-}
+envs::impl_infallible_env!(MyoLegWalk);
 
 impl crate::task::MujocoTask for MyoLegWalk {
     fn describe(&self) -> Vec<(String, String)> {
@@ -723,16 +690,18 @@ impl crate::task::MujocoTask for MyoLegWalk {
     fn act(&self) -> &[f64] {
         MyoLegWalk::act(self)
     }
-    fn reset_to_state(&mut self, _: &[f64], _: &[f64], _: &[f64], _: &mut [f64]) -> anyhow::Result<()> {
-        bail!(
+    fn reset_to_state(&mut self, _: &[f64], _: &[f64], _: &[f64], _: &mut [f64]) -> Result<()> {
+        Err(TaskError::Input(format!(
             "a captured start state is not supported for {}; use a seed (its reset also sets the reference phase)",
             Self::NAME
-        )
+        )))
     }
-    fn check_actions(&self, actions: &[f64]) -> anyhow::Result<()> {
+    fn check_actions(&self, actions: &[f64]) -> Result<()> {
         let (lo, hi) = (self.spec().action_low[0], self.spec().action_high[0]);
         if let Some(v) = actions.iter().find(|v| !(lo..=hi).contains(*v)) {
-            bail!("action value {v} is outside the executed action box [{lo}, {hi}] of this actuation");
+            return Err(TaskError::Input(format!(
+                "action value {v} is outside the executed action box [{lo}, {hi}] of this actuation"
+            )));
         }
         Ok(())
     }

@@ -1,6 +1,6 @@
 //! [`TaskRegistry`]: every bppo task by name, as an [`envs::EnvFactory`].
 
-use envs::{BoundedReach, BuiltinFactory, Env, EnvFactory, TaskSpec};
+use envs::{BoundedReach, BuiltinFactory, Env, EnvError, EnvFactory, TaskSpec};
 
 use crate::{DogStand, MyoLegWalk};
 
@@ -38,14 +38,20 @@ impl TaskRegistry {
 }
 
 impl EnvFactory for TaskRegistry {
-    fn make(&self, task: &TaskSpec) -> anyhow::Result<Box<dyn Env>> {
+    fn make(&self, task: &TaskSpec) -> envs::Result<Box<dyn Env>> {
         match task.name.as_str() {
             DogStand::NAME => Ok(Box::new(DogStand::from_options(&task.options)?)),
             MyoLegWalk::NAME => Ok(Box::new(MyoLegWalk::from_options(&task.options)?)),
             BoundedReach::NAME => BuiltinFactory.make(task),
+            name if name.starts_with(gym_bridge::PREFIX) => {
+                Ok(Box::new(gym_bridge::GymEnv::new(&name[gym_bridge::PREFIX.len()..], &task.options)?))
+            }
             other => {
                 let names: Vec<_> = task_list().iter().map(|t| t.name).collect();
-                anyhow::bail!("unknown task {other:?}; expected one of: {}", names.join(", "))
+                Err(EnvError::UnknownTask {
+                    name: other.into(),
+                    known: format!("expected one of: {}", names.join(", ")),
+                })
             }
         }
     }

@@ -114,9 +114,23 @@ fn vector_of_dog_stands_is_identical_for_any_thread_count() {
     let (mut a, mut b) = (VecStep::default(), VecStep::default());
     for t in 0..40 {
         let actions: Vec<f64> = (0..76).map(|i| ((t * 76 + i) as f64 * 0.61).cos()).collect();
-        serial.step(&actions, &mut a);
-        threaded.step(&actions, &mut b);
+        serial.step(&actions, &mut a).unwrap();
+        threaded.step(&actions, &mut b).unwrap();
         assert_eq!(a.reward, b.reward);
         assert_eq!(serial.obs(), threaded.obs());
     }
+}
+
+/// The process's model (loaded from the model cache when an entry exists) serialises to the same
+/// bytes as a model compiled from the wheel's XML right now.
+#[test]
+fn the_cached_model_equals_a_fresh_compile() {
+    let serialised = |m: &mujoco_rs::prelude::MjModel| {
+        let mut buf = vec![0u8; m.size()];
+        m.save_to_buffer(&mut buf).unwrap();
+        buf
+    };
+    let shared = mujoco_tasks::dog_stand::dog_stand_model().unwrap();
+    let fresh = mujoco_tasks::dog_stand::build_dog_stand_model().unwrap();
+    assert!(serialised(shared) == serialised(&fresh), "the cached dog-stand model differs from a fresh compile");
 }

@@ -39,8 +39,8 @@ fn every_variant_has_the_paper_sizes() {
             assert_eq!(s.action_dim, dim);
             assert!(s.action_low.iter().all(|&x| x == lo) && s.action_high.iter().all(|&x| x == hi));
             let mut obs = vec![0.0; 101];
-            e.reset(3, &mut obs);
-            let out = e.step(&vec![0.5 * (lo + hi); dim], &mut obs);
+            e.reset(3, &mut obs).unwrap();
+            let out = e.step(&vec![0.5 * (lo + hi); dim], &mut obs).unwrap();
             assert!(obs.iter().all(|x| x.is_finite()));
             assert!(!out.unstable);
         }

@@ -6,7 +6,6 @@
 mod common;
 
 use common::*;
-use envs::Env;
 use mujoco_tasks::DogStand;
 
 const EPISODES: usize = 2000;

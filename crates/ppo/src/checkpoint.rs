@@ -16,7 +16,7 @@
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use crate::error::{PpoError, Result};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
@@ -64,12 +64,15 @@ impl RngState {
         }
     }
 
-    pub fn restore(&self) -> anyhow::Result<ChaCha8Rng> {
-        let bytes = hex::decode(&self.seed_hex).context("RNG seed is not hex")?;
-        let seed: [u8; 32] = bytes.try_into().map_err(|_| anyhow::anyhow!("RNG seed must be 32 bytes"))?;
+    pub fn restore(&self) -> Result<ChaCha8Rng> {
+        let bytes =
+            hex::decode(&self.seed_hex).map_err(|e| PpoError::Checkpoint(format!("RNG seed is not hex: {e}")))?;
+        let seed: [u8; 32] = bytes.try_into().map_err(|_| PpoError::Checkpoint("RNG seed must be 32 bytes".into()))?;
         let mut rng = ChaCha8Rng::from_seed(seed);
         rng.set_stream(self.stream);
-        rng.set_word_pos(self.word_pos.parse::<u128>().context("RNG word position")?);
+        rng.set_word_pos(
+            self.word_pos.parse::<u128>().map_err(|e| PpoError::Checkpoint(format!("RNG word position: {e}")))?,
+        );
         Ok(rng)
     }
 }
@@ -134,12 +137,12 @@ impl TensorSet {
     pub fn push<T: Real>(&mut self, name: &str, data: &[T]) {
         self.items.push((name.to_string(), T::safetensors_dtype(), vec![data.len()], T::to_le_bytes_vec(data)));
     }
-    pub fn to_bytes(&self, meta: &CheckpointMeta) -> anyhow::Result<Vec<u8>> {
+    pub fn to_bytes(&self, meta: &CheckpointMeta) -> Result<Vec<u8>> {
         let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = self
             .items
             .iter()
             .map(|(n, d, s, b)| Ok((n.clone(), safetensors::tensor::TensorView::new(*d, s.clone(), b)?)))
-            .collect::<anyhow::Result<_>>()?;
+            .collect::<Result<_>>()?;
         let info = HashMap::from([("bppo".to_string(), serde_json::to_string(meta)?)]);
         canonical_header(safetensors::serialize(views, Some(info))?)
     }
@@ -149,10 +152,14 @@ impl TensorSet {
 /// metadata as a `HashMap`, whose iteration order varies between processes, so two runs of the same
 /// training would otherwise write checkpoints that differ byte for byte. Tensor offsets are relative
 /// to the data section and do not change.
-pub fn canonical_header(bytes: Vec<u8>) -> anyhow::Result<Vec<u8>> {
-    anyhow::ensure!(bytes.len() >= 8, "safetensors buffer of {} bytes has no header", bytes.len());
+pub fn canonical_header(bytes: Vec<u8>) -> Result<Vec<u8>> {
+    if bytes.len() < 8 {
+        return Err(PpoError::Checkpoint(format!("safetensors buffer of {} bytes has no header", bytes.len())));
+    }
     let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
-    anyhow::ensure!(bytes.len() >= 8 + n, "safetensors header length {n} exceeds the buffer");
+    if bytes.len() < 8 + n {
+        return Err(PpoError::Checkpoint(format!("safetensors header length {n} exceeds the buffer")));
+    }
     // serde_json's Map is a BTreeMap (no `preserve_order`), so this sorts keys at every level.
     let header: serde_json::Value = serde_json::from_slice(&bytes[8..8 + n])?;
     let mut text = serde_json::to_vec(&header)?;
@@ -174,28 +181,37 @@ pub struct CheckpointFile {
 }
 
 impl CheckpointFile {
-    pub fn read(path: &Path) -> anyhow::Result<Self> {
-        let bytes = std::fs::read(path).with_context(|| format!("reading checkpoint {}", path.display()))?;
+    pub fn read(path: &Path) -> Result<Self> {
+        let bytes = std::fs::read(path).map_err(PpoError::io(format!("reading checkpoint {}", path.display())))?;
         let (_, md) = safetensors::SafeTensors::read_metadata(&bytes)
-            .map_err(|e| anyhow::anyhow!("{} is not a safetensors file: {e}", path.display()))?;
+            .map_err(|e| PpoError::Checkpoint(format!("{} is not a safetensors file: {e}", path.display())))?;
         let json = md
             .metadata()
             .as_ref()
             .and_then(|m| m.get("bppo"))
-            .ok_or_else(|| anyhow::anyhow!("{} has no bppo metadata", path.display()))?;
-        let meta: CheckpointMeta =
-            serde_json::from_str(json).with_context(|| format!("bppo metadata of {}", path.display()))?;
+            .ok_or_else(|| PpoError::Checkpoint(format!("{} has no bppo metadata", path.display())))?;
+        let meta: CheckpointMeta = serde_json::from_str(json)
+            .map_err(|e| PpoError::Checkpoint(format!("bppo metadata of {}: {e}", path.display())))?;
         if meta.format != FORMAT {
-            bail!("{}: checkpoint format {:?}, expected {FORMAT:?}", path.display(), meta.format);
+            return Err(PpoError::Checkpoint(format!(
+                "{}: checkpoint format {:?}, expected {FORMAT:?}",
+                path.display(),
+                meta.format
+            )));
         }
         Ok(Self { meta, bytes })
     }
 
-    pub fn tensor<T: Real>(&self, name: &str) -> anyhow::Result<Vec<T>> {
-        let st = safetensors::SafeTensors::deserialize(&self.bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let v = st.tensor(name).map_err(|e| anyhow::anyhow!("checkpoint tensor {name}: {e}"))?;
+    pub fn tensor<T: Real>(&self, name: &str) -> Result<Vec<T>> {
+        let st =
+            safetensors::SafeTensors::deserialize(&self.bytes).map_err(|e| PpoError::Checkpoint(format!("{e}")))?;
+        let v = st.tensor(name).map_err(|e| PpoError::Checkpoint(format!("checkpoint tensor {name}: {e}")))?;
         if v.dtype() != T::safetensors_dtype() {
-            bail!("checkpoint tensor {name} has dtype {:?}, expected {}", v.dtype(), T::NAME);
+            return Err(PpoError::Checkpoint(format!(
+                "checkpoint tensor {name} has dtype {:?}, expected {}",
+                v.dtype(),
+                T::NAME
+            )));
         }
         Ok(T::from_le_bytes_slice(v.data()))
     }
@@ -211,14 +227,14 @@ impl CheckpointFile {
     }
 
     /// The policy with its frozen observation normaliser, in the checkpoint's precision.
-    pub fn policy<T: Real>(&self) -> anyhow::Result<Policy<T>> {
+    pub fn policy<T: Real>(&self) -> Result<Policy<T>> {
         let m = &self.meta;
         let mut actor = Mlp::<T>::new(&m.actor_sizes, m.config.network.activation);
         let mut critic = Mlp::<T>::new(&m.critic_sizes, m.config.network.activation);
         let a = self.tensor::<T>("actor")?;
         let c = self.tensor::<T>("critic")?;
         if a.len() != actor.num_params() || c.len() != critic.num_params() {
-            bail!(
+            return Err(PpoError::Checkpoint(format!(
                 "checkpoint networks have {} / {} parameters; sizes {:?} / {:?} need {} / {}",
                 a.len(),
                 c.len(),
@@ -226,7 +242,7 @@ impl CheckpointFile {
                 m.critic_sizes,
                 actor.num_params(),
                 critic.num_params()
-            );
+            )));
         }
         actor.params = a;
         critic.params = c;
@@ -249,7 +265,7 @@ pub struct LoadedPolicy {
 }
 
 /// Loads a checkpoint file for evaluation (any precision).
-pub fn load_policy(path: &Path) -> anyhow::Result<LoadedPolicy> {
+pub fn load_policy(path: &Path) -> Result<LoadedPolicy> {
     let file = CheckpointFile::read(path)?;
     let policy: Box<dyn PolicyEval> = match file.meta.precision {
         Precision::F32 => Box::new(file.policy::<f32>()?),
@@ -265,11 +281,11 @@ pub fn checkpoint_stem(step: u64) -> String {
 }
 
 /// Checkpoints of a run directory, sorted by step, parsed from `checkpoints/*.json` sidecars.
-pub fn list_checkpoints(run_dir: &Path) -> anyhow::Result<Vec<(u64, PathBuf)>> {
+pub fn list_checkpoints(run_dir: &Path) -> Result<Vec<(u64, PathBuf)>> {
     let dir = run_dir.join("checkpoints");
     let mut out = Vec::new();
-    for e in std::fs::read_dir(&dir).with_context(|| format!("reading {}", dir.display()))? {
-        let p = e?.path();
+    for e in std::fs::read_dir(&dir).map_err(PpoError::io(format!("reading {}", dir.display())))? {
+        let p = e.map_err(PpoError::io(format!("reading {}", dir.display())))?.path();
         if p.extension().and_then(|x| x.to_str()) == Some("safetensors") {
             let stem = p.file_stem().and_then(|s| s.to_str()).unwrap_or("");
             if let Some(step) = stem.strip_prefix("step-").and_then(|s| s.parse::<u64>().ok()) {

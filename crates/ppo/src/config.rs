@@ -5,12 +5,13 @@
 //! TOML values, e.g. `network.actor_hidden=[32,32]`) -> explicit CLI flags. The resolved
 //! configuration is written to `config.toml` in the run directory.
 
-use anyhow::{Context, bail};
+use crate::error::{PpoError, Result};
 use envs::TaskSpec;
 use geometry::maps::SquashMap;
 use serde::{Deserialize, Serialize};
 
-use crate::head::HeadKind;
+use crate::gsde::{Exploration, Gsde};
+use crate::head::{HeadKind, LogStdKind, StateLogStd};
 use crate::loss::LossSettings;
 use crate::mlp::Activation;
 use crate::objective::{Condition, Objective};
@@ -153,7 +154,42 @@ pub struct NetworkConfig {
     pub critic_hidden: Vec<usize>,
     pub activation: Activation,
     pub init: InitScheme,
+    /// The initial log sigma (shared vector) or the log sigma a per-state head starts at.
     pub log_std_init: f64,
+    /// Shared log sigma vector (the paper's) or per state from the actor ([`LogStdKind`]).
+    #[serde(default = "parameter_log_std", skip_serializing_if = "is_parameter_log_std")]
+    pub log_std: LogStdKind,
+    /// A per-state log sigma's range `[min, max]`; unset: the kind's default.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_std_range: Option<[f64; 2]>,
+}
+
+fn parameter_log_std() -> LogStdKind {
+    LogStdKind::Parameter
+}
+
+fn is_parameter_log_std(k: &LogStdKind) -> bool {
+    *k == LogStdKind::Parameter
+}
+
+impl TrainConfig {
+    /// The gSDE head of this configuration for `action_dim` action dimensions, if it explores so.
+    pub fn gsde_head(&self, action_dim: usize) -> Option<Gsde> {
+        (self.exploration == Exploration::Gsde).then(|| Gsde {
+            features: self.network.actor_hidden.last().copied().unwrap_or(0),
+            action_dim,
+            full_std: self.gsde.full_std,
+            use_expln: self.gsde.use_expln,
+            sample_freq: self.gsde.sample_freq,
+        })
+    }
+}
+
+impl NetworkConfig {
+    /// The per-state log sigma this network has, if any (see [`StateLogStd`]).
+    pub fn state_log_std(&self) -> Result<Option<StateLogStd>> {
+        StateLogStd::new(self.log_std, self.log_std_range)
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -215,8 +251,46 @@ pub struct TrainConfig {
     /// Write the resume state every this many rollouts.
     pub resume_every: usize,
     pub tensorboard: bool,
+    /// Independent Gaussian noise per step (the paper's) or gSDE ([`crate::gsde`]).
+    #[serde(default = "gaussian_exploration", skip_serializing_if = "is_gaussian_exploration")]
+    pub exploration: Exploration,
     pub task: TaskSpec,
     pub network: NetworkConfig,
+    /// gSDE's options (read when `exploration = "gsde"`).
+    #[serde(default, skip_serializing_if = "GsdeConfig::is_default")]
+    pub gsde: GsdeConfig,
+}
+
+fn gaussian_exploration() -> Exploration {
+    Exploration::Gaussian
+}
+
+fn is_gaussian_exploration(e: &Exploration) -> bool {
+    *e == Exploration::Gaussian
+}
+
+/// SB3's gSDE options, with SB3's defaults.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GsdeConfig {
+    /// Steps between new exploration matrices (`sde_sample_freq`); -1: one per rollout.
+    pub sample_freq: i64,
+    /// One standard deviation per feature and action dimension (else per feature).
+    pub full_std: bool,
+    /// SB3's `expln` instead of `exp` for the standard deviations.
+    pub use_expln: bool,
+}
+
+impl Default for GsdeConfig {
+    fn default() -> Self {
+        Self { sample_freq: -1, full_std: true, use_expln: false }
+    }
+}
+
+impl GsdeConfig {
+    fn is_default(&self) -> bool {
+        *self == Self::default()
+    }
 }
 
 impl TrainConfig {
@@ -271,6 +345,8 @@ impl TrainConfig {
             checkpoint_every: 0,
             resume_every: 1,
             tensorboard: true,
+            exploration: Exploration::Gaussian,
+            gsde: GsdeConfig::default(),
             task: TaskSpec::new("dog-stand"),
             network: NetworkConfig {
                 actor_hidden: vec![64, 64],
@@ -278,6 +354,8 @@ impl TrainConfig {
                 activation: Activation::Tanh,
                 init: InitScheme::Cleanrl,
                 log_std_init: 0.0,
+                log_std: LogStdKind::Parameter,
+                log_std_range: None,
             },
         }
     }
@@ -311,6 +389,8 @@ impl TrainConfig {
                 activation: Activation::Relu,
                 init: InitScheme::Sb3,
                 log_std_init: 0.0,
+                log_std: LogStdKind::Parameter,
+                log_std_range: None,
             },
             ..Self::cleanrl_dog()
         }
@@ -352,11 +432,11 @@ impl TrainConfig {
     }
 
     /// The condition resolved for the head: entropy term, bonus and penalty ([`Objective::resolve`]).
-    pub fn objective(&self) -> anyhow::Result<Objective> {
+    pub fn objective(&self) -> Result<Objective> {
         Ok(Objective::resolve(self.condition, self.head, self.ent_coef, self.executed_samples, self.penalty_coef)?)
     }
 
-    pub fn loss_settings(&self) -> anyhow::Result<LossSettings> {
+    pub fn loss_settings(&self) -> Result<LossSettings> {
         Ok(LossSettings {
             clip_coef: self.clip_coef,
             clip_vloss: self.clip_vloss,
@@ -385,42 +465,52 @@ impl TrainConfig {
     }
 
     /// Checks every field that can be checked without the task; errors name the field and value.
-    pub fn validate(&self) -> anyhow::Result<()> {
-        let positive = |name: &str, v: usize| if v == 0 { bail!("{name} = 0: expected at least 1") } else { Ok(()) };
+    pub fn validate(&self) -> Result<()> {
+        let positive = |name: &str, v: usize| {
+            if v == 0 { Err(PpoError::Config(format!("{name} = 0: expected at least 1"))) } else { Ok(()) }
+        };
         positive("num_envs", self.num_envs)?;
         positive("num_steps", self.num_steps)?;
         positive("update_epochs", self.update_epochs)?;
         if self.env_threads == Threads::Count(0) {
-            bail!("env_threads = 0: expected at least 1, or \"auto\"");
+            return Err(PpoError::Config("env_threads = 0: expected at least 1, or \"auto\"".into()));
         }
         positive("resume_every", self.resume_every)?;
         let batch = self.batch_size();
         if self.minibatch_size == 0 || self.minibatch_size > batch {
-            bail!(
+            return Err(PpoError::Config(format!(
                 "minibatch_size = {} with a rollout batch of num_envs * num_steps = {batch}: expected 1..={batch}",
                 self.minibatch_size
-            );
+            )));
         }
         if !batch.is_multiple_of(self.minibatch_size) {
-            bail!(
+            return Err(PpoError::Config(format!(
                 "minibatch_size = {} does not divide the rollout batch num_envs * num_steps = {batch}",
                 self.minibatch_size
-            );
+            )));
         }
         if self.norm_adv && self.minibatch_size < 2 {
-            bail!("minibatch_size = 1 with norm_adv = true: advantage normalisation needs at least 2 samples");
+            return Err(PpoError::Config(
+                "minibatch_size = 1 with norm_adv = true: advantage normalisation needs at least 2 samples".into(),
+            ));
         }
         if self.total_steps < batch as u64 {
-            bail!("total_steps = {} is less than one rollout (num_envs * num_steps = {batch})", self.total_steps);
+            return Err(PpoError::Config(format!(
+                "total_steps = {} is less than one rollout (num_envs * num_steps = {batch})",
+                self.total_steps
+            )));
         }
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {
-            bail!("learning_rate = {}: expected a finite value > 0", self.learning_rate);
+            return Err(PpoError::Config(format!(
+                "learning_rate = {}: expected a finite value > 0",
+                self.learning_rate
+            )));
         }
         if !(self.gamma > 0.0 && self.gamma <= 1.0) {
-            bail!("gamma = {}: expected a value in (0, 1]", self.gamma);
+            return Err(PpoError::Config(format!("gamma = {}: expected a value in (0, 1]", self.gamma)));
         }
         if !(0.0..=1.0).contains(&self.gae_lambda) {
-            bail!("gae_lambda = {}: expected a value in [0, 1]", self.gae_lambda);
+            return Err(PpoError::Config(format!("gae_lambda = {}: expected a value in [0, 1]", self.gae_lambda)));
         }
         for (name, v) in [
             ("clip_coef", self.clip_coef),
@@ -431,56 +521,92 @@ impl TrainConfig {
             ("reward_clip", self.reward_clip),
         ] {
             if !(v > 0.0 && v.is_finite()) {
-                bail!("{name} = {v}: expected a finite value > 0");
+                return Err(PpoError::Config(format!("{name} = {v}: expected a finite value > 0")));
             }
         }
         for (name, v) in
             [("vf_coef", self.vf_coef), ("value_loss_scale", self.value_loss_scale), ("ent_coef", self.ent_coef)]
         {
             if !(v >= 0.0 && v.is_finite()) {
-                bail!("{name} = {v}: expected a finite value >= 0");
+                return Err(PpoError::Config(format!("{name} = {v}: expected a finite value >= 0")));
             }
         }
         if let Some(l) = self.penalty_coef
             && !(l >= 0.0 && l.is_finite())
         {
-            bail!("penalty_coef = {l}: expected a finite value >= 0");
+            return Err(PpoError::Config(format!("penalty_coef = {l}: expected a finite value >= 0")));
         }
         if let Threads::Count(n) = self.update_threads
             && !(1..=2).contains(&n)
         {
-            bail!("update_threads = {n}: expected 1 or 2 (actor and critic), or \"auto\"");
+            return Err(PpoError::Config(format!(
+                "update_threads = {n}: expected 1 or 2 (actor and critic), or \"auto\""
+            )));
         }
         self.objective()?;
         if let Some(b) = self.latent_box {
             if !self.head.has_latent_gaussian() {
-                bail!("latent_box = {b} with head \"beta\": the latent box applies to Gaussian heads only");
+                return Err(PpoError::Config(format!(
+                    "latent_box = {b} with head \"beta\": the latent box applies to Gaussian heads only"
+                )));
             }
             if b.is_nan() || b <= 0.0 {
-                bail!("latent_box = {b}: expected a half-width > 0");
+                return Err(PpoError::Config(format!("latent_box = {b}: expected a half-width > 0")));
             }
         }
         if self.network.actor_hidden.contains(&0) || self.network.critic_hidden.contains(&0) {
-            bail!(
+            return Err(PpoError::Config(format!(
                 "network hidden widths {:?} / {:?}: every width must be at least 1",
-                self.network.actor_hidden,
-                self.network.critic_hidden
-            );
+                self.network.actor_hidden, self.network.critic_hidden
+            )));
+        }
+        if self.exploration == Exploration::Gsde {
+            if self.network.log_std != LogStdKind::Parameter || !self.head.has_latent_gaussian() {
+                return Err(PpoError::Config(format!(
+                    "exploration = gsde: needs a tanh or clip head with network.log_std = parameter, not {} / {}",
+                    self.head, self.network.log_std
+                )));
+            }
+            if self.network.actor_hidden.is_empty() {
+                return Err(PpoError::Config(
+                    "exploration = gsde: the actor needs a hidden layer (its features drive the noise)".into(),
+                ));
+            }
+            if !(self.gsde.sample_freq == -1 || self.gsde.sample_freq > 0) {
+                return Err(PpoError::Config(format!(
+                    "gsde.sample_freq = {}: expected -1 (once per rollout) or a positive step count",
+                    self.gsde.sample_freq
+                )));
+            }
+        } else if !self.gsde.is_default() {
+            return Err(PpoError::Config("gsde options are set but exploration is not \"gsde\"".into()));
+        }
+        if let Some(state) = self.network.state_log_std()? {
+            if !self.head.has_latent_gaussian() {
+                return Err(PpoError::Config(format!(
+                    "network.log_std = {}: a per-state log sigma needs a Gaussian head (tanh or clip), not {}",
+                    self.network.log_std, self.head
+                )));
+            }
+            state.output_for(self.network.log_std_init)?;
         }
         if !self.network.log_std_init.is_finite() {
-            bail!("network.log_std_init = {}: expected a finite value", self.network.log_std_init);
+            return Err(PpoError::Config(format!(
+                "network.log_std_init = {}: expected a finite value",
+                self.network.log_std_init
+            )));
         }
         if self.task.name.is_empty() {
-            bail!("task.name is empty");
+            return Err(PpoError::Config("task.name is empty".into()));
         }
         Ok(())
     }
 
-    pub fn to_toml(&self) -> anyhow::Result<String> {
+    pub fn to_toml(&self) -> Result<String> {
         Ok(toml::to_string(self)?)
     }
 
-    pub fn from_toml(text: &str) -> anyhow::Result<Self> {
+    pub fn from_toml(text: &str) -> Result<Self> {
         Ok(toml::from_str(text)?)
     }
 }
@@ -523,24 +649,27 @@ impl Flags {
 /// `key=value` overrides with dotted keys and TOML values (`learning_rate=1e-3`,
 /// `network.activation="relu"`, `task.options.action-dim="8"`), then the typed `flags`. Unknown
 /// keys are errors.
-pub fn resolve(preset: Preset, file: Option<&str>, overrides: &[String], flags: &Flags) -> anyhow::Result<TrainConfig> {
+pub fn resolve(preset: Preset, file: Option<&str>, overrides: &[String], flags: &Flags) -> Result<TrainConfig> {
     let base = TrainConfig::preset(preset);
     let mut value = toml::Value::try_from(&base)?;
     if let Some(text) = file {
-        let patch: toml::Value = toml::from_str(text).context("config file is not valid TOML")?;
+        let patch: toml::Value =
+            toml::from_str(text).map_err(|e| PpoError::Config(format!("config file is not valid TOML: {e}")))?;
         merge(&mut value, patch);
     }
     for o in overrides {
-        let (key, raw) = o.split_once('=').ok_or_else(|| anyhow::anyhow!("override {o:?}: expected KEY=VALUE"))?;
+        let (key, raw) =
+            o.split_once('=').ok_or_else(|| PpoError::Config(format!("override {o:?}: expected KEY=VALUE")))?;
         let parsed: toml::Value = match toml::from_str::<toml::Table>(&format!("v = {raw}")) {
             Ok(mut t) => t.remove("v").unwrap(),
             // Bare words (relu, latent) are taken as strings.
             Err(_) => toml::Value::String(raw.to_string()),
         };
-        set_path(&mut value, key.trim(), parsed).with_context(|| format!("override {o:?}"))?;
+        set_path(&mut value, key.trim(), parsed).map_err(|e| PpoError::Config(format!("override {o:?}: {e}")))?;
     }
-    let mut cfg: TrainConfig =
-        value.try_into().map_err(|e: toml::de::Error| anyhow::anyhow!("invalid configuration: {}", e.message()))?;
+    let mut cfg: TrainConfig = value
+        .try_into()
+        .map_err(|e: toml::de::Error| PpoError::Config(format!("invalid configuration: {}", e.message())))?;
     flags.apply(&mut cfg);
     // SB3's latent interface box belongs to the Gaussian heads: a Beta head samples inside the
     // action box and has no latent sample to clip. A box that comes from the preset is therefore
@@ -571,11 +700,12 @@ fn merge(base: &mut toml::Value, patch: toml::Value) {
     }
 }
 
-fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> anyhow::Result<()> {
+fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> Result<()> {
     let parts: Vec<&str> = key.split('.').collect();
     let mut cur = root;
     for (i, p) in parts.iter().enumerate() {
-        let table = cur.as_table_mut().ok_or_else(|| anyhow::anyhow!("{} is not a table", parts[..i].join(".")))?;
+        let table =
+            cur.as_table_mut().ok_or_else(|| PpoError::Config(format!("{} is not a table", parts[..i].join("."))))?;
         if i + 1 == parts.len() {
             // task.options values are strings.
             let v = if i > 0 && parts[i - 1] == "options" && !v.is_str() {
@@ -587,10 +717,11 @@ fn set_path(root: &mut toml::Value, key: &str, v: toml::Value) -> anyhow::Result
             return Ok(());
         }
         if !table.contains_key(*p) {
-            if *p == "options" {
+            // Tables that a default configuration leaves out of its TOML.
+            if *p == "options" || (i == 0 && *p == "gsde") {
                 table.insert(p.to_string(), toml::Value::Table(Default::default()));
             } else {
-                bail!("unknown configuration key {key:?}");
+                return Err(PpoError::Config(format!("unknown configuration key {key:?}")));
             }
         }
         cur = table.get_mut(*p).unwrap();
@@ -696,6 +827,35 @@ mod tests {
     }
 
     #[test]
+    fn a_per_state_log_std_is_named_and_checked() {
+        let set = |extra: &[&str]| {
+            let over: Vec<String> = extra.iter().map(|s| s.to_string()).collect();
+            resolve(Preset::Quick, None, &over, &Flags::default())
+        };
+        let c = set(&["network.log_std=\"state-tanh\""]).unwrap();
+        let state = c.network.state_log_std().unwrap().unwrap();
+        assert_eq!((state.kind, state.min, state.max), (LogStdKind::StateTanh, -5.0, 2.0));
+        assert!((state.log_std(state.output_for(-0.7).unwrap()) + 0.7).abs() < 1e-12);
+        let toml = c.to_toml().unwrap();
+        assert!(toml.contains("log_std = \"state-tanh\"") && !toml.contains("log_std_range"));
+        assert_eq!(TrainConfig::from_toml(&toml).unwrap(), c);
+        // The paper's default writes nothing new into config.toml.
+        assert!(!TrainConfig::quick().to_toml().unwrap().contains("log_std ="));
+        let clamp = set(&["network.log_std=\"state-clamp\"", "network.log_std_range=[-3.0, 1.0]"]).unwrap();
+        let s = clamp.network.state_log_std().unwrap().unwrap();
+        assert_eq!((s.log_std(-9.0), s.log_std(0.5), s.derivative(-9.0), s.derivative(0.5)), (-3.0, 0.5, 0.0, 1.0));
+        for bad in [
+            &["network.log_std=\"state-tanh\"", "head=\"beta\""][..],
+            &["network.log_std_range=[-1.0, 1.0]"],
+            &["network.log_std=\"state-clamp\"", "network.log_std_range=[1.0, -1.0]"],
+            &["network.log_std=\"state-tanh\"", "network.log_std_init=2.0"],
+            &["network.log_std=\"state\""],
+        ] {
+            assert!(set(bad).is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
     fn matched_penalty_coefficients() {
         let mut c = TrainConfig::quick();
         c.condition = Condition::Tanh2Penalty;
@@ -721,7 +881,7 @@ mod tests {
         assert_eq!(c.condition, Condition::Executed);
         assert_eq!(c.task.options["action-dim"], "4");
         assert_eq!(c.network.actor_hidden, vec![8]);
-        let err = |r: anyhow::Result<TrainConfig>| format!("{:#}", r.unwrap_err());
+        let err = |r: Result<TrainConfig>| format!("{:#}", r.unwrap_err());
         assert!("nope".parse::<Preset>().unwrap_err().to_string().contains("unknown preset \"nope\""));
         assert!(
             err(resolve(Preset::Quick, None, &["condition=entropic".into()], &Flags::default())).contains("entropic")

@@ -13,9 +13,16 @@
 //! For the Gaussian heads the stored sample is the latent `u` and the PPO ratio is the latent Gaussian
 //! density ratio (`eq:ratio`: the Jacobian cancels). For Beta the stored sample is `x` in (0, 1).
 //!
+//! The Gaussian heads' log sigma is either one learned vector shared by every state (the paper's,
+//! CleanRL's and SB3's PPO) or, with a [`StateLogStd`], `d` further actor outputs `z` per state
+//! mapped into a range: clamped (SB3's SAC actor, [-20, 2]) or tanh-rescaled (CleanRL's SAC actor,
+//! [-5, 2]). Every method that takes `log_std` takes the shared vector (empty for a per-state head)
+//! and resolves the state's own log sigma from the row.
+//!
 //! The SB3 preset's latent interface box (`latent_box = 10`): the environment receives
 //! `f(clip(u, -10, 10))`, the buffer keeps the unclipped `u`; clipped components are counted.
 
+use crate::error::{PpoError, Result};
 use geometry::GeometryError;
 use geometry::beta::BetaDist;
 use geometry::entropy::{antithetic_executed_entropy_into, latent_entropy};
@@ -27,12 +34,13 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::gsde::Gsde;
 use crate::objective::{EntropyKind, EntropyTerm, ObjectiveError};
 
 /// A Beta sample is kept at least this far from 0 and 1 (see the module docs).
 pub const BETA_EDGE: f64 = 1e-12;
 
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+pub(crate) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 geometry::named_enum! {
     /// The policy distribution over the task's action box.
@@ -87,6 +95,89 @@ impl HeadKind {
     }
 }
 
+geometry::named_enum! {
+    /// Where a Gaussian head's log sigma comes from.
+    pub enum LogStdKind: "log_std" {
+        /// One learned vector shared by every state (the paper's setting).
+        Parameter = "parameter",
+        /// Per state, `d` more actor outputs clamped to the range (SB3's SAC actor; default [-20, 2]).
+        StateClamp = "state-clamp",
+        /// Per state, `d` more actor outputs `z` mapped to `min + (max - min) (tanh z + 1) / 2`
+        /// (CleanRL's SAC actor; default [-5, 2]).
+        StateTanh = "state-tanh",
+    }
+}
+
+impl LogStdKind {
+    /// The range of a per-state log sigma when the configuration names none.
+    pub fn default_range(self) -> Option<[f64; 2]> {
+        match self {
+            LogStdKind::Parameter => None,
+            LogStdKind::StateClamp => Some([-20.0, 2.0]),
+            LogStdKind::StateTanh => Some([-5.0, 2.0]),
+        }
+    }
+}
+
+/// A per-state log sigma: the map from the actor's extra outputs `z` to log sigma.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StateLogStd {
+    pub kind: LogStdKind,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl StateLogStd {
+    /// `kind` (a per-state kind) with `range` or its default range; `min < max`, both finite.
+    pub fn new(kind: LogStdKind, range: Option<[f64; 2]>) -> Result<Option<Self>> {
+        let Some([min, max]) = range.or(kind.default_range()) else { return Ok(None) };
+        if kind == LogStdKind::Parameter {
+            return Err(PpoError::Head(format!(
+                "network.log_std_range = [{min}, {max}]: a range needs a per-state log_std (state-clamp or state-tanh)"
+            )));
+        }
+        if !(min.is_finite() && max.is_finite() && min < max) {
+            return Err(PpoError::Head(format!(
+                "network.log_std_range = [{min}, {max}]: expected finite bounds with min < max"
+            )));
+        }
+        Ok(Some(Self { kind, min, max }))
+    }
+
+    /// log sigma of an output `z`.
+    pub fn log_std(&self, z: f64) -> f64 {
+        match self.kind {
+            LogStdKind::StateTanh => self.min + 0.5 * (self.max - self.min) * (z.tanh() + 1.0),
+            _ => z.clamp(self.min, self.max),
+        }
+    }
+
+    /// d log sigma / d z; a clamp passes the gradient on its closed range, as `torch.clamp` does.
+    pub fn derivative(&self, z: f64) -> f64 {
+        match self.kind {
+            LogStdKind::StateTanh => {
+                let t = z.tanh();
+                0.5 * (self.max - self.min) * (1.0 - t * t)
+            }
+            _ => ((self.min..=self.max).contains(&z)) as u8 as f64,
+        }
+    }
+
+    /// The output `z` whose log sigma is `v` (the bias that starts a zero-weight head at `v`).
+    pub fn output_for(&self, v: f64) -> Result<f64> {
+        if !(self.min < v && v < self.max) {
+            return Err(PpoError::Head(format!(
+                "network.log_std_init = {v}: expected a value inside the per-state range ({}, {})",
+                self.min, self.max
+            )));
+        }
+        Ok(match self.kind {
+            LogStdKind::StateTanh => (2.0 * (v - self.min) / (self.max - self.min) - 1.0).atanh(),
+            _ => v,
+        })
+    }
+}
+
 /// A head bound to a task's action box.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ActionHead {
@@ -97,6 +188,13 @@ pub struct ActionHead {
     pub high: Vec<f64>,
     /// SB3's latent interface box: the environment gets `f(clip(u, -b, b))`.
     pub latent_box: Option<f64>,
+    /// Per-state log sigma from the actor (Gaussian heads); `None`: the shared vector.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub state_log_std: Option<StateLogStd>,
+    /// gSDE (Gaussian heads): log sigma per state from the policy's features and its `P` matrix,
+    /// carried in the actor output row like a per-state log sigma ([`crate::gsde`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gsde: Option<Gsde>,
 }
 
 /// Per-step bookkeeping of what the head had to clip or clamp.
@@ -117,34 +215,144 @@ impl ActionHead {
         low: Vec<f64>,
         high: Vec<f64>,
         latent_box: Option<f64>,
-    ) -> anyhow::Result<Self> {
+    ) -> Result<Self> {
         if low.len() != high.len() || low.is_empty() {
-            anyhow::bail!("action box bounds have lengths {} and {}", low.len(), high.len());
+            return Err(PpoError::Head(format!("action box bounds have lengths {} and {}", low.len(), high.len())));
         }
         for i in 0..low.len() {
             if !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i]) {
-                anyhow::bail!(
+                return Err(PpoError::Head(format!(
                     "action box dimension {i} is [{}, {}]; a {kind:?} head needs finite bounds with low < high",
-                    low[i],
-                    high[i]
-                );
+                    low[i], high[i]
+                )));
             }
         }
         if let Some(b) = latent_box
             && (b.is_nan() || b <= 0.0)
         {
-            anyhow::bail!("latent_box = {b}: expected a positive half-width");
+            return Err(PpoError::Head(format!("latent_box = {b}: expected a positive half-width")));
         }
-        Ok(Self { kind, squash, low, high, latent_box })
+        Ok(Self { kind, squash, low, high, latent_box, state_log_std: None, gsde: None })
+    }
+
+    /// This head with a per-state log sigma (`None` keeps the shared vector); a Beta head has none.
+    pub fn with_state_log_std(mut self, state: Option<StateLogStd>) -> Result<Self> {
+        if state.is_some() && !self.has_latent_gaussian() {
+            return Err(PpoError::Head(format!(
+                "a per-state log_std needs a Gaussian head (tanh or clip), not {}",
+                self.kind
+            )));
+        }
+        self.state_log_std = state;
+        Ok(self)
+    }
+
+    /// This head exploring by gSDE (`None` keeps independent Gaussian noise); Gaussian heads with
+    /// the shared log sigma only.
+    pub fn with_gsde(mut self, gsde: Option<Gsde>) -> Result<Self> {
+        if gsde.is_some() && !self.has_log_std_parameter() {
+            return Err(PpoError::Head(format!(
+                "exploration = gsde needs a Gaussian head (tanh or clip) with network.log_std = parameter, not a {} head{}",
+                self.kind,
+                if self.state_log_std.is_some() { " with a per-state log_std" } else { "" }
+            )));
+        }
+        self.gsde = gsde;
+        Ok(self)
+    }
+
+    /// Whether log sigma is one learned vector (the Gaussian heads without [`StateLogStd`] or gSDE).
+    pub fn has_log_std_parameter(&self) -> bool {
+        self.has_latent_gaussian() && !self.has_state_log_std()
+    }
+
+    /// Whether each state has its own log sigma, carried in the actor output row after the means
+    /// (a [`StateLogStd`] head or gSDE).
+    pub fn has_state_log_std(&self) -> bool {
+        self.state_log_std.is_some() || self.gsde.is_some()
+    }
+
+    /// A state's log sigma from its row entry `z`, and `d log sigma / d z`.
+    fn state_map(&self, z: f64) -> (f64, f64) {
+        match &self.state_log_std {
+            Some(s) => (s.log_std(z), s.derivative(z)),
+            // gSDE rows carry log sigma itself.
+            None => (z, 1.0),
+        }
+    }
+
+    /// The log sigma of the state whose actor output is `out`: the shared `log_std`, or the state's
+    /// own, written into `buf`.
+    pub fn row_log_std<'a>(&self, out: &[f64], log_std: &'a [f64], buf: &'a mut Vec<f64>) -> &'a [f64] {
+        if !self.has_state_log_std() {
+            return log_std;
+        }
+        let d = self.action_dim();
+        buf.clear();
+        buf.extend(out[d..2 * d].iter().map(|&z| self.state_map(z).0));
+        buf
+    }
+
+    /// The means `[n, d]` and log sigma (`[d]` shared or `[n, d]` per state) of `n` actor output
+    /// rows, in the shapes [`geometry::cells::PolicyBatch`] takes.
+    pub fn gaussian_rows<'a>(
+        &self,
+        actor_out: &'a [f64],
+        log_std: &'a [f64],
+        n: usize,
+    ) -> (std::borrow::Cow<'a, [f64]>, std::borrow::Cow<'a, [f64]>) {
+        use std::borrow::Cow;
+        if !self.has_state_log_std() {
+            return (Cow::Borrowed(actor_out), Cow::Borrowed(log_std));
+        }
+        let (d, w) = (self.action_dim(), self.actor_outputs());
+        let rows = actor_out.chunks_exact(w).take(n);
+        let mu = rows.clone().flat_map(|r| r[..d].iter().copied()).collect();
+        let ls = rows.flat_map(|r| r[d..].iter().map(|&z| self.state_map(z).0)).collect();
+        (Cow::Owned(mu), Cow::Owned(ls))
+    }
+
+    /// The mean columns of `n` rows of a per-output quantity (actor outputs, or a gradient with
+    /// respect to them) of a Gaussian head, `[n, d]`.
+    pub fn mean_columns<'a>(&self, rows: &'a [f64], n: usize) -> std::borrow::Cow<'a, [f64]> {
+        if !self.has_state_log_std() {
+            return std::borrow::Cow::Borrowed(rows);
+        }
+        let (d, w) = (self.action_dim(), self.actor_outputs());
+        rows.chunks_exact(w).take(n).flat_map(|r| r[..d].iter().copied()).collect()
+    }
+
+    /// Adds `coef * d_log_std` (a gradient with respect to the state's log sigma) where it belongs:
+    /// to the shared vector's gradient `shared`, or through the state's map to its outputs `z` in
+    /// the row's gradient `row`.
+    pub fn add_log_std_grad(&self, out: &[f64], coef: f64, d_log_std: &[f64], row: &mut [f64], shared: &mut [f64]) {
+        if !self.has_state_log_std() {
+            for (g, &x) in shared.iter_mut().zip(d_log_std) {
+                *g += coef * x;
+            }
+            return;
+        }
+        let d = self.action_dim();
+        for i in 0..d {
+            row[d + i] += coef * d_log_std[i] * self.state_map(out[d + i]).1;
+        }
     }
 
     pub fn action_dim(&self) -> usize {
         self.low.len()
     }
 
-    /// Width of the actor output: `d` for the Gaussian heads, `2 d` for Beta.
+    /// Width of the actor output: `d` for the Gaussian heads (`2 d` with a per-state log sigma),
+    /// `2 d` for Beta.
     pub fn actor_outputs(&self) -> usize {
-        self.kind.actor_outputs(self.action_dim())
+        let d = self.action_dim();
+        self.kind.actor_outputs(d) + if self.has_state_log_std() { d } else { 0 }
+    }
+
+    /// Width of the actor network's output: [`Self::actor_outputs`] less the log sigmas that gSDE
+    /// computes outside the network.
+    pub fn network_outputs(&self) -> usize {
+        self.actor_outputs() - if self.gsde.is_some() { self.action_dim() } else { 0 }
     }
 
     /// See [`HeadKind::has_latent_gaussian`].
@@ -163,14 +371,12 @@ impl ActionHead {
     /// latent Gaussian). A clip head needs one box for all dimensions; a tanh head's cells live in
     /// the normalized coordinate, and its box (when all dimensions share one) only serves to convert
     /// an absolute margin.
-    pub fn boundary(&self) -> anyhow::Result<Option<Boundary>> {
+    pub fn boundary(&self) -> Result<Option<Boundary>> {
         Ok(match self.kind {
             HeadKind::Beta => None,
             HeadKind::Clip => Some(Boundary::Clip {
                 executed: self.uniform_box().ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "the action box differs across dimensions; the four-cell geometry needs one box for all dimensions"
-                    )
+                    PpoError::Head("the action box differs across dimensions; the four-cell geometry needs one box for all dimensions".into())
                 })?,
             }),
             HeadKind::Tanh => Some(Boundary::Tanh { executed: self.uniform_box().unwrap_or(ActionBox::SYMMETRIC) }),
@@ -191,8 +397,11 @@ impl ActionHead {
         fast: bool,
         d_out: &mut [f64],
         d_log_std: &mut [f64],
-    ) -> anyhow::Result<f64> {
+    ) -> Result<f64> {
         let d = self.action_dim();
+        let mut buf = Vec::new();
+        let log_std = self.row_log_std(out, log_std, &mut buf);
+        d_out[d..].iter_mut().for_each(|g| *g = 0.0);
         Ok(match term {
             EntropyTerm::Beta => {
                 let mut h = 0.0;
@@ -209,10 +418,11 @@ impl ActionHead {
             // eq:ha by the appendix's antithetic estimator (expectations: eq:hamean, eq:havar).
             EntropyTerm::Executed { .. } => {
                 let mu = &out[..d];
+                let d_mu = &mut d_out[..d];
                 if fast {
-                    crate::fastmath::antithetic_executed_entropy_fast(self.squash, mu, log_std, eps, d_out, d_log_std)
+                    crate::fastmath::antithetic_executed_entropy_fast(self.squash, mu, log_std, eps, d_mu, d_log_std)
                 } else {
-                    antithetic_executed_entropy_into(self.squash, mu, log_std, eps, d_out, d_log_std)
+                    antithetic_executed_entropy_into(self.squash, mu, log_std, eps, d_mu, d_log_std)
                 }
             }
             // eq:latentgrad: d H(u) / d log sigma_i = 1, nothing on mu.
@@ -239,11 +449,11 @@ impl ActionHead {
     }
 
     /// The concentrations of dimension `i` from the actor output row (Beta heads).
-    pub fn beta_params(&self, out: &[f64], i: usize) -> anyhow::Result<BetaDist> {
+    pub fn beta_params(&self, out: &[f64], i: usize) -> Result<BetaDist> {
         let d = self.action_dim();
         let (za, zb) = (out[i], out[d + i]);
         let dist = BetaDist::new(softplus(za) + 1.0, softplus(zb) + 1.0)
-            .map_err(|e| anyhow::anyhow!("Beta head, dimension {i}: {e} (actor outputs {za}, {zb})"))?;
+            .map_err(|e| PpoError::Head(format!("Beta head, dimension {i}: {e} (actor outputs {za}, {zb})")))?;
         Ok(dist)
     }
 
@@ -274,7 +484,7 @@ impl ActionHead {
     }
 
     /// The deterministic action: `f(mu)` for the Gaussian heads, the Beta mean for Beta.
-    pub fn deterministic_action(&self, out: &[f64], action: &mut [f64]) -> anyhow::Result<()> {
+    pub fn deterministic_action(&self, out: &[f64], action: &mut [f64]) -> Result<()> {
         let mut counts = ClipCounts::default();
         match self.kind {
             HeadKind::Beta => {
@@ -298,7 +508,7 @@ impl ActionHead {
         rng: &mut R,
         sample: &mut [f64],
         counts: &mut ClipCounts,
-    ) -> anyhow::Result<f64> {
+    ) -> Result<f64> {
         let d = self.action_dim();
         match self.kind {
             HeadKind::Beta => {
@@ -306,11 +516,14 @@ impl ActionHead {
                 for i in 0..d {
                     let dist = self.beta_params(out, i)?;
                     let sampler = rand_distr::Beta::new(dist.alpha, dist.beta)
-                        .map_err(|e| anyhow::anyhow!("Beta({}, {}): {e}", dist.alpha, dist.beta))?;
+                        .map_err(|e| PpoError::Head(format!("Beta({}, {}): {e}", dist.alpha, dist.beta)))?;
                     let mut x: f64 = sampler.sample(rng);
                     if !(BETA_EDGE..=1.0 - BETA_EDGE).contains(&x) {
                         if !x.is_finite() {
-                            anyhow::bail!("Beta({}, {}) produced the non-finite sample {x}", dist.alpha, dist.beta);
+                            return Err(PpoError::Head(format!(
+                                "Beta({}, {}) produced the non-finite sample {x}",
+                                dist.alpha, dist.beta
+                            )));
                         }
                         x = x.clamp(BETA_EDGE, 1.0 - BETA_EDGE);
                         counts.beta_edge_clamps += 1;
@@ -321,6 +534,8 @@ impl ActionHead {
                 Ok(logp)
             }
             _ => {
+                let mut buf = Vec::new();
+                let log_std = self.row_log_std(out, log_std, &mut buf);
                 let mut logp = 0.0;
                 for i in 0..d {
                     let e: f64 = StandardNormal.sample(rng);
@@ -333,7 +548,9 @@ impl ActionHead {
     }
 
     /// Log-density of a stored sample, with its gradient with respect to the actor output row
-    /// (`d_out`, overwritten) and the log-std vector (`d_log_std`, overwritten; zeros for Beta).
+    /// (`d_out`, overwritten; zeros at a per-state head's log sigma outputs) and the state's log
+    /// sigma (`d_log_std`, overwritten; zeros for Beta): [`Self::add_log_std_grad`] carries the
+    /// latter to where it belongs.
     pub fn log_prob_grad(
         &self,
         out: &[f64],
@@ -341,7 +558,7 @@ impl ActionHead {
         sample: &[f64],
         d_out: &mut [f64],
         d_log_std: &mut [f64],
-    ) -> anyhow::Result<f64> {
+    ) -> Result<f64> {
         let d = self.action_dim();
         match self.kind {
             HeadKind::Beta => {
@@ -357,6 +574,9 @@ impl ActionHead {
                 Ok(logp)
             }
             _ => {
+                let mut buf = Vec::new();
+                let log_std = self.row_log_std(out, log_std, &mut buf);
+                d_out[d..].iter_mut().for_each(|g| *g = 0.0);
                 let mut logp = 0.0;
                 for i in 0..d {
                     let inv_sigma = (-log_std[i]).exp();
@@ -371,7 +591,7 @@ impl ActionHead {
     }
 
     /// Log-density only.
-    pub fn log_prob(&self, out: &[f64], log_std: &[f64], sample: &[f64]) -> anyhow::Result<f64> {
+    pub fn log_prob(&self, out: &[f64], log_std: &[f64], sample: &[f64]) -> Result<f64> {
         let mut d_out = vec![0.0; self.actor_outputs()];
         let mut d_ls = vec![0.0; self.action_dim()];
         self.log_prob_grad(out, log_std, sample, &mut d_out, &mut d_ls)

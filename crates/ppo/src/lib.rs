@@ -35,9 +35,12 @@
 //! Every gradient is tested against f64 central differences.
 
 pub mod adam;
-pub mod bench;
 pub mod checkpoint;
 pub mod config;
+pub mod error;
+pub mod gsde;
+
+pub use error::{PpoError, Result};
 pub mod fastmath;
 pub mod gae;
 pub mod head;
@@ -51,5 +54,6 @@ pub mod policy;
 pub mod real;
 pub mod rollout;
 pub mod run_dir;
+pub mod step;
 pub mod tensorboard;
 pub mod trainer;

@@ -20,6 +20,7 @@
 //! also return them split into the surrogate, entropy and penalty parts ([`GradientParts`]), which is
 //! what the gradient audits of the paper read (Section "Gradient diagnostics").
 
+use crate::error::Result;
 use serde::{Deserialize, Serialize};
 
 use crate::head::ActionHead;
@@ -93,8 +94,9 @@ pub struct LossGrads {
 
 /// The actor-side gradient of the minibatch loss split into its three terms (each including its
 /// coefficient and the 1/n of the minibatch mean): `*_out` per state (`n x actor_outputs`, i.e. with
-/// respect to mu for the Gaussian heads, to the pre-softplus concentrations for Beta), `*_log_std`
-/// summed over states (`d`). The three parts add up to [`LossGrads`] exactly (up to rounding).
+/// respect to mu for the Gaussian heads, and a per-state head's log sigma outputs; to the
+/// pre-softplus concentrations for Beta), `*_log_std` with respect to each state's log sigma, summed
+/// over states (`d`). The three parts add up to [`LossGrads`] exactly (up to rounding).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct GradientParts {
     pub n: usize,
@@ -113,7 +115,7 @@ pub fn minibatch_loss(
     mb: &Minibatch<'_>,
     grads: &mut LossGrads,
     mut parts: Option<&mut GradientParts>,
-) -> anyhow::Result<LossStats> {
+) -> Result<LossStats> {
     let n = mb.n;
     let d = head.action_dim();
     let w = head.actor_outputs();
@@ -121,7 +123,7 @@ pub fn minibatch_loss(
     grads.d_actor_out.clear();
     grads.d_actor_out.resize(n * w, 0.0);
     grads.d_log_std.clear();
-    grads.d_log_std.resize(d, 0.0);
+    grads.d_log_std.resize(if head.has_state_log_std() { 0 } else { d }, 0.0);
     grads.d_values.clear();
     grads.d_values.resize(n, 0.0);
     if let Some(p) = parts.as_deref_mut() {
@@ -169,9 +171,7 @@ pub fn minibatch_loss(
         for j in 0..w {
             row[j] += g_logp * d_out[j];
         }
-        for i in 0..d {
-            grads.d_log_std[i] += g_logp * d_ls[i];
-        }
+        head.add_log_std_grad(out, g_logp, &d_ls, row, &mut grads.d_log_std);
         if let Some(p) = parts.as_deref_mut() {
             for j in 0..w {
                 p.surrogate_out[k * w + j] = g_logp * d_out[j];
@@ -179,6 +179,7 @@ pub fn minibatch_loss(
             for i in 0..d {
                 p.surrogate_log_std[i] += g_logp * d_ls[i];
             }
+            head.add_log_std_grad(out, g_logp, &d_ls, &mut p.surrogate_out[k * w..(k + 1) * w], &mut []);
         }
 
         // Entropy: H_s and dH_s/d(out), dH_s/d log sigma.
@@ -191,9 +192,7 @@ pub fn minibatch_loss(
                 row[j] += c * d_out[j];
             }
             if head.has_latent_gaussian() {
-                for i in 0..d {
-                    grads.d_log_std[i] += c * d_ls[i];
-                }
+                head.add_log_std_grad(out, c, &d_ls, row, &mut grads.d_log_std);
             }
             if let Some(p) = parts.as_deref_mut() {
                 for j in 0..w {
@@ -203,6 +202,7 @@ pub fn minibatch_loss(
                     for i in 0..d {
                         p.entropy_log_std[i] += c * d_ls[i];
                     }
+                    head.add_log_std_grad(out, c, &d_ls, &mut p.entropy_out[k * w..(k + 1) * w], &mut []);
                 }
             }
         }
@@ -249,7 +249,7 @@ pub fn minibatch_loss(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::head::HeadKind;
+    use crate::head::{HeadKind, LogStdKind, StateLogStd};
     use crate::objective::EntropyKind;
     use geometry::maps::SquashMap;
     use geometry::penalty::MeanPenalty;
@@ -298,13 +298,37 @@ mod tests {
         clip_vloss: bool,
         seed: u64,
     ) -> Case {
+        state_case(kind, entropy, penalty, clip_vloss, seed, None)
+    }
+
+    fn state_case(
+        kind: HeadKind,
+        entropy: EntropyKind,
+        penalty: Option<(MeanPenalty, f64)>,
+        clip_vloss: bool,
+        seed: u64,
+        state: Option<StateLogStd>,
+    ) -> Case {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let mut n01 = || -> f64 { StandardNormal.sample(&mut rng) };
         let (n, d) = (5, 3);
-        let head = ActionHead::new(kind, SquashMap::Tanh01, vec![0.0; d], vec![1.0; d], None).unwrap();
+        let head = ActionHead::new(kind, SquashMap::Tanh01, vec![0.0; d], vec![1.0; d], None)
+            .unwrap()
+            .with_state_log_std(state)
+            .unwrap();
         let w = head.actor_outputs();
-        let out: Vec<f64> = (0..n * w).map(|_| 1.5 * n01()).collect();
-        let log_std: Vec<f64> = (0..d).map(|_| 0.3 * n01()).collect();
+        let mut out: Vec<f64> = (0..n * w).map(|_| 1.5 * n01()).collect();
+        // A per-state head's log sigma outputs: log sigma near the shared case's 0.3 N(0, 1).
+        if let Some(st) = state {
+            for k in 0..n {
+                for i in 0..d {
+                    let v = 0.3 * n01();
+                    out[k * w + d + i] = if st.kind == LogStdKind::StateTanh { st.output_for(v).unwrap() } else { v };
+                }
+            }
+        }
+        let log_std: Vec<f64> =
+            if head.has_log_std_parameter() { (0..d).map(|_| 0.3 * n01()).collect() } else { Vec::new() };
         let samples: Vec<f64> = if kind == HeadKind::Beta {
             (0..n * d).map(|_| 0.5 + 0.4 * n01().tanh()).collect()
         } else {
@@ -404,6 +428,58 @@ mod tests {
                 (HeadKind::Beta, EntropyKind::None, None),
             ] {
                 check(&mut case(kind, ent, pen, seed % 2 == 0, seed));
+            }
+        }
+    }
+
+    /// A per-state log sigma, clamped (to a narrow range, so that some outputs sit outside it) and
+    /// tanh-rescaled, in every condition: the gradient with respect to its outputs matches f64
+    /// central differences, and the parts' log sigma gradients are those outputs' gradients
+    /// through the map.
+    #[test]
+    fn state_log_std_gradients_match_finite_differences() {
+        let clamp = StateLogStd::new(LogStdKind::StateClamp, Some([-0.3, 0.3])).unwrap();
+        let tanh = StateLogStd::new(LogStdKind::StateTanh, None).unwrap();
+        let tanh2 = Some((MeanPenalty::Tanh2, 0.3));
+        let l2 = Some((MeanPenalty::L2, 0.2));
+        for seed in 0..4 {
+            for state in [clamp, tanh] {
+                for (kind, ent, pen) in [
+                    (HeadKind::Tanh, EntropyKind::Latent, None),
+                    (HeadKind::Tanh, EntropyKind::Executed, None),
+                    (HeadKind::Tanh, EntropyKind::None, None),
+                    (HeadKind::Tanh, EntropyKind::None, tanh2),
+                    (HeadKind::Tanh, EntropyKind::None, l2),
+                    (HeadKind::Clip, EntropyKind::Latent, l2),
+                ] {
+                    let mut c = state_case(kind, ent, pen, seed % 2 == 0, seed, state);
+                    check(&mut c);
+                    let mut g = LossGrads::default();
+                    let mut p = GradientParts::default();
+                    minibatch_loss(&c.head, &c.settings, &c.mb(), &mut g, Some(&mut p)).unwrap();
+                    assert!(g.d_log_std.is_empty());
+                    let (d, w) = (c.head.action_dim(), c.head.actor_outputs());
+                    let s = state.unwrap();
+                    for i in 0..d {
+                        let (mut through_map, mut any) = (0.0, false);
+                        for k in 0..c.values.len() {
+                            let z = c.out[k * w + d + i];
+                            if s.derivative(z) != 0.0 {
+                                through_map += g.d_actor_out[k * w + d + i] / s.derivative(z);
+                                any = true;
+                            }
+                        }
+                        let parts = p.surrogate_log_std[i] + p.entropy_log_std[i] + p.penalty_log_std[i];
+                        if s.kind == LogStdKind::StateTanh {
+                            assert!(
+                                (parts - through_map).abs() < 1e-12 * (1.0 + parts.abs()),
+                                "{parts} vs {through_map}"
+                            );
+                        } else {
+                            assert!(any || through_map == 0.0);
+                        }
+                    }
+                }
             }
         }
     }

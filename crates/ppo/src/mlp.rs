@@ -6,6 +6,7 @@
 //! `[out, in]` (row-major) followed by a bias `[out]`, all layers concatenated into one flat
 //! parameter vector, which keeps Adam, gradient clipping and safetensors trivial.
 
+use crate::error::{PpoError, Result};
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -21,12 +22,12 @@ pub enum Activation {
 }
 
 impl std::str::FromStr for Activation {
-    type Err = anyhow::Error;
-    fn from_str(s: &str) -> anyhow::Result<Self> {
+    type Err = PpoError;
+    fn from_str(s: &str) -> Result<Self> {
         match s {
             "tanh" => Ok(Activation::Tanh),
             "relu" => Ok(Activation::Relu),
-            other => anyhow::bail!("unknown activation {other:?}; expected \"tanh\" or \"relu\""),
+            other => Err(PpoError::Config(format!("unknown activation {other:?}; expected \"tanh\" or \"relu\""))),
         }
     }
 }
@@ -55,6 +56,12 @@ impl<T: Real> MlpTape<T> {
     /// The network output of the last forward pass (`batch x out`).
     pub fn output(&self) -> &[T] {
         self.outs.last().map(|v| v.as_slice()).unwrap_or(&[])
+    }
+
+    /// The last hidden layer's activations of the last forward pass (`batch x width`); empty for a
+    /// network without hidden layers.
+    pub fn last_hidden(&self) -> &[T] {
+        if self.outs.len() < 2 { &[] } else { &self.outs[self.outs.len() - 2] }
     }
 }
 
@@ -118,6 +125,15 @@ impl<T: Real> Mlp<T> {
             for p in &mut self.params[bo..bo + rows] {
                 *p = T::ZERO;
             }
+        }
+    }
+
+    /// Sets the biases of the output units `units` of the last layer to `value`.
+    pub fn set_output_bias(&mut self, units: std::ops::Range<usize>, value: f64) {
+        let l = self.num_layers() - 1;
+        let bo = self.offsets[l].1;
+        for p in &mut self.params[bo + units.start..bo + units.end] {
+            *p = T::from_f64(value);
         }
     }
 

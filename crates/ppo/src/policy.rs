@@ -4,6 +4,7 @@
 //! [`Policy`] is generic over the network precision; [`PolicyEval`] is the precision-erased f64 view
 //! that the evaluator and the gradient audits use (see [`crate::checkpoint::load_policy`]).
 
+use crate::error::Result;
 use envs::EnvSpec;
 use rand::Rng;
 
@@ -17,7 +18,7 @@ use crate::real::Real;
 pub struct Policy<T: Real> {
     pub actor: Mlp<T>,
     pub critic: Mlp<T>,
-    /// Learned state-independent log sigma (Gaussian heads; empty for Beta).
+    /// Learned state-independent log sigma (Gaussian heads; empty for Beta and per-state heads).
     pub log_std: Vec<f64>,
     pub head: ActionHead,
     /// Observation statistics (updated while training, frozen in a loaded checkpoint).
@@ -32,15 +33,22 @@ pub struct PolicyWorkspace<T: Real> {
     pub critic_tape: MlpTape<T>,
 }
 
+/// The action head `cfg` gives a task with `spec`: an error (naming the dimension) when the task's
+/// action box does not suit the head, e.g. infinite bounds. Checked before a run directory is made.
+pub fn head_for(cfg: &TrainConfig, spec: &EnvSpec) -> Result<ActionHead> {
+    let squash = cfg.squash_for(&spec.action_low, &spec.action_high);
+    ActionHead::new(cfg.head, squash, spec.action_low.clone(), spec.action_high.clone(), cfg.latent_box)?
+        .with_state_log_std(cfg.network.state_log_std()?)?
+        .with_gsde(cfg.gsde_head(spec.action_dim))
+}
+
 impl<T: Real> Policy<T> {
     /// A freshly initialised policy for a task (initialisation of `cfg.network.init`).
-    pub fn new<R: Rng + ?Sized>(cfg: &TrainConfig, spec: &EnvSpec, rng: &mut R) -> anyhow::Result<Self> {
-        let squash = cfg.squash_for(&spec.action_low, &spec.action_high);
-        let head =
-            ActionHead::new(cfg.head, squash, spec.action_low.clone(), spec.action_high.clone(), cfg.latent_box)?;
+    pub fn new<R: Rng + ?Sized>(cfg: &TrainConfig, spec: &EnvSpec, rng: &mut R) -> Result<Self> {
+        let head = head_for(cfg, spec)?;
         let mut sizes = vec![spec.obs_dim];
         sizes.extend(&cfg.network.actor_hidden);
-        sizes.push(head.actor_outputs());
+        sizes.push(head.network_outputs());
         let mut actor = Mlp::new(&sizes, cfg.network.activation);
         let mut sizes = vec![spec.obs_dim];
         sizes.extend(&cfg.network.critic_hidden);
@@ -53,8 +61,18 @@ impl<T: Real> Policy<T> {
                 critic.init_orthogonal(rng, std::f64::consts::SQRT_2, 1.0);
             }
         }
-        let log_std =
-            if head.has_latent_gaussian() { vec![cfg.network.log_std_init; spec.action_dim] } else { Vec::new() };
+        // A per-state head's log sigma outputs start at log_std_init: their weights are drawn with
+        // the means' (gain 0.01), their biases set so that zero weights give log_std_init.
+        if let Some(state) = &head.state_log_std {
+            let d = spec.action_dim;
+            actor.set_output_bias(d..2 * d, state.output_for(cfg.network.log_std_init)?);
+        }
+        // The shared vector, or gSDE's P matrix (SB3 fills it with log_std_init too).
+        let log_std = match (&head.gsde, head.has_log_std_parameter()) {
+            (Some(g), _) => vec![cfg.network.log_std_init; g.num_params()],
+            (None, true) => vec![cfg.network.log_std_init; spec.action_dim],
+            (None, false) => Vec::new(),
+        };
         let obs_normalizer = cfg.normalize_obs.then(|| ObsNormalizer::new(spec.obs_dim, cfg.obs_clip));
         Ok(Self { actor, critic, log_std, head, obs_normalizer })
     }
@@ -84,13 +102,45 @@ impl<T: Real> Policy<T> {
         ws.obs.clear();
         ws.obs.extend(obs.iter().map(|&x| T::from_f64(x)));
         self.actor.forward(&ws.obs, n, &mut ws.actor_tape);
-        actor_out.clear();
-        actor_out.extend(ws.actor_tape.output().iter().map(|x| x.to_f64()));
+        self.actor_rows(&ws.actor_tape, n, actor_out);
         if let Some(v) = values {
             self.critic.forward(&ws.obs, n, &mut ws.critic_tape);
             v.clear();
             v.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
         }
+    }
+}
+
+impl<T: Real> Policy<T> {
+    /// The actor output rows (`n x head.actor_outputs()`, f64) of the actor's last forward pass on
+    /// `n` states: the network's outputs, followed for gSDE by each state's log sigma from the
+    /// features of the last hidden layer and `P` (`self.log_std`).
+    pub fn actor_rows(&self, tape: &MlpTape<T>, n: usize, actor_out: &mut Vec<f64>) {
+        actor_out.clear();
+        let Some(g) = &self.head.gsde else {
+            actor_out.extend(tape.output().iter().map(|x| x.to_f64()));
+            return;
+        };
+        let (d, l) = (g.action_dim, g.features);
+        let (net, hidden) = (tape.output(), tape.last_hidden());
+        let mut phi = vec![0.0; l];
+        let mut ls = vec![0.0; d];
+        let table = g.std_table(&self.log_std);
+        for s in 0..n {
+            actor_out.extend(net[s * d..(s + 1) * d].iter().map(|x| x.to_f64()));
+            for (p, h) in phi.iter_mut().zip(&hidden[s * l..(s + 1) * l]) {
+                *p = h.to_f64();
+            }
+            g.log_std_with(&phi, &table, &mut ls);
+            actor_out.extend_from_slice(&ls);
+        }
+    }
+
+    /// The features (last hidden layer, f64) of state `s` of the actor's last forward pass.
+    pub fn features(&self, tape: &MlpTape<T>, s: usize, phi: &mut Vec<f64>) {
+        let l = self.actor.sizes()[self.actor.sizes().len() - 2];
+        phi.clear();
+        phi.extend(tape.last_hidden()[s * l..(s + 1) * l].iter().map(|x| x.to_f64()));
     }
 }
 
@@ -100,7 +150,7 @@ impl<T: Real> Policy<T> {
 /// frozen observation normaliser (identity when the run had none).
 pub trait PolicyEval: Send + Sync {
     fn head(&self) -> &ActionHead;
-    /// State-independent log sigma (empty for Beta heads).
+    /// State-independent log sigma (empty for Beta heads and per-state log sigma).
     fn log_std(&self) -> &[f64];
     fn obs_dim(&self) -> usize;
     fn action_dim(&self) -> usize;
@@ -129,8 +179,36 @@ pub trait PolicyEval: Send + Sync {
         rng: &mut dyn rand::Rng,
         sample: &mut [f64],
         counts: &mut ClipCounts,
-    ) -> anyhow::Result<f64> {
+    ) -> Result<f64> {
         self.head().sample(actor_out, self.log_std(), rng, sample, counts)
+    }
+
+    /// The actor's last hidden layer for `n` normalised observations (`n x width`, f64): the
+    /// features that drive gSDE's noise.
+    fn features_normalized(&self, obs: &[f64], n: usize) -> Vec<f64>;
+
+    /// Samples step `t` of a trajectory (counted from 0 at its start) at the normalised
+    /// observation `obs` with actor output `actor_out`. Independent Gaussian noise per step is
+    /// [`Self::sample`]; gSDE draws a new exploration matrix into `noise` from `rng` at `t = 0` and
+    /// every `sample_freq` steps, and moves along it in between.
+    #[allow(clippy::too_many_arguments)]
+    fn sample_step(
+        &self,
+        obs: &[f64],
+        actor_out: &[f64],
+        t: usize,
+        noise: &mut Vec<f64>,
+        rng: &mut dyn rand::Rng,
+        sample: &mut [f64],
+        counts: &mut ClipCounts,
+    ) -> Result<f64> {
+        let Some(g) = self.head().gsde else { return self.sample(actor_out, rng, sample, counts) };
+        if g.redraw_at(t) {
+            g.draw_matrix(self.log_std(), rng, noise);
+        }
+        let phi = self.features_normalized(obs, 1);
+        let d = g.action_dim;
+        Ok(g.sample(&phi, noise, &actor_out[..d], &actor_out[d..2 * d], sample))
     }
 
     /// Maps a stored sample to the executed action inside the task box.
@@ -139,7 +217,7 @@ pub trait PolicyEval: Send + Sync {
     }
 
     /// The deterministic action (`f(mu)`, or the Beta mean).
-    fn deterministic_action(&self, actor_out: &[f64], action: &mut [f64]) -> anyhow::Result<()> {
+    fn deterministic_action(&self, actor_out: &[f64], action: &mut [f64]) -> Result<()> {
         self.head().deterministic_action(actor_out, action)
     }
 }
@@ -169,6 +247,12 @@ impl<T: Real> PolicyEval for Policy<T> {
         self.forward_normalized(obs, n, &mut ws, &mut out, None);
         out
     }
+    fn features_normalized(&self, obs: &[f64], n: usize) -> Vec<f64> {
+        let mut ws = PolicyWorkspace::default();
+        ws.obs.extend(obs.iter().map(|&x| T::from_f64(x)));
+        self.actor.forward(&ws.obs, n, &mut ws.actor_tape);
+        ws.actor_tape.last_hidden().iter().map(|x| x.to_f64()).collect()
+    }
     fn values_normalized(&self, obs: &[f64], n: usize) -> Vec<f64> {
         let mut ws = PolicyWorkspace::default();
         let (mut out, mut v) = (Vec::new(), Vec::new());
@@ -191,6 +275,10 @@ pub fn mean_log_dispersion(head: &ActionHead, log_std: &[f64], actor_out: &[f64]
                 }
             }
             s / (n * d) as f64
+        }
+        _ if head.has_state_log_std() => {
+            let (_, ls) = head.gaussian_rows(actor_out, log_std, n);
+            ls.iter().sum::<f64>() / ls.len() as f64
         }
         _ => log_std.iter().sum::<f64>() / log_std.len() as f64,
     }

@@ -8,8 +8,9 @@
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
 
-use anyhow::{Context, bail};
+use crate::error::{PpoError, Result};
 use artifacts::{DirLock, Sha256Record, write_atomic};
 use envs::EnvFactory;
 
@@ -30,6 +31,24 @@ pub struct RunSummary {
     pub last: Option<IterationMetrics>,
 }
 
+/// The exit status of `bppo train` (and of a study job around it) that stopped on request with its
+/// resume state written: EX_TEMPFAIL, "try again later". Schedulers requeue on it.
+pub const INTERRUPTED_EXIT: u8 = 75;
+
+static STOP: AtomicBool = AtomicBool::new(false);
+
+/// Asks every training loop of the process to stop after its current iteration, write its resume
+/// state and return [`PpoError::Interrupted`]. Async-signal-safe (one atomic store), so a signal
+/// handler may call it (`bppo train` does on SIGTERM and SIGUSR1).
+pub fn request_stop() {
+    STOP.store(true, Ordering::SeqCst);
+}
+
+/// Whether [`request_stop`] was called.
+pub fn stop_requested() -> bool {
+    STOP.load(Ordering::SeqCst)
+}
+
 pub const CONFIG_FILE: &str = "config.toml";
 pub const METRICS_FILE: &str = "metrics.csv";
 pub const RESUME_FILE: &str = "resume.safetensors";
@@ -41,42 +60,44 @@ pub const CHECKPOINT_HASHES: &str = "checkpoints.sha256";
 /// the directory's lock, for [`train_holding`] to keep (so no other writer can slip in between). A directory
 /// that is not empty is refused before anything is written to it; otherwise the check is repeated
 /// under the directory's lock, so two fresh runs on one directory cannot both start.
-pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> anyhow::Result<DirLock> {
+pub fn create_run_dir(dir: &Path, cfg: &TrainConfig) -> Result<DirLock> {
     if dir.exists() && !dir.is_dir() {
-        bail!("output path {} exists and is not a directory", dir.display());
+        return Err(PpoError::RunDir(format!("output path {} exists and is not a directory", dir.display())));
     }
-    let refuse_unless_empty = || -> anyhow::Result<()> {
+    let refuse_unless_empty = || -> Result<()> {
         let occupied = dir.exists()
             && std::fs::read_dir(dir)
-                .with_context(|| format!("reading {}", dir.display()))?
+                .map_err(PpoError::io(format!("reading {}", dir.display())))?
                 .filter_map(|e| e.ok())
                 .any(|e| e.file_name() != DirLock::FILE);
         if occupied {
-            bail!(
+            return Err(PpoError::RunDir(format!(
                 "output directory {} is not empty; pass --resume {} to continue that run, or choose a new --out",
                 dir.display(),
                 dir.display()
-            );
+            )));
         }
         Ok(())
     };
     refuse_unless_empty()?;
-    std::fs::create_dir_all(dir).with_context(|| format!("cannot create output directory {}", dir.display()))?;
+    std::fs::create_dir_all(dir).map_err(PpoError::io(format!("cannot create output directory {}", dir.display())))?;
     let lock = DirLock::acquire(dir)?;
     refuse_unless_empty()?;
     // config.toml first: once it exists the directory is a resumable run.
     write_atomic(&dir.join(CONFIG_FILE), cfg.to_toml()?.as_bytes())
-        .with_context(|| format!("output directory {} is not writable", dir.display()))?;
-    std::fs::create_dir_all(dir.join("checkpoints"))?;
+        .map_err(|e| PpoError::RunDir(format!("output directory {} is not writable: {e}", dir.display())))?;
+    let checkpoints = dir.join("checkpoints");
+    std::fs::create_dir_all(&checkpoints).map_err(PpoError::io(format!("creating {}", checkpoints.display())))?;
     Ok(lock)
 }
 
 /// Reads the resolved configuration of an existing run directory.
-pub fn read_run_config(dir: &Path) -> anyhow::Result<TrainConfig> {
+pub fn read_run_config(dir: &Path) -> Result<TrainConfig> {
     let p = dir.join(CONFIG_FILE);
-    let text = std::fs::read_to_string(&p)
-        .with_context(|| format!("{} is not a bppo run directory (no readable {CONFIG_FILE})", dir.display()))?;
-    let cfg = TrainConfig::from_toml(&text).with_context(|| format!("parsing {}", p.display()))?;
+    let text = std::fs::read_to_string(&p).map_err(|e| {
+        PpoError::RunDir(format!("{} is not a bppo run directory (no readable {CONFIG_FILE}): {e}", dir.display()))
+    })?;
+    let cfg = TrainConfig::from_toml(&text).map_err(|e| PpoError::RunDir(format!("parsing {}: {e}", p.display())))?;
     cfg.validate()?;
     Ok(cfg)
 }
@@ -89,7 +110,7 @@ pub fn train(
     dir: &Path,
     resume: bool,
     observer: &mut dyn FnMut(&IterationMetrics),
-) -> anyhow::Result<RunSummary> {
+) -> Result<RunSummary> {
     let lock = DirLock::acquire(dir)?;
     train_holding(lock, cfg, factory, dir, resume, observer)
 }
@@ -102,7 +123,7 @@ pub fn train_holding(
     dir: &Path,
     resume: bool,
     observer: &mut dyn FnMut(&IterationMetrics),
-) -> anyhow::Result<RunSummary> {
+) -> Result<RunSummary> {
     let _lock = lock;
     match cfg.precision {
         Precision::F32 => train_typed::<f32>(cfg, factory, dir, resume, observer),
@@ -110,7 +131,7 @@ pub fn train_holding(
     }
 }
 
-fn truncate_lines(path: &Path, keep_lines: usize) -> anyhow::Result<()> {
+fn truncate_lines(path: &Path, keep_lines: usize) -> Result<()> {
     let text = std::fs::read_to_string(path).unwrap_or_default();
     let kept: String = text.lines().take(keep_lines).map(|l| format!("{l}\n")).collect();
     Ok(write_atomic(path, kept.as_bytes())?)
@@ -122,19 +143,19 @@ fn train_typed<T: Real>(
     dir: &Path,
     resume: bool,
     observer: &mut dyn FnMut(&IterationMetrics),
-) -> anyhow::Result<RunSummary> {
+) -> Result<RunSummary> {
     let metrics_path = dir.join(METRICS_FILE);
     let resume_path = dir.join(RESUME_FILE);
     std::fs::create_dir_all(dir.join("checkpoints"))
-        .with_context(|| format!("creating {}", dir.join("checkpoints").display()))?;
+        .map_err(PpoError::io(format!("creating {}", dir.join("checkpoints").display())))?;
     let (mut trainer, mut metrics_rows, tb_bytes) = if resume && resume_path.exists() {
         let file = CheckpointFile::read(&resume_path)?;
         if file.meta.config != *cfg {
-            bail!(
+            return Err(PpoError::RunDir(format!(
                 "{} was written with a different configuration than {}",
                 resume_path.display(),
                 dir.join(CONFIG_FILE).display()
-            );
+            )));
         }
         let t = Trainer::<T>::restore(&file, factory)?;
         let rows = file.meta.metrics_rows;
@@ -149,7 +170,7 @@ fn train_typed<T: Real>(
     let mut metrics_file = std::fs::OpenOptions::new()
         .append(true)
         .open(&metrics_path)
-        .with_context(|| format!("opening {}", metrics_path.display()))?;
+        .map_err(PpoError::io(format!("opening {}", metrics_path.display())))?;
     let mut last = None;
     let total = trainer.num_iterations();
     let batch = cfg.batch_size() as u64;
@@ -159,7 +180,7 @@ fn train_typed<T: Real>(
         let m = trainer.run_iteration()?;
         writeln!(metrics_file, "{}", m.csv_row())
             .and_then(|_| metrics_file.sync_data())
-            .with_context(|| format!("writing {}", metrics_path.display()))?;
+            .map_err(PpoError::io(format!("writing {}", metrics_path.display())))?;
         metrics_rows += 1;
         if let Some(tb) = tb.as_mut() {
             tb.write_scalars(m.global_step as i64, &m.scalars())?;
@@ -191,7 +212,8 @@ fn train_typed<T: Real>(
                 final_path = path;
             }
         }
-        if trainer.iteration % cfg.resume_every as u64 == 0 || trainer.is_done() {
+        let stop = stop_requested() && !trainer.is_done();
+        if trainer.iteration % cfg.resume_every as u64 == 0 || trainer.is_done() || stop {
             let mut bytes = trainer.state_bytes(CheckpointKind::Resume, metrics_rows)?;
             if let Some(tb) = tb.as_ref() {
                 bytes = with_tb_offset(bytes, tb.bytes_written())?;
@@ -200,6 +222,9 @@ fn train_typed<T: Real>(
         }
         observer(&m);
         last = Some(m);
+        if stop {
+            return Err(PpoError::Interrupted { dir: dir.to_path_buf(), step: trainer.global_step });
+        }
     }
     Ok(RunSummary {
         run_dir: dir.to_path_buf(),
@@ -212,9 +237,9 @@ fn train_typed<T: Real>(
 
 /// The TensorBoard file length is stored in the safetensors metadata under `"bppo_tb_bytes"`, so that
 /// a resumed run can cut the event file back to the state it saved.
-fn with_tb_offset(bytes: Vec<u8>, offset: u64) -> anyhow::Result<Vec<u8>> {
-    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| anyhow::anyhow!("{e}"))?;
+fn with_tb_offset(bytes: Vec<u8>, offset: u64) -> Result<Vec<u8>> {
+    let st = safetensors::SafeTensors::deserialize(&bytes).map_err(|e| PpoError::RunDir(format!("{e}")))?;
+    let (_, md) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| PpoError::RunDir(format!("{e}")))?;
     let mut info = md.metadata().clone().unwrap_or_default();
     info.insert("bppo_tb_bytes".into(), offset.to_string());
     let tensors: Vec<(String, safetensors::tensor::TensorView<'_>)> = st.tensors();

@@ -7,6 +7,7 @@
 //! (5, `Summary { repeated Value value = 1 }`, `Value { string tag = 1; float simple_value = 2 }`).
 //! Written by hand because it is ~100 lines and no small, maintained crate does only this.
 
+use crate::error::{PpoError, Result};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -78,14 +79,17 @@ impl EventWriter {
 
     /// Opens `dir/events.out.tfevents.bppo`, cut back to `keep_bytes` (0: a new file with a version
     /// record), and appends from there.
-    pub fn open(dir: &Path, keep_bytes: u64) -> anyhow::Result<Self> {
-        std::fs::create_dir_all(dir)?;
+    pub fn open(dir: &Path, keep_bytes: u64) -> Result<Self> {
+        std::fs::create_dir_all(dir).map_err(PpoError::io(format!("creating {}", dir.display())))?;
         let path = dir.join(Self::FILE_NAME);
-        let file = std::fs::OpenOptions::new().create(true).write(true).truncate(false).open(&path)?;
-        file.set_len(keep_bytes)?;
-        let mut w = Self { path, file, written: keep_bytes };
+        let opening = || PpoError::io(format!("opening {}", path.display()));
+        let file =
+            std::fs::OpenOptions::new().create(true).write(true).truncate(false).open(&path).map_err(opening())?;
+        file.set_len(keep_bytes).map_err(opening())?;
         use std::io::Seek;
-        w.file.seek(std::io::SeekFrom::Start(keep_bytes))?;
+        let mut file = file;
+        file.seek(std::io::SeekFrom::Start(keep_bytes)).map_err(opening())?;
+        let mut w = Self { path, file, written: keep_bytes };
         if keep_bytes == 0 {
             let e = event(now(), 0, |e| {
                 let v = b"brain.Event:2";
@@ -106,15 +110,18 @@ impl EventWriter {
         self.written
     }
 
-    fn append(&mut self, rec: &[u8]) -> anyhow::Result<()> {
-        self.file.write_all(rec)?;
-        self.file.sync_data()?;
+    fn append(&mut self, rec: &[u8]) -> Result<()> {
+        let path = &self.path;
+        self.file
+            .write_all(rec)
+            .and_then(|_| self.file.sync_data())
+            .map_err(PpoError::io(format!("writing {}", path.display())))?;
         self.written += rec.len() as u64;
         Ok(())
     }
 
     /// One event holding every scalar of a step (non-finite values are skipped).
-    pub fn write_scalars(&mut self, step: i64, scalars: &[(&str, f64)]) -> anyhow::Result<()> {
+    pub fn write_scalars(&mut self, step: i64, scalars: &[(&str, f64)]) -> Result<()> {
         let mut summary = Vec::new();
         for (tag, v) in scalars {
             if !v.is_finite() {

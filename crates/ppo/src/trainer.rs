@@ -1,7 +1,8 @@
 //! The PPO iteration, readable top to bottom as in CleanRL's `ppo_continuous_action.py`:
 //! [`Trainer::run_iteration`] collects a rollout (`Trainer::collect_rollout`), computes GAE,
 //! measures the rollout's geometry, and runs `update_epochs` epochs of shuffled minibatch updates
-//! (`Trainer::update`: forward, [`minibatch_loss`], backward, global gradient-norm clip, Adam).
+//! (`Trainer::update`: one [`minibatch_step`] per minibatch: forward, loss, backward, global
+//! gradient-norm clip, Adam).
 //! The run directory around it (metrics, checkpoints, resume) is [`crate::run_dir`].
 //!
 //! Random streams (all `ChaCha8Rng`, derivation in `docs/seeds.md`): `init` (network weights),
@@ -12,7 +13,7 @@
 
 use std::time::Instant;
 
-use anyhow::{Context, bail};
+use crate::error::{PpoError, Result};
 use envs::vec_env::{VecEnvState, VecStep, splitmix64};
 use envs::{EnvFactory, EnvSpec, VecEnv};
 use geometry::cells::PolicyBatch;
@@ -28,14 +29,14 @@ use crate::checkpoint::{
 };
 use crate::config::{TrainConfig, Truncation};
 use crate::head::ClipCounts;
-use crate::loss::{LossGrads, LossSettings, LossStats, Minibatch, minibatch_loss};
+use crate::loss::{LossSettings, LossStats};
 use crate::metrics::IterationMetrics;
-use crate::mlp::MlpTape;
 use crate::normalize::RewardNormalizer;
 use crate::pair::UpdateThreads;
 use crate::policy::{Policy, PolicyWorkspace, mean_log_dispersion};
 use crate::real::Real;
 use crate::rollout::RolloutBuffer;
+use crate::step::{MinibatchInput, NonFiniteLoss, StepWorkspace, minibatch_step};
 
 /// Seed of a named random stream of a run: `splitmix64(splitmix64(seed) ^ fnv1a64(tag))`.
 pub fn stream_seed(seed: u64, tag: &str) -> u64 {
@@ -74,14 +75,15 @@ pub struct Trainer<T: Real> {
     pub global_step: u64,
     rollout: RolloutBuffer<T>,
     threads: UpdateThreads,
-    grad_actor: Vec<T>,
-    grad_critic: Vec<T>,
+    step_ws: StepWorkspace<T>,
     ws: PolicyWorkspace<T>,
+    /// gSDE's exploration matrix of each environment (redrawn at every rollout's start).
+    gsde_noise: Vec<Vec<f64>>,
 }
 
 impl<T: Real> Trainer<T> {
     /// A fresh run: builds the environments, initialises the policy and resets every environment.
-    pub fn new(cfg: TrainConfig, factory: &dyn EnvFactory) -> anyhow::Result<Self> {
+    pub fn new(cfg: TrainConfig, factory: &dyn EnvFactory) -> Result<Self> {
         cfg.validate()?;
         let vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, stream_seed(cfg.seed, "envs"), cfg.env_threads())?;
         let spec = vec_env.spec().clone();
@@ -107,10 +109,8 @@ impl<T: Real> Trainer<T> {
         adam: Adam,
         vec_env: VecEnv,
         reward_norm: Option<RewardNormalizer>,
-    ) -> anyhow::Result<Self> {
-        let threads = UpdateThreads::new(cfg.update_threads()).context("cannot start the update thread")?;
-        let n_actor = policy.actor.num_params();
-        let n_critic = policy.critic.num_params();
+    ) -> Result<Self> {
+        let threads = UpdateThreads::new(cfg.update_threads()).map_err(|e| PpoError::Thread(e.to_string()))?;
         Ok(Self {
             settings: cfg.loss_settings()?,
             rng_action: ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "action")),
@@ -126,9 +126,9 @@ impl<T: Real> Trainer<T> {
             iteration: 0,
             global_step: 0,
             threads,
-            grad_actor: vec![T::ZERO; n_actor],
-            grad_critic: vec![T::ZERO; n_critic],
+            step_ws: StepWorkspace::default(),
             ws: PolicyWorkspace::default(),
+            gsde_noise: Vec::new(),
         })
     }
 
@@ -153,7 +153,7 @@ impl<T: Real> Trainer<T> {
 
     /// One PPO iteration: a rollout of `num_steps` per environment, GAE, the rollout's geometry,
     /// and `update_epochs` epochs of minibatch updates.
-    pub fn run_iteration(&mut self) -> anyhow::Result<IterationMetrics> {
+    pub fn run_iteration(&mut self) -> Result<IterationMetrics> {
         let start = Instant::now();
         let batch = self.cfg.batch_size();
         // CleanRL's annealing: lr * (1 - (iteration - 1) / num_iterations), once per rollout.
@@ -195,7 +195,7 @@ impl<T: Real> Trainer<T> {
 
     /// Steps every environment `num_steps` times with actions sampled from the policy, filling the
     /// rollout buffer (rewards normalised and, under SB3's convention, timeouts bootstrapped).
-    fn collect_rollout(&mut self) -> anyhow::Result<RolloutStats> {
+    fn collect_rollout(&mut self) -> Result<RolloutStats> {
         let (n_envs, steps) = (self.cfg.num_envs, self.cfg.num_steps);
         let (od, ad) = (self.spec.obs_dim, self.spec.action_dim);
         let w = self.policy.head.actor_outputs();
@@ -206,23 +206,41 @@ impl<T: Real> Trainer<T> {
         let mut sample = vec![0.0; ad];
         let mut actions = vec![0.0; n_envs * ad];
         let mut term_obs = vec![0.0; od];
-        for _ in 0..steps {
+        let gsde = self.policy.head.gsde;
+        let mut phi = Vec::new();
+        for t in 0..steps {
             self.policy.forward_normalized(&self.current_obs, n_envs, &mut self.ws, &mut out, Some(&mut values));
             self.rollout.push_obs(&self.current_obs);
+            // gSDE: one exploration matrix per environment, drawn in environment order from the
+            // action-noise stream at the rollout's start and every `sample_freq` steps.
+            if let Some(g) = &gsde
+                && g.redraw_at(t)
+            {
+                self.gsde_noise.resize_with(n_envs, Vec::new);
+                for e in &mut self.gsde_noise {
+                    g.draw_matrix(&self.policy.log_std, &mut self.rng_action, e);
+                }
+            }
             for i in 0..n_envs {
                 let row = &out[i * w..(i + 1) * w];
-                let logp = self.policy.head.sample(
-                    row,
-                    &self.policy.log_std,
-                    &mut self.rng_action,
-                    &mut sample,
-                    &mut stats.counts,
-                )?;
+                let logp = match &gsde {
+                    None => self.policy.head.sample(
+                        row,
+                        &self.policy.log_std,
+                        &mut self.rng_action,
+                        &mut sample,
+                        &mut stats.counts,
+                    )?,
+                    Some(g) => {
+                        self.policy.features(&self.ws.actor_tape, i, &mut phi);
+                        g.sample(&phi, &self.gsde_noise[i], &row[..ad], &row[ad..], &mut sample)
+                    }
+                };
                 self.policy.head.execute(&sample, &mut actions[i * ad..(i + 1) * ad], &mut stats.counts);
                 self.rollout.push_sample(&sample, logp);
             }
             self.rollout.push_policy(&out, &values);
-            self.vec_env.step(&actions, &mut vstep);
+            self.vec_env.step(&actions, &mut vstep)?;
             let raw = self.vec_env.obs().to_vec();
             let mut timeouts: Vec<(usize, Vec<f64>)> = Vec::new();
             for i in 0..n_envs {
@@ -286,11 +304,12 @@ impl<T: Real> Trainer<T> {
         };
         (m.mean_abs_mu, m.p11, m.p10, m.p01) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
         if head.has_latent_gaussian() {
-            m.mean_abs_mu = r.actor_out.iter().map(|x| x.abs()).sum::<f64>() / (batch * ad) as f64;
+            let (mu, log_std) = head.gaussian_rows(&r.actor_out, &self.policy.log_std, batch);
+            m.mean_abs_mu = mu.iter().map(|x| x.abs()).sum::<f64>() / (batch * ad) as f64;
             let margin = head.kind.margin(RangeMargin::paper_default().fraction());
             let cells = (|| {
                 let boundary = head.boundary().ok()??;
-                let batch = PolicyBatch::new(&r.actor_out, &self.policy.log_std, batch, ad).ok()?;
+                let batch = PolicyBatch::new(&mu, &log_std, batch, ad).ok()?;
                 boundary.cells(&batch, &margin.ok()?).ok()
             })();
             if let Some(c) = cells {
@@ -307,13 +326,13 @@ impl<T: Real> Trainer<T> {
 
     /// Runs the update phase again on the last rollout (benchmarks only: it advances the optimiser and
     /// the update RNG like a real update would).
-    pub fn update_only(&mut self, lr: f64) -> anyhow::Result<LossStats> {
+    pub fn update_only(&mut self, lr: f64) -> Result<LossStats> {
         Ok(self.update(lr)?.0)
     }
 
     /// `update_epochs` passes of shuffled minibatches over the rollout. Returns summed statistics,
     /// the summed gradient norm and the number of minibatches.
-    fn update(&mut self, lr: f64) -> anyhow::Result<(LossStats, f64, usize)> {
+    fn update(&mut self, lr: f64) -> Result<(LossStats, f64, usize)> {
         let cfg = &self.cfg;
         let (od, ad) = (self.spec.obs_dim, self.spec.action_dim);
         let n = cfg.minibatch_size;
@@ -325,12 +344,6 @@ impl<T: Real> Trainer<T> {
         let mut mb_obs: Vec<T> = Vec::with_capacity(n * od);
         let (mut s, mut lp, mut adv, mut ret, mut val) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
         let mut eps = Vec::new();
-        let mut actor_tape = MlpTape::<T>::default();
-        let mut critic_tape = MlpTape::<T>::default();
-        let mut grads = LossGrads::default();
-        let mut d_out_t: Vec<T> = Vec::new();
-        let mut d_val_t: Vec<T> = Vec::new();
-        let (mut actor_out, mut values) = (Vec::new(), Vec::new());
         for _ in 0..cfg.update_epochs {
             idx.shuffle(&mut self.rng_update);
             for chunk in idx.chunks(n) {
@@ -355,23 +368,9 @@ impl<T: Real> Trainer<T> {
                 for _ in 0..chunk.len() * noise {
                     eps.push(StandardNormal.sample(&mut self.rng_update));
                 }
-
-                // Forward, loss, backward.
-                let (actor, critic) = (&self.policy.actor, &self.policy.critic);
-                let nn = chunk.len();
-                self.threads.join(
-                    || actor.forward(&mb_obs, nn, &mut actor_tape),
-                    || critic.forward(&mb_obs, nn, &mut critic_tape),
-                );
-                actor_out.clear();
-                actor_out.extend(actor_tape.output().iter().map(|x| x.to_f64()));
-                values.clear();
-                values.extend(critic_tape.output().iter().map(|x| x.to_f64()));
-                let mb = Minibatch {
-                    n: nn,
-                    actor_out: &actor_out,
-                    log_std: &self.policy.log_std,
-                    values: &values,
+                let mb = MinibatchInput {
+                    n: chunk.len(),
+                    obs: &mb_obs,
                     samples: &s,
                     old_logp: &lp,
                     advantages: &adv,
@@ -379,48 +378,27 @@ impl<T: Real> Trainer<T> {
                     old_values: &val,
                     entropy_eps: &eps,
                 };
-                let st = minibatch_loss(&self.policy.head, &self.settings, &mb, &mut grads, None)?;
-                if !st.total.is_finite() {
-                    bail!(
+                let report = minibatch_step(
+                    &mut self.policy,
+                    &self.settings,
+                    &mut self.adam,
+                    &self.threads,
+                    lr,
+                    cfg.max_grad_norm,
+                    &mb,
+                    &mut self.step_ws,
+                )?
+                .map_err(|NonFiniteLoss(st)| {
+                    PpoError::Checkpoint(format!(
                         "non-finite loss {} at iteration {} (policy loss {}, value loss {})",
                         st.total,
                         self.iteration + 1,
                         st.pg_loss,
                         st.v_loss
-                    );
-                }
-                sum.add(&st);
-                d_out_t.clear();
-                d_out_t.extend(grads.d_actor_out.iter().map(|&x| T::from_f64(x)));
-                d_val_t.clear();
-                d_val_t.extend(grads.d_values.iter().map(|&x| T::from_f64(x)));
-                // Each thread also takes the squared norm of its own gradient while it is in cache.
-                let (ga, gc) = (&mut self.grad_actor, &mut self.grad_critic);
-                let (mut sq_actor, mut sq_critic) = (0.0, 0.0);
-                self.threads.join(
-                    || {
-                        actor.backward(&mb_obs, &mut actor_tape, &d_out_t, ga);
-                        sq_actor = sum_sq(ga);
-                    },
-                    || {
-                        critic.backward(&mb_obs, &mut critic_tape, &d_val_t, gc);
-                        sq_critic = sum_sq(gc);
-                    },
-                );
-
-                // Global gradient-norm clipping over every parameter (torch clip_grad_norm_), then Adam.
-                let log_std_grad: &[f64] = if self.policy.head.has_latent_gaussian() { &grads.d_log_std } else { &[] };
-                let norm = (sq_actor + sq_critic + log_std_grad.iter().map(|x| x * x).sum::<f64>()).sqrt();
-                grad_norm_sum += norm;
-                let coef = (cfg.max_grad_norm / (norm + 1e-6)).min(1.0);
-                self.adam.step_policy(
-                    lr,
-                    coef,
-                    (&mut self.policy.actor.params, &self.grad_actor),
-                    (&mut self.policy.critic.params, &self.grad_critic),
-                    (&mut self.policy.log_std, log_std_grad),
-                    &self.threads,
-                );
+                    ))
+                })?;
+                sum.add(&report.stats);
+                grad_norm_sum += report.grad_norm;
                 n_mb += 1;
             }
         }
@@ -428,7 +406,7 @@ impl<T: Real> Trainer<T> {
     }
 
     /// Serialises the complete training state (see [`crate::checkpoint`]).
-    pub fn state_bytes(&self, kind: CheckpointKind, metrics_rows: u64) -> anyhow::Result<Vec<u8>> {
+    pub fn state_bytes(&self, kind: CheckpointKind, metrics_rows: u64) -> Result<Vec<u8>> {
         let snap = self.vec_env.snapshot();
         let meta = CheckpointMeta {
             format: FORMAT.to_string(),
@@ -472,7 +450,7 @@ impl<T: Real> Trainer<T> {
     }
 
     /// Rebuilds a trainer from a saved state; the environments are rebuilt by replay.
-    pub fn restore(file: &CheckpointFile, factory: &dyn EnvFactory) -> anyhow::Result<Self> {
+    pub fn restore(file: &CheckpointFile, factory: &dyn EnvFactory) -> Result<Self> {
         let meta = &file.meta;
         let cfg = meta.config.clone();
         let mut vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, meta.env.base_seed, cfg.env_threads())?;
@@ -483,11 +461,14 @@ impl<T: Real> Trainer<T> {
         adam.m = file.tensor("adam.m")?;
         adam.v = file.tensor("adam.v")?;
         if adam.m.len() != policy.num_params() || adam.v.len() != policy.num_params() {
-            bail!("optimiser state has {} moments for {} parameters", adam.m.len(), policy.num_params());
+            return Err(PpoError::Checkpoint(format!(
+                "optimiser state has {} moments for {} parameters",
+                adam.m.len(),
+                policy.num_params()
+            )));
         }
-        let actions = (0..cfg.num_envs)
-            .map(|i| file.tensor::<f64>(&format!("env.actions.{i}")))
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        let actions =
+            (0..cfg.num_envs).map(|i| file.tensor::<f64>(&format!("env.actions.{i}"))).collect::<Result<Vec<_>>>()?;
         vec_env.restore(&VecEnvState {
             base_seed: meta.env.base_seed,
             episode: meta.env.episode.clone(),
@@ -503,22 +484,4 @@ impl<T: Real> Trainer<T> {
         t.global_step = meta.step;
         Ok(t)
     }
-}
-
-/// Sum of squares with four interleaved accumulators (a fixed order, so deterministic).
-fn sum_sq<T: Real>(g: &[T]) -> f64 {
-    let mut acc = [0.0f64; 4];
-    let chunks = g.chunks_exact(4);
-    let rest = chunks.remainder();
-    for c in chunks {
-        for j in 0..4 {
-            let x = c[j].to_f64();
-            acc[j] += x * x;
-        }
-    }
-    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
-    for x in rest {
-        s += x.to_f64() * x.to_f64();
-    }
-    s
 }

@@ -3,12 +3,13 @@
 
 use envs::EnvSpec;
 use geometry::penalty::MeanPenalty;
+use ppo::adam::Adam;
 use ppo::config::TrainConfig;
 use ppo::head::HeadKind;
-use ppo::loss::{LossGrads, Minibatch, minibatch_loss};
-use ppo::mlp::MlpTape;
 use ppo::objective::Condition;
+use ppo::pair::UpdateThreads;
 use ppo::policy::Policy;
+use ppo::step::{MinibatchInput, StepWorkspace, minibatch_step};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
@@ -23,17 +24,16 @@ struct Data {
     eps: Vec<f64>,
 }
 
+/// The loss and its gradient in the actor, the critic and log sigma (the shared vector, or gSDE's
+/// matrix), as the update computes them: one `minibatch_step` on a copy of the policy, read before
+/// its clip and Adam step.
 fn loss_and_grads(p: &Policy<f64>, cfg: &TrainConfig, d: &Data, n: usize) -> (f64, Vec<f64>, Vec<f64>, Vec<f64>) {
-    let (mut ta, mut tc) = (MlpTape::default(), MlpTape::default());
-    p.actor.forward(&d.obs, n, &mut ta);
-    p.critic.forward(&d.obs, n, &mut tc);
-    let out = ta.output().to_vec();
-    let v = tc.output().to_vec();
-    let mb = Minibatch {
+    let mut policy = p.clone();
+    let mut adam = Adam::new(policy.num_params(), 1e-8);
+    let mut ws = StepWorkspace::default();
+    let mb = MinibatchInput {
         n,
-        actor_out: &out,
-        log_std: &p.log_std,
-        values: &v,
+        obs: &d.obs,
         samples: &d.samples,
         old_logp: &d.old_logp,
         advantages: &d.adv,
@@ -41,27 +41,50 @@ fn loss_and_grads(p: &Policy<f64>, cfg: &TrainConfig, d: &Data, n: usize) -> (f6
         old_values: &d.old_v,
         entropy_eps: &d.eps,
     };
-    let mut g = LossGrads::default();
-    let st = minibatch_loss(&p.head, &cfg.loss_settings().unwrap(), &mb, &mut g, None).unwrap();
-    let mut ga = vec![0.0; p.actor.num_params()];
-    let mut gc = vec![0.0; p.critic.num_params()];
-    p.actor.backward(&d.obs, &mut ta, &g.d_actor_out, &mut ga);
-    p.critic.backward(&d.obs, &mut tc, &g.d_values, &mut gc);
-    (st.total, ga, gc, g.d_log_std)
+    let settings = cfg.loss_settings().unwrap();
+    let threads = UpdateThreads::new(1).unwrap();
+    let report = minibatch_step(&mut policy, &settings, &mut adam, &threads, 0.0, 1e9, &mb, &mut ws).unwrap().unwrap();
+    let log_std_grad = if p.head.gsde.is_some() {
+        ws.gsde_grad.clone()
+    } else if p.head.has_log_std_parameter() {
+        ws.loss_grads.d_log_std.clone()
+    } else {
+        Vec::new()
+    };
+    (report.stats.total, ws.grad_actor.clone(), ws.grad_critic.clone(), log_std_grad)
 }
 
 #[test]
 fn policy_parameter_gradients_match_finite_differences() {
-    for (cond, head) in [
-        (Condition::Latent, HeadKind::Tanh),
-        (Condition::Executed, HeadKind::Tanh),
-        (Condition::Tanh2Penalty, HeadKind::Tanh),
-        (Condition::L2Penalty, HeadKind::Clip),
-        (Condition::Latent, HeadKind::Beta),
-    ] {
+    use ppo::gsde::Exploration;
+    use ppo::head::LogStdKind::{self, Parameter, StateClamp, StateTanh};
+    let gaussian = Exploration::Gaussian;
+    let cases: [(Condition, HeadKind, LogStdKind, Exploration); 12] = [
+        (Condition::Latent, HeadKind::Tanh, Parameter, gaussian),
+        (Condition::Executed, HeadKind::Tanh, Parameter, gaussian),
+        (Condition::Tanh2Penalty, HeadKind::Tanh, Parameter, gaussian),
+        (Condition::L2Penalty, HeadKind::Clip, Parameter, gaussian),
+        (Condition::Latent, HeadKind::Beta, Parameter, gaussian),
+        // A per-state log sigma: its outputs' rows of the actor's last layer.
+        (Condition::Latent, HeadKind::Tanh, StateTanh, gaussian),
+        (Condition::Executed, HeadKind::Tanh, StateTanh, gaussian),
+        (Condition::Executed, HeadKind::Tanh, StateClamp, gaussian),
+        // gSDE: the parameter matrix, with the features held constant.
+        (Condition::Latent, HeadKind::Tanh, Parameter, Exploration::Gsde),
+        (Condition::None, HeadKind::Tanh, Parameter, Exploration::Gsde),
+        (Condition::Executed, HeadKind::Tanh, Parameter, Exploration::Gsde),
+        (Condition::L2Penalty, HeadKind::Clip, Parameter, Exploration::Gsde),
+    ];
+    for (cond, head, log_std, exploration) in cases {
         let mut cfg = TrainConfig::quick();
         cfg.condition = cond;
         cfg.head = head;
+        cfg.network.log_std = log_std;
+        cfg.exploration = exploration;
+        if exploration == Exploration::Gsde {
+            cfg.gsde.use_expln = cond == Condition::Executed;
+            cfg.gsde.full_std = cond != Condition::None;
+        }
         cfg.precision = ppo::config::Precision::F64;
         cfg.ent_coef = 0.05;
         cfg.penalty_coef = Some(0.3);
@@ -116,9 +139,17 @@ fn policy_parameter_gradients_match_finite_differences() {
         let (_, ga, gc, gl) = loss_and_grads(&p, &cfg, &d, n);
         let h = 1e-6;
         let check = |fd: f64, an: f64, what: &str| {
-            assert!((fd - an).abs() < 2e-6 * (1.0 + fd.abs()), "{cond:?}/{head:?} {what}: fd {fd} vs {an}")
+            assert!(
+                (fd - an).abs() < 2e-6 * (1.0 + fd.abs()),
+                "{cond:?}/{head:?}/{log_std}/{exploration} {what}: fd {fd} vs {an}"
+            )
         };
-        for k in 0..p.actor.num_params() {
+        // gSDE holds the features constant (SB3's learn_features = False), so only the output
+        // layer's parameters, which do not move the features, have the loss's full derivative.
+        let (sizes, na) = (p.actor.sizes().to_vec(), p.actor.num_params());
+        let (last_in, last_out) = (sizes[sizes.len() - 2], sizes[sizes.len() - 1]);
+        let first = if exploration == Exploration::Gsde { na - last_out * (last_in + 1) } else { 0 };
+        for k in first..na {
             let x = p.actor.params[k];
             p.actor.params[k] = x + h;
             let lp = loss_and_grads(&p, &cfg, &d, n).0;

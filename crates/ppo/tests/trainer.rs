@@ -4,7 +4,8 @@
 use envs::{BuiltinFactory, Env, EnvFactory, EnvSpec, StepOutcome, TaskSpec};
 use ppo::checkpoint::{CheckpointFile, CheckpointKind, load_policy};
 use ppo::config::{Flags, Preset, TrainConfig, Truncation, resolve};
-use ppo::head::HeadKind;
+use ppo::gsde::Exploration;
+use ppo::head::{HeadKind, LogStdKind};
 use ppo::objective::Condition;
 use ppo::run_dir::{create_run_dir, train};
 use ppo::trainer::Trainer;
@@ -40,10 +41,23 @@ fn weights<T: ppo::real::Real>(t: &Trainer<T>) -> (Vec<u64>, Vec<u64>, Vec<u64>)
 
 #[test]
 fn results_do_not_depend_on_thread_counts() {
-    for (cond, head) in [(Condition::Executed, HeadKind::Tanh), (Condition::Latent, HeadKind::Beta)] {
+    for (k, (cond, head, log_std)) in [
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
+        (Condition::Latent, HeadKind::Beta, LogStdKind::Parameter),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::StateTanh),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
+    ]
+    .into_iter()
+    .enumerate()
+    {
         let mut reference = None;
         for (env_threads, update_threads) in [(1, 1), (2, 1), (3, 2)] {
             let mut c = small(cond, head);
+            c.network.log_std = log_std;
+            if k == 3 {
+                c.exploration = Exploration::Gsde;
+                c.gsde.sample_freq = 8;
+            }
             c.env_threads = ppo::config::Threads::Count(env_threads);
             c.update_threads = ppo::config::Threads::Count(update_threads);
             let mut t = Trainer::<f32>::new(c, &BuiltinFactory).unwrap();
@@ -74,8 +88,28 @@ fn every_condition_and_head_runs_and_restores_bit_identically() {
         (Condition::Latent, HeadKind::Beta),
         (Condition::Executed, HeadKind::Beta),
     ];
-    for (cond, head) in cases {
-        let c = small(cond, head);
+    let parameter = cases.map(|(c, h)| (c, h, LogStdKind::Parameter, Exploration::Gaussian));
+    // A per-state log sigma, both maps, every entropy condition and a penalty.
+    let g = Exploration::Gaussian;
+    let state = [
+        (Condition::Latent, HeadKind::Tanh, LogStdKind::StateClamp, g),
+        (Condition::None, HeadKind::Tanh, LogStdKind::StateTanh, g),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::StateTanh, g),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::StateClamp, g),
+        (Condition::L2Penalty, HeadKind::Clip, LogStdKind::StateTanh, g),
+        // gSDE: its exploration matrices are redrawn at every rollout's start, so a resumed run
+        // needs nothing more than the action-noise stream.
+        (Condition::Latent, HeadKind::Tanh, LogStdKind::Parameter, Exploration::Gsde),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter, Exploration::Gsde),
+    ];
+    for (cond, head, log_std, exploration) in parameter.into_iter().chain(state) {
+        let mut c = small(cond, head);
+        c.network.log_std = log_std;
+        c.exploration = exploration;
+        if exploration == Exploration::Gsde {
+            c.gsde.sample_freq = 8;
+        }
+        c.validate().unwrap();
         let mut full = Trainer::<f64>::new(c.clone(), &BuiltinFactory).unwrap();
         while !full.is_done() {
             let m = full.run_iteration().unwrap();
@@ -93,7 +127,7 @@ fn every_condition_and_head_runs_and_restores_bit_identically() {
         while !second.is_done() {
             second.run_iteration().unwrap();
         }
-        assert!(weights(&full) == weights(&second), "{cond:?}/{head:?}: restored run differs");
+        assert!(weights(&full) == weights(&second), "{cond:?}/{head:?}/{log_std}/{exploration}: restored run differs");
     }
 }
 
@@ -127,7 +161,7 @@ fn run_directory_checkpoints_and_loaded_policy() {
     // The loaded policy reproduces the trainer's mu on a raw observation.
     let mut env = BuiltinFactory.make(&c.task).unwrap();
     let mut obs = vec![0.0; env.spec().obs_dim];
-    env.reset(5, &mut obs);
+    env.reset(5, &mut obs).unwrap();
     let mu = loaded.policy.actor_outputs_raw(&obs, 1);
     assert_eq!(mu.len(), 4);
     assert!(mu.iter().all(|m| m.is_finite()));
@@ -148,20 +182,21 @@ impl Env for Timeout {
     fn spec(&self) -> &EnvSpec {
         &self.spec
     }
-    fn reset(&mut self, _seed: u64, obs: &mut [f64]) {
+    fn reset(&mut self, _seed: u64, obs: &mut [f64]) -> envs::Result<()> {
         self.t = 0;
         obs[0] = 0.0;
+        Ok(())
     }
-    fn step(&mut self, _a: &[f64], obs: &mut [f64]) -> StepOutcome {
+    fn step(&mut self, _a: &[f64], obs: &mut [f64]) -> envs::Result<StepOutcome> {
         self.t += 1;
         obs[0] = self.t as f64;
-        StepOutcome { reward: 1.0, truncated: self.t == 3, ..Default::default() }
+        Ok(StepOutcome { reward: 1.0, truncated: self.t == 3, ..Default::default() })
     }
 }
 
 struct TimeoutFactory;
 impl EnvFactory for TimeoutFactory {
-    fn make(&self, _t: &TaskSpec) -> anyhow::Result<Box<dyn Env>> {
+    fn make(&self, _t: &TaskSpec) -> envs::Result<Box<dyn Env>> {
         Ok(Box::new(Timeout {
             spec: EnvSpec {
                 name: "timeout".into(),

@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Result, StudyError};
 use serde::{Deserialize, Serialize};
 
 use artifacts::DirLock;
@@ -68,12 +68,13 @@ impl StudyDir {
     pub fn open(root: &Path) -> Result<Self> {
         let spec_path = root.join("study.toml");
         if !spec_path.exists() {
-            bail!(
+            return Err(StudyError::Dir(format!(
                 "{} is not a study directory (no study.toml); create one with `bppo study run SPEC --dir DIR`",
                 root.display()
-            );
+            )));
         }
-        let text = std::fs::read_to_string(&spec_path).with_context(|| format!("reading {}", spec_path.display()))?;
+        let text =
+            std::fs::read_to_string(&spec_path).map_err(StudyError::io(format!("reading {}", spec_path.display())))?;
         let spec = StudySpec::parse(&text, &spec_path.display().to_string())?;
         let plan = Plan::new(&spec);
         Ok(Self { root: root.to_path_buf(), spec, plan })
@@ -85,26 +86,65 @@ impl StudyDir {
         if spec_path.exists() {
             let existing = Self::open(root)?;
             if &existing.spec != spec {
-                bail!(
+                return Err(StudyError::Dir(format!(
                     "{} already holds study {:?} with a different spec; use another --dir (nothing was changed)",
                     root.display(),
                     existing.spec.name
-                );
+                )));
             }
             return Ok(existing);
         }
         if root.exists()
-            && std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))?.next().is_some()
+            && std::fs::read_dir(root).map_err(StudyError::io(format!("reading {}", root.display())))?.next().is_some()
         {
-            bail!("{} exists, is not empty and is not a study directory; choose an empty or new --dir", root.display());
+            return Err(StudyError::Dir(format!(
+                "{} exists, is not empty and is not a study directory; choose an empty or new --dir",
+                root.display()
+            )));
         }
-        std::fs::create_dir_all(root).with_context(|| format!("creating study directory {}", root.display()))?;
+        std::fs::create_dir_all(root)
+            .map_err(StudyError::io(format!("creating study directory {}", root.display())))?;
         let text = toml::to_string_pretty(spec)?;
         atomic_write(&spec_path, text.as_bytes())?;
         Ok(Self { root: root.to_path_buf(), spec: spec.clone(), plan: Plan::new(spec) })
     }
 
     /// Keeps other runners out of the directory until dropped (see [`DirLock`]).
+    /// Removes the temporary files of writers killed mid-write (a job dies with the runner that
+    /// spawned it) from the study's own directories; call it holding the study lock.
+    pub fn remove_stale_temporaries(&self) -> Result<()> {
+        let mut dirs = vec![self.root.clone(), self.root.join("jobs")];
+        if let Ok(kinds) = std::fs::read_dir(self.root.join("results")) {
+            dirs.extend(kinds.flatten().map(|e| e.path()).filter(|p| p.is_dir()));
+        }
+        for d in dirs {
+            artifacts::remove_stale_temporaries(&d)?;
+        }
+        Ok(())
+    }
+
+    /// Waits until no run directory of the study is held by a process. Holding the study lock, the
+    /// only possible holders are jobs of a runner that was killed; they are being killed with it
+    /// (see [`die_with_parent`]) but may not have exited yet, and resuming their runs now would be
+    /// refused. A holder still there after `patience` is named in the error.
+    pub fn wait_for_orphaned_jobs(&self, patience: std::time::Duration) -> Result<()> {
+        let Ok(entries) = std::fs::read_dir(self.root.join("runs")) else { return Ok(()) };
+        let runs: Vec<PathBuf> = entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).collect();
+        let t0 = std::time::Instant::now();
+        for run in runs {
+            while let Some(holder) = DirLock::holder(&run) {
+                if t0.elapsed() > patience {
+                    return Err(StudyError::Dir(format!(
+                        "run directory {} is still held by {holder}, which is not a runner of this study",
+                        run.display()
+                    )));
+                }
+                std::thread::sleep(std::time::Duration::from_millis(50));
+            }
+        }
+        Ok(())
+    }
+
     pub fn lock(&self) -> Result<StudyLock> {
         Ok(StudyLock { _lock: DirLock::acquire(&self.root)? })
     }
@@ -122,9 +162,9 @@ impl StudyDir {
         if !path.exists() {
             return Ok(None);
         }
-        let text = std::fs::read_to_string(&path)?;
-        let rec =
-            serde_json::from_str(&text).with_context(|| format!("done record {} is unreadable", path.display()))?;
+        let text = std::fs::read_to_string(&path).map_err(StudyError::io(format!("reading {}", path.display())))?;
+        let rec = serde_json::from_str(&text)
+            .map_err(|e| StudyError::Dir(format!("done record {} is unreadable: {e}", path.display())))?;
         Ok(Some(rec))
     }
 
@@ -176,18 +216,43 @@ impl StudyDir {
         let out = self.root.join(&job.output);
         let resume = job.kind == JobKind::Train && out.join("config.toml").exists();
         let args = self.plan.command(&self.spec, job, &self.root, resume);
+        if job.kind != JobKind::Train && out.is_file() {
+            // An analysis output without a done record is an incomplete attempt (killed between the
+            // command's write and the record). The commands refuse to overwrite, so keep it aside
+            // under a name no reader looks at and recompute.
+            let aside = PathBuf::from(format!("{}.incomplete", out.display()));
+            std::fs::rename(&out, &aside).map_err(StudyError::io(format!(
+                "moving the incomplete output {} aside to {}",
+                out.display(),
+                aside.display()
+            )))?;
+        }
         let log_path = self.log_path(&job.id);
-        std::fs::create_dir_all(log_path.parent().unwrap())?;
-        let log = File::create(&log_path).with_context(|| format!("creating {}", log_path.display()))?;
+        std::fs::create_dir_all(log_path.parent().unwrap())
+            .map_err(StudyError::io(format!("creating the log directory of {}", log_path.display())))?;
+        let log =
+            File::create(&log_path).map_err(|e| StudyError::Dir(format!("creating {}: {e}", log_path.display())))?;
         let mut cmd = Command::new(bppo);
-        cmd.args(&args).stdin(Stdio::null()).stdout(log.try_clone()?).stderr(log);
+        cmd.args(&args)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().map_err(StudyError::io(format!("opening {}", log_path.display())))?)
+            .stderr(log);
         if let Some(c) = cores {
             cmd.env(ppo::config::CORES_ENV, c.to_string());
         }
         die_with_parent(&mut cmd);
-        let status = cmd.status().with_context(|| format!("starting {} for job {}", bppo.display(), job.id))?;
+        let status = cmd
+            .status()
+            .map_err(|e| StudyError::Dir(format!("starting {} for job {}: {e}", bppo.display(), job.id)))?;
+        if status.code() == Some(ppo::run_dir::INTERRUPTED_EXIT as i32) {
+            return Err(StudyError::Interrupted(format!(
+                "job {} stopped on request with its resume state written; it continues when run again (see {})",
+                job.id,
+                log_path.display()
+            )));
+        }
         if !status.success() {
-            bail!("job {} failed ({status}); see {}", job.id, log_path.display());
+            return Err(StudyError::Dir(format!("job {} failed ({status}); see {}", job.id, log_path.display())));
         }
         let mut outputs = BTreeMap::new();
         if out.is_dir() {
@@ -198,7 +263,9 @@ impl StudyDir {
         } else {
             outputs.insert(
                 job.output.clone(),
-                sha256_file(&out).with_context(|| format!("job {} exited 0 but wrote no {}", job.id, job.output))?,
+                sha256_file(&out).map_err(|e| {
+                    StudyError::Dir(format!("job {} exited 0 but wrote no {}: {e}", job.id, job.output))
+                })?,
             );
         }
         let rec = DoneRecord {
@@ -218,14 +285,16 @@ impl StudyDir {
     /// dependencies failed are skipped and reported; finished jobs are never rerun.
     pub fn run_local(&self, bppo: &Path, jobs: usize, mut progress: impl FnMut(&str)) -> Result<()> {
         let jobs = jobs.max(1);
+        self.remove_stale_temporaries()?;
+        self.wait_for_orphaned_jobs(std::time::Duration::from_secs(30))?;
         // Each concurrent job's `auto` thread counts get an equal share of the cores.
         let share = (ppo::config::available_cores() / jobs).max(1);
         let states = self.states()?;
         if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
-            bail!(
+            return Err(StudyError::Dir(format!(
                 "job {id} is recorded done but its outputs changed: {}; run `bppo study status` and remove the damaged run or result deliberately",
                 bad.join(", ")
-            );
+            )));
         }
         let mut done: BTreeSet<String> =
             states.iter().filter(|(_, s)| **s == JobState::Done).map(|(id, _)| id.clone()).collect();
@@ -279,7 +348,7 @@ impl StudyDir {
         })?;
         if !failed.is_empty() {
             let list: Vec<String> = failed.iter().map(|(id, why)| format!("{id}: {why}")).collect();
-            bail!("{} job(s) did not finish:\n  {}", failed.len(), list.join("\n  "));
+            return Err(StudyError::Dir(format!("{} job(s) did not finish:\n  {}", failed.len(), list.join("\n  "))));
         }
         Ok(())
     }
@@ -293,10 +362,15 @@ fn die_with_parent(cmd: &mut Command) {
     {
         use std::os::unix::process::CommandExt;
         // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
+        let parent = std::process::id() as libc::pid_t;
         unsafe {
-            cmd.pre_exec(|| {
+            cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
                     return Err(std::io::Error::last_os_error());
+                }
+                // A parent that died before the prctl would never send the signal.
+                if libc::getppid() != parent {
+                    return Err(std::io::Error::other("the study runner exited while starting a job"));
                 }
                 Ok(())
             });

@@ -2,16 +2,17 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result};
+use crate::error::{Result, StudyError};
 pub use artifacts::{sha256_file, write_atomic as atomic_write};
 
 /// Every regular file below `root`, as sorted paths relative to `root` ('/'-separated).
 pub fn files_below(root: &Path) -> Result<Vec<String>> {
     fn walk(root: &Path, dir: &Path, out: &mut Vec<String>) -> Result<()> {
-        for entry in std::fs::read_dir(dir).with_context(|| format!("listing {}", dir.display()))? {
-            let entry = entry?;
+        for entry in std::fs::read_dir(dir).map_err(StudyError::io(format!("listing {}", dir.display())))? {
+            let entry = entry.map_err(StudyError::io(format!("listing {}", dir.display())))?;
             let path = entry.path();
-            let ty = entry.file_type()?;
+            let ty =
+                entry.file_type().map_err(StudyError::io(format!("reading the type of {}", entry.path().display())))?;
             if ty.is_dir() {
                 walk(root, &path, out)?;
             } else if ty.is_file() {

@@ -2,6 +2,7 @@
 //! of `bppo` commands, run by a crash-safe local executor or submitted to Slurm, followed by the
 //! manifest and the paper's tables and figures.
 
+pub mod error;
 pub mod exec;
 pub mod fsutil;
 pub mod manifest;
@@ -11,5 +12,6 @@ pub mod slurm;
 pub mod spec;
 pub mod status;
 
+pub use error::{Result, StudyError};
 pub use exec::StudyDir;
 pub use spec::StudySpec;

@@ -2,11 +2,19 @@
 //! the evaluations and audits, and a report job after both, submitted with `sbatch`. Every array
 //! task runs `bppo study run-job DIR --list LIST --index $SLURM_ARRAY_TASK_ID`, the same code
 //! path as the local executor, so done records, resumption and integrity checks are identical.
+//!
+//! Training runs longer than a partition's time limit continue without a person: training array
+//! tasks ask Slurm for SIGUSR1 `stop_grace_s` seconds before their limit (`--signal=B:USR1@...`).
+//! The batch script passes it to the job's processes; the training run stops after its current
+//! iteration with its resume state written (exit status 75) and the script requeues the task
+//! (`--requeue`, `scontrol requeue`), whose next attempt resumes the run. The analysis arrays depend
+//! on the training array with `afterok`, which a requeued task has not yet satisfied, so they wait
+//! for the last attempt. Slurm holds a requeued task for about two minutes before it is eligible.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Result, StudyError};
 use serde::{Deserialize, Serialize};
 
 use crate::exec::{JobState, StudyDir};
@@ -28,12 +36,38 @@ pub struct SlurmOptions {
     /// Extra `#SBATCH` lines (e.g. `--partition=cpu`, `--time=48:00:00`).
     pub extra: Vec<String>,
     pub cpus_per_task: u32,
+    /// Seconds before a training task's time limit at which it is told to stop and requeue: more
+    /// than one training iteration takes (Slurm may signal up to a minute early).
+    pub stop_grace_s: u32,
 }
 
 impl Default for SlurmOptions {
     fn default() -> Self {
-        Self { extra: Vec::new(), cpus_per_task: 1 }
+        Self { extra: Vec::new(), cpus_per_task: 1, stop_grace_s: 300 }
     }
+}
+
+/// The body of a training array task: run the job in its own process group, pass SIGUSR1 on to it,
+/// and requeue the task when the run stopped early with its resume state written.
+fn train_body(run_job: &str) -> String {
+    format!(
+        r#"setsid {run_job} &
+child=$!
+trap 'kill -USR1 -- "-$child" 2>/dev/null || true' USR1
+trap '' TERM
+status=0
+while :; do
+  wait "$child" && status=0 || status=$?
+  kill -0 "$child" 2>/dev/null || break
+done
+if [ "$status" -eq {code} ]; then
+  echo "bppo: task $SLURM_JOB_ID stopped before its time limit (attempt $((${{SLURM_RESTART_COUNT:-0}} + 1))); requeueing it to resume"
+  scontrol requeue "$SLURM_JOB_ID"
+  exit 0
+fi
+exit "$status""#,
+        code = ppo::run_dir::INTERRUPTED_EXIT
+    )
 }
 
 fn sbatch(script: &Path, dependency: Option<String>) -> Result<String> {
@@ -44,14 +78,20 @@ fn sbatch(script: &Path, dependency: Option<String>) -> Result<String> {
         cmd.arg(format!("--dependency={d}"));
     }
     cmd.arg(script);
-    let out = cmd.output().context("running sbatch (is Slurm installed and on PATH?)")?;
+    let out = cmd
+        .output()
+        .map_err(|e| StudyError::Slurm(format!("running sbatch (is Slurm installed and on PATH?): {e}")))?;
     if !out.status.success() {
-        bail!("sbatch {} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim());
+        return Err(StudyError::Slurm(format!(
+            "sbatch {} failed: {}",
+            script.display(),
+            String::from_utf8_lossy(&out.stderr).trim()
+        )));
     }
     let text = String::from_utf8_lossy(&out.stdout);
     let id = text.trim().split(';').next().unwrap_or("").to_string();
     if id.is_empty() {
-        bail!("sbatch {} printed no job id", script.display());
+        return Err(StudyError::Slurm(format!("sbatch {} printed no job id", script.display())));
     }
     Ok(id)
 }
@@ -80,7 +120,10 @@ fn script(dir: &StudyDir, name: &str, body: &str, array: Option<usize>, opts: &S
 pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submission> {
     let states = dir.states()?;
     if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
-        bail!("job {id} is recorded done but its outputs changed: {}", bad.join(", "));
+        return Err(StudyError::Slurm(format!(
+            "job {id} is recorded done but its outputs changed: {}",
+            bad.join(", ")
+        )));
     }
     let pending = |kinds: &[JobKind]| -> Vec<String> {
         dir.plan
@@ -101,9 +144,10 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         levels.entry(depth(dir, &id)).or_default().push(id);
     }
     let sdir = dir.root.join("slurm");
-    std::fs::create_dir_all(&sdir)?;
-    std::fs::create_dir_all(dir.root.join("logs"))?;
-    let root = dir.root.canonicalize()?;
+    std::fs::create_dir_all(&sdir).map_err(StudyError::io(format!("creating {}", sdir.display())))?;
+    std::fs::create_dir_all(dir.root.join("logs"))
+        .map_err(StudyError::io(format!("creating {}", dir.root.join("logs").display())))?;
+    let root = dir.root.canonicalize().map_err(StudyError::io(format!("resolving {}", dir.root.display())))?;
     let exe = bppo.canonicalize().unwrap_or_else(|_| bppo.to_path_buf());
     let mut sub = Submission::default();
     let write_list = |name: &str, ids: &[String]| -> Result<PathBuf> {
@@ -114,14 +158,23 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
     let mut last: Option<String> = None;
     if !train.is_empty() {
         let list = write_list("train", &train)?;
-        let body = format!(
-            "exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"",
+        let run_job = format!(
+            "{} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"",
             exe.display(),
             root.display(),
             list.display()
         );
+        let mut train_opts = opts.clone();
+        train_opts.extra.splice(
+            0..0,
+            [
+                "--requeue".to_string(),
+                "--open-mode=append".to_string(),
+                format!("--signal=B:USR1@{}", opts.stop_grace_s),
+            ],
+        );
         let path = sdir.join("train.sbatch");
-        atomic_write(&path, script(dir, "train", &body, Some(train.len()), opts).as_bytes())?;
+        atomic_write(&path, script(dir, "train", &train_body(&run_job), Some(train.len()), &train_opts).as_bytes())?;
         let id = sbatch(&path, None)?;
         sub.train = Some(id.clone());
         last = Some(id);
@@ -156,7 +209,9 @@ pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
     if !p.exists() {
         return Ok(None);
     }
-    let sub: Submission = serde_json::from_str(&std::fs::read_to_string(&p)?)?;
+    let sub: Submission = serde_json::from_str(
+        &std::fs::read_to_string(&p).map_err(StudyError::io(format!("reading {}", p.display())))?,
+    )?;
     let ids: Vec<String> = sub.train.into_iter().chain(sub.analysis).chain(sub.report).collect();
     let mut out = format!("slurm jobs: {}\n", ids.join(", "));
     let joined = ids.join(",");
@@ -186,13 +241,15 @@ pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
 
 /// Runs the `index`-th job of a list file (one job id per line); the array-task entry point.
 pub fn run_listed(dir: &StudyDir, list: &Path, index: usize, bppo: &Path) -> Result<()> {
-    let text = std::fs::read_to_string(list).with_context(|| format!("reading job list {}", list.display()))?;
+    let text = std::fs::read_to_string(list).map_err(StudyError::io(format!("reading job list {}", list.display())))?;
     let ids: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-    let id = ids
-        .get(index)
-        .with_context(|| format!("index {index} is outside job list {} ({} jobs)", list.display(), ids.len()))?;
-    let job =
-        dir.plan.job(id).with_context(|| format!("job {id:?} from {} is not in the study plan", list.display()))?;
+    let id = ids.get(index).ok_or_else(|| {
+        StudyError::Slurm(format!("index {index} is outside job list {} ({} jobs)", list.display(), ids.len()))
+    })?;
+    let job = dir
+        .plan
+        .job(id)
+        .ok_or_else(|| StudyError::Slurm(format!("job {id:?} from {} is not in the study plan", list.display())))?;
     if dir.states()?.get(*id) == Some(&JobState::Done) {
         return Ok(());
     }

@@ -2,7 +2,7 @@
 
 use std::fmt::Write as _;
 
-use anyhow::Result;
+use crate::error::Result;
 use artifacts::DirLock;
 
 use crate::exec::{JobState, StudyDir};

@@ -5,10 +5,10 @@ use std::process::ExitCode;
 use std::time::Instant;
 
 use anyhow::Context;
+use bench::tasks::{ceiling_steps_per_second, process_cpu_seconds};
+use bench::update::bench_update;
 use clap::{Args, Subcommand};
 use mujoco_tasks::TaskRegistry;
-use mujoco_tasks::bench::{ceiling_steps_per_second, process_cpu_seconds};
-use ppo::bench::bench_update;
 use ppo::config::{Flags, Precision, Preset, resolve};
 use ppo::objective::Condition;
 use ppo::run_dir::{create_run_dir, train_holding};

@@ -87,6 +87,20 @@ pub fn run_env(args: EnvArgs) -> anyhow::Result<ExitCode> {
             for t in mujoco_tasks::task_list() {
                 println!("{:<14} {}", t.name, t.description);
             }
+            println!(
+                "{:<14} any registered Gymnasium environment with a 1-D Box action space (one Python worker per \
+                 instance; --KEY VALUE options become gymnasium.make keyword arguments)",
+                "gym:ENV_ID"
+            );
+            let ids = gym_bridge::mujoco_ids();
+            if ids.is_empty() {
+                println!(
+                    "               (no Gymnasium MuJoCo ids found in {})",
+                    gym_bridge::project_python().display()
+                );
+            } else {
+                println!("               Gymnasium MuJoCo ids present: {}", ids.join(", "));
+            }
             Ok(ExitCode::SUCCESS)
         }
         EnvCommand::Info(a) => info(a),
@@ -178,7 +192,23 @@ fn info(a: InfoArgs) -> anyhow::Result<ExitCode> {
     };
     println!("action             {} values in {box_desc}", s.action_dim);
     println!("control timestep   {} s", s.control_dt);
-    println!("episode            {} steps, then truncation", s.max_episode_steps);
+    if s.max_episode_steps == usize::MAX {
+        println!("episode            no step limit");
+    } else {
+        println!("episode            {} steps, then truncation", s.max_episode_steps);
+    }
+    if let Some(id) = spec.name.strip_prefix(gym_bridge::PREFIX) {
+        let mut g = gym_bridge::GymEnv::new(id, &spec.options)?;
+        let honoured = g.seeds_honoured()?;
+        println!(
+            "reset seeds        {}",
+            if honoured {
+                "honoured (same seed, same first observation)"
+            } else {
+                "IGNORED: evaluations are not paired"
+            }
+        );
+    }
     if let Ok(task) = make_mujoco_task(&spec) {
         for (label, value) in task.describe() {
             println!("{label:<18} {value}");
@@ -264,7 +294,16 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
         other => other,
     };
     let spec = task_spec(&a.task, &a.options)?;
-    let mut env = make_mujoco_task(&spec).context("env replay records MuJoCo state")?;
+    let mut env = match make_mujoco_task(&spec) {
+        Ok(env) => env,
+        Err(mujoco_tasks::TaskError::Env(envs::EnvError::UnknownTask { .. })) => {
+            if init_path.is_some() {
+                bail!("--init needs a MuJoCo task (dog-stand, myoleg-walk); {} has no captured state", spec.name);
+            }
+            return replay_plain(&spec, seed.expect("checked above"), &actions_path, &out_dir);
+        }
+        Err(e) => return Err(e.into()),
+    };
     let (dim, obs_dim, max_steps) = (env.spec().action_dim, env.spec().obs_dim, env.spec().max_episode_steps);
     let actions = read_actions(&actions_path, dim)?;
     if actions.nrows() > max_steps {
@@ -284,7 +323,7 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
         (Some([qpos, qvel, act]), _) => env
             .reset_to_state(qpos, qvel, act, &mut obs)
             .with_context(|| format!("--init {}", init_path.as_ref().unwrap().display()))?,
-        (None, Some(seed)) => env.reset(seed, &mut obs),
+        (None, Some(seed)) => env.reset(seed, &mut obs)?,
         (None, None) => unreachable!("checked above"),
     }
     let (nq, nv, na) = (env.qpos().len(), env.qvel().len(), env.act().len());
@@ -293,7 +332,7 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
     // The replay stops where the episode ends (a fall, instability or the step limit).
     let mut ended = None;
     for (t, row) in actions.rows().into_iter().enumerate() {
-        let out = env.step(&row.to_vec(), &mut obs);
+        let out = env.step(&row.to_vec(), &mut obs)?;
         all_obs.extend_from_slice(&obs);
         rewards.push(out.reward);
         qpos.extend_from_slice(env.qpos());
@@ -338,15 +377,52 @@ fn replay(mut a: ReplayArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// `env replay` of a task without MuJoCo state (bounded-reach, `gym:` tasks): obs and reward only.
+fn replay_plain(spec: &TaskSpec, seed: u64, actions_path: &Path, out_dir: &Path) -> anyhow::Result<ExitCode> {
+    let mut env = TaskRegistry.make(spec)?;
+    let (dim, obs_dim) = (env.spec().action_dim, env.spec().obs_dim);
+    let actions = read_actions(actions_path, dim)?;
+    prepare_out_dir(out_dir)?;
+    let mut obs = vec![0.0; obs_dim];
+    env.reset(seed, &mut obs)?;
+    let (mut all_obs, mut rewards) = (obs.clone(), Vec::new());
+    let mut ended_at = None;
+    for (t, row) in actions.rows().into_iter().enumerate() {
+        let out = env.step(&row.to_vec(), &mut obs)?;
+        all_obs.extend_from_slice(&obs);
+        rewards.push(out.reward);
+        if out.done() {
+            ended_at = Some(t);
+            break;
+        }
+    }
+    write_npy_atomic(out_dir, "obs", &rows(all_obs, obs_dim))?;
+    write_npy_atomic(out_dir, "reward", &Array1::from(rewards.clone()))?;
+    let total: f64 = rewards.iter().sum();
+    match ended_at {
+        Some(t) if t + 1 < actions.nrows() => println!(
+            "episode ended at step {t}; replayed {} of {} actions of {} (return {total:.6}) into {}",
+            t + 1,
+            actions.nrows(),
+            spec.name,
+            out_dir.display()
+        ),
+        _ => {
+            println!("replayed {} steps of {} (return {total:.6}) into {}", rewards.len(), spec.name, out_dir.display())
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 // ------------------------------------------------------------------------------------------------
 // Benchmark (the measurements live in `mujoco_tasks::bench`, shared with its `cargo bench` target)
 
 fn bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
-    let settings = mujoco_tasks::bench::BenchSettings {
+    let settings = bench::tasks::BenchSettings {
         steps: a.steps,
         repeats: a.repeats,
-        python: if a.no_python { None } else { Some(a.python.unwrap_or_else(mujoco_tasks::bench::default_python)) },
+        python: if a.no_python { None } else { Some(a.python.unwrap_or_else(gym_bridge::project_python)) },
     };
-    print!("{}", mujoco_tasks::bench::run_task(&a.task, &settings)?);
+    print!("{}", bench::tasks::run_task(&a.task, &settings)?);
     Ok(ExitCode::SUCCESS)
 }

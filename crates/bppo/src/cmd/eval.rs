@@ -177,7 +177,7 @@ pub fn run_audit(a: AuditArgs) -> Result<ExitCode> {
             check_out(&out)?;
             check_episodes(episodes)?;
             let runs: Vec<FrozenRun> =
-                run_dirs.iter().map(|d| FrozenRun::open(d, at.checkpoint)).collect::<Result<_>>()?;
+                run_dirs.iter().map(|d| FrozenRun::open(d, at.checkpoint)).collect::<Result<_, _>>()?;
             let labels = if labels.is_empty() {
                 run_dirs
                     .iter()

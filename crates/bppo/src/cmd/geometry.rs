@@ -11,16 +11,10 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};
 use geometry::cells::PolicyBatch;
 use geometry::check::{EntropyCheckReport, run_entropy_check};
-use geometry::entropy::{
-    QuadratureMethod, antithetic_executed_entropy_into, executed_entropy_component, latent_entropy,
-    sampled_executed_entropy_into,
-};
+use geometry::entropy::EntropySummary;
 use geometry::maps::{ActionBox, ActionMap, SquashMap};
 use geometry::margin::{AbsoluteMargin, RangeMargin};
 use geometry::report::{GeometryReport, Margin};
-use rand::{RngExt, SeedableRng};
-use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use serde_json::{Value, json};
 
 #[derive(Args, Debug)]
@@ -248,70 +242,21 @@ pub fn run_entropy(args: EntropyArgs) -> Result<ExitCode> {
         bail!("--samples {k} is not valid, expected 1 or an even number >= 2 (antithetic pairs)");
     }
     let (mu, ls, n, d) = load_policy(mu_path, ls_path)?;
-    let shared_ls = ls.len() == d;
-    let ls_of = |s: usize| if shared_ls { &ls[..] } else { &ls[s * d..(s + 1) * d] };
-
-    let mut rng = ChaCha8Rng::seed_from_u64(args.seed);
-    let rows = if k == 1 { 1 } else { k / 2 };
-    let mut eps = vec![0.0; rows * d];
-    let (mut gm, mut gs) = (vec![0.0; d], vec![0.0; d]);
-    let (mut h_u, mut h_quad, mut h_est) = (0.0, 0.0, 0.0);
-    let (mut gm_q, mut gs_q, mut gm_e, mut gs_e) = (vec![0.0; d], vec![0.0; d], vec![0.0; d], vec![0.0; d]);
-    // Quadrature per cell in parallel (the expensive part), collected in cell order and summed
-    // sequentially below, so the result does not depend on the thread count.
-    let quad: Vec<(f64, f64, f64)> = {
-        use rayon::prelude::*;
-        (0..n * d)
-            .into_par_iter()
-            .map(|k| {
-                let c = executed_entropy_component(map, mu[k], ls_of(k / d)[k % d], QuadratureMethod::Adaptive);
-                (c.entropy, c.grad_mu, c.grad_log_std)
-            })
-            .collect()
-    };
-    for s in 0..n {
-        let m = &mu[s * d..(s + 1) * d];
-        let l = ls_of(s);
-        h_u += latent_entropy(l);
-        for i in 0..d {
-            let (h, g_mu, g_ls) = quad[s * d + i];
-            h_quad += h;
-            gm_q[i] += g_mu;
-            gs_q[i] += g_ls;
-        }
-        for e in eps.iter_mut() {
-            *e = rng.sample(StandardNormal);
-        }
-        h_est += if k == 1 {
-            sampled_executed_entropy_into(map, m, l, &eps, &mut gm, &mut gs)
-        } else {
-            antithetic_executed_entropy_into(map, m, l, &eps, &mut gm, &mut gs)
-        };
-        for i in 0..d {
-            gm_e[i] += gm[i];
-            gs_e[i] += gs[i];
-        }
-    }
-    let nf = n as f64;
-    for v in [&mut gm_q, &mut gs_q, &mut gm_e, &mut gs_e] {
-        v.iter_mut().for_each(|x| *x /= nf);
-    }
-    let (h_u, h_quad, h_est) = (h_u / nf, h_quad / nf, h_est / nf);
+    let batch = PolicyBatch::new(&mu, &ls, n, d)?;
+    let summary = EntropySummary::compute(map, &batch, k, args.seed)?;
+    let EntropySummary {
+        latent_entropy: h_u,
+        executed_entropy_quadrature: h_quad,
+        executed_entropy_estimate: h_est,
+        grad_mu_quadrature: ref gm_q,
+        grad_mu_estimate: ref gm_e,
+        grad_log_std_quadrature: ref gs_q,
+        grad_log_std_estimate: ref gs_e,
+        ..
+    } = summary;
     if args.json {
-        let out = json!({
-            "map": map.name(),
-            "n_states": n,
-            "action_dim": d,
-            "samples": k,
-            "seed": args.seed,
-            "latent_entropy": h_u,
-            "executed_entropy_quadrature": h_quad,
-            "executed_entropy_estimate": h_est,
-            "grad_mu_quadrature": gm_q,
-            "grad_mu_estimate": gm_e,
-            "grad_log_std_quadrature": gs_q,
-            "grad_log_std_estimate": gs_e,
-        });
+        // Through a JSON value: keys in sorted order, as this command has always printed them.
+        let out = serde_json::to_value(&summary)?;
         println!("{out}");
         return Ok(ExitCode::SUCCESS);
     }

@@ -2,6 +2,7 @@
 //! and failed) or `Err` for bad input, which `main` reports in one line with exit status 2.
 
 pub mod bench;
+pub mod diagnose;
 pub mod env;
 pub mod eval;
 pub mod geometry;

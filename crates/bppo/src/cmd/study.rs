@@ -25,8 +25,12 @@ enum Executor {
 enum StudyCommand {
     /// Runs (or resumes) a study: training, evaluations, audits, then the report.
     Run {
-        /// A study spec TOML file, or a built-in name: quick, paper-dog, paper-myoleg.
+        /// A study spec TOML file, or a built-in name: quick, paper-dog, paper-myoleg, dims, ent-sweep.
         spec: String,
+        /// Run the same plan at this fraction of its step budgets and evaluation episodes (whole
+        /// rollouts, at least one; at least 2 episodes), in studies/<name>-scaled.
+        #[arg(long)]
+        scale: Option<f64>,
         #[arg(long, value_enum, default_value = "local")]
         executor: Executor,
         /// Jobs at a time for the local executor: a number, or `auto` (the cores this process may use:
@@ -39,11 +43,21 @@ enum StudyCommand {
         /// Extra `#SBATCH` option lines for the Slurm executor, e.g. --sbatch=--partition=cpu.
         #[arg(long = "sbatch")]
         sbatch: Vec<String>,
+        /// Slurm executor: seconds before a training job's time limit at which Slurm signals it to
+        /// stop after its current iteration and requeue itself (longer than one iteration).
+        #[arg(long, default_value_t = study::slurm::SlurmOptions::default().stop_grace_s)]
+        stop_grace: u32,
     },
     /// Shows done / ready / waiting jobs and names damaged or unrecorded files.
     Status { dir: PathBuf },
     /// Writes report/ (HTML, Markdown, LaTeX tables, PNG/SVG figures) and manifest.json.
-    Report { dir: PathBuf },
+    Report {
+        dir: PathBuf,
+        /// Other studies whose margin rows join this report's tab:margins (one combined table
+        /// across tasks, as the paper's).
+        #[arg(long = "with")]
+        with: Vec<PathBuf>,
+    },
     /// Runs one job of a list file (the Slurm array-task entry point).
     #[command(hide = true)]
     RunJob {
@@ -59,10 +73,21 @@ fn bppo_exe() -> Result<PathBuf> {
     std::env::current_exe().context("locating the bppo executable")
 }
 
+impl StudyArgs {
+    /// `bppo study run-job`: one job of a study, run by a scheduler.
+    pub fn is_run_job(&self) -> bool {
+        matches!(self.command, StudyCommand::RunJob { .. })
+    }
+}
+
 pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
     match args.command {
-        StudyCommand::Run { spec, executor, jobs, dir, sbatch } => {
+        StudyCommand::Run { spec, scale, executor, jobs, dir, sbatch, stop_grace } => {
             let spec = StudySpec::load(&spec)?;
+            let spec = match scale {
+                Some(f) => spec.scaled(f)?,
+                None => spec,
+            };
             let dir = dir.unwrap_or_else(|| PathBuf::from("studies").join(&spec.name));
             let study = StudyDir::create_or_open(&dir, &spec)?;
             let _lock = study.lock()?;
@@ -84,7 +109,8 @@ pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
                     Ok(ExitCode::SUCCESS)
                 }
                 Executor::Slurm => {
-                    let opts = study::slurm::SlurmOptions { extra: sbatch, ..Default::default() };
+                    let opts =
+                        study::slurm::SlurmOptions { extra: sbatch, stop_grace_s: stop_grace, ..Default::default() };
                     let sub = study::slurm::submit(&study, &bppo_exe()?, &opts)?;
                     println!(
                         "submitted: train {} analysis {} report {}; follow with `bppo study status {}`",
@@ -106,9 +132,10 @@ pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
             }
             Ok(if rep.problems.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
         }
-        StudyCommand::Report { dir } => {
+        StudyCommand::Report { dir, with } => {
             let study = StudyDir::open(&dir)?;
-            let path = write_report(&study)?;
+            let others = with.iter().map(|d| StudyDir::open(d)).collect::<Result<Vec<_>, _>>()?;
+            let path = write_report_with(&study, &others)?;
             println!("{}", path.display());
             Ok(ExitCode::SUCCESS)
         }
@@ -121,7 +148,11 @@ pub fn run_study(args: StudyArgs) -> Result<ExitCode> {
 }
 
 fn write_report(study: &StudyDir) -> Result<PathBuf> {
-    let report = study::report::build_report(study)?;
+    write_report_with(study, &[])
+}
+
+fn write_report_with(study: &StudyDir, others: &[StudyDir]) -> Result<PathBuf> {
+    let report = study::report::build_report_with(study, others)?;
     study::manifest::write_manifest(study, &report)?;
     for p in &report.problems {
         eprintln!("  problem: {p}");

@@ -105,9 +105,11 @@ pub fn run_train(a: TrainArgs) -> anyhow::Result<ExitCode> {
         None => {
             let cfg = resolved_config(&a)?;
             let out = a.out.clone().ok_or_else(|| anyhow::anyhow!("--out DIR is required (or --resume DIR)"))?;
-            // Build one environment first so a bad task or option fails before anything is written.
+            // Build one environment and the head on its box first, so that a bad task, option or
+            // action box fails before anything is written.
             use envs::EnvFactory;
-            TaskRegistry.make(&cfg.task)?;
+            let env = TaskRegistry.make(&cfg.task)?;
+            ppo::policy::head_for(&cfg, env.spec())?;
             let lock = create_run_dir(&out, &cfg)?;
             (cfg, out, false, Some(lock))
         }

@@ -18,7 +18,7 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Result, TaskError};
 use mujoco_rs::prelude::*;
 
 /// Where the installed Python packages live (the pinned `.venv` made by `cargo xtask setup`).
@@ -43,11 +43,11 @@ impl MyoSuiteAssets {
         let myosuite_assets = site.join("myosuite").join("envs").join("myo").join("assets");
         for p in [&myo_sim_models, &myosuite_assets] {
             if !p.is_dir() {
-                bail!(
+                return Err(TaskError::Assets(format!(
                     "{} does not exist; myosuite==3.0.0 (with myo-sim 0.2.3) must be installed in {} (run `cargo xtask setup`)",
                     p.display(),
                     site.display()
-                );
+                )));
             }
         }
         Ok(Self { myo_sim_models, myosuite_assets })
@@ -75,14 +75,18 @@ impl MyoSuiteAssets {
         if bundled.is_file() {
             return Ok(bundled);
         }
-        bail!("../myo_sim/{tail} resolves neither to {} nor to {}", pip.display(), bundled.display())
+        Err(TaskError::Assets(format!(
+            "../myo_sim/{tail} resolves neither to {} nor to {}",
+            pip.display(),
+            bundled.display()
+        )))
     }
 
     /// The host XML with every `../myo_sim/` path made absolute (rules 1 and 2), plus the
     /// directories of bundled fragments, where their relative mesh files live (rule 3).
     fn rewritten_host(&self) -> Result<(String, Vec<PathBuf>)> {
         let host = self.host_xml();
-        let text = std::fs::read_to_string(&host).with_context(|| format!("reading {}", host.display()))?;
+        let text = std::fs::read_to_string(&host).map_err(|e| TaskError::io(&host, e))?;
         let mut out = String::with_capacity(text.len() + 4096);
         let mut bundled_dirs = Vec::new();
         let mut rest = text.as_str();
@@ -90,12 +94,14 @@ impl MyoSuiteAssets {
         while let Some(pos) = rest.find("../myo_sim/") {
             let quote = rest[..pos].chars().last();
             if !matches!(quote, Some('"') | Some('\'')) {
-                bail!("{}: unexpected unquoted ../myo_sim/ path", host.display());
+                return Err(TaskError::Assets(format!("{}: unexpected unquoted ../myo_sim/ path", host.display())));
             }
             let quote = quote.unwrap();
             out.push_str(&rest[..pos]);
             let after = &rest[pos + "../myo_sim/".len()..];
-            let end = after.find(quote).with_context(|| format!("{}: unterminated attribute", host.display()))?;
+            let end = after
+                .find(quote)
+                .ok_or_else(|| TaskError::Assets(format!("{}: unterminated attribute", host.display())))?;
             let tail = &after[..end];
             let resolved = if tail.is_empty() {
                 // compiler meshdir / texturedir = '../myo_sim/' -> the myo_sim models root.
@@ -107,9 +113,10 @@ impl MyoSuiteAssets {
                 }
                 p
             };
-            let s = resolved.to_str().with_context(|| format!("non-UTF-8 path {}", resolved.display()))?;
+            let s =
+                resolved.to_str().ok_or_else(|| TaskError::Assets(format!("non-UTF-8 path {}", resolved.display())))?;
             if s.contains(quote) {
-                bail!("path {s} contains a quote character");
+                return Err(TaskError::Assets(format!("path {s} contains a quote character")));
             }
             out.push_str(s);
             rest = &after[end..];
@@ -122,7 +129,7 @@ impl MyoSuiteAssets {
     pub fn myosuite_spec(&self) -> Result<MjSpec> {
         let (xml, bundled_dirs) = self.rewritten_host()?;
         let mut spec = MjSpec::from_xml_string(&xml)
-            .map_err(|e| anyhow::anyhow!("parsing {} (rewritten): {e}", self.host_xml().display()))?;
+            .map_err(|e| TaskError::Assets(format!("parsing {} (rewritten): {e}", self.host_xml().display())))?;
         for mesh in spec.mesh_iter_mut() {
             let file = mesh.file().to_string();
             if file.is_empty() || Path::new(&file).is_absolute() || self.myo_sim_models.join(&file).is_file() {
@@ -130,7 +137,7 @@ impl MyoSuiteAssets {
             }
             if let Some(dir) = bundled_dirs.iter().find(|d| d.join(&file).is_file()) {
                 let abs = dir.join(&file);
-                mesh.set_file(abs.to_str().context("non-UTF-8 mesh path")?);
+                mesh.set_file(abs.to_str().ok_or_else(|| TaskError::Assets("non-UTF-8 mesh path".into()))?);
             }
         }
         Ok(spec)
@@ -139,8 +146,9 @@ impl MyoSuiteAssets {
 
 /// The post-compile edit of myosuite's walk environment: geom `terrain` to z = -10, alpha 0.
 pub fn hide_terrain(model: &mut MjModel) -> Result<()> {
-    let id =
-        model.name_to_id(MjtObjBase::mjOBJ_GEOM, "terrain").context("the MyoLeg model has no geom named terrain")?;
+    let id = model
+        .name_to_id(MjtObjBase::mjOBJ_GEOM, "terrain")
+        .ok_or_else(|| TaskError::Assets("the MyoLeg model has no geom named terrain".into()))?;
     model.geom_pos_mut()[id] = [0.0, 0.0, -10.0];
     model.geom_rgba_mut()[id][3] = 0.0;
     Ok(())
@@ -150,7 +158,7 @@ pub fn hide_terrain(model: &mut MjModel) -> Result<()> {
 /// constructor (compiled spec, terrain moved). Used by the physics parity test.
 pub fn load_myosuite_model(assets: &MyoSuiteAssets) -> Result<MjModel> {
     let mut spec = assets.myosuite_spec()?;
-    let mut model = spec.compile().map_err(|e| anyhow::anyhow!("compiling the MyoLeg model: {e}"))?;
+    let mut model = spec.compile().map_err(|e| TaskError::Assets(format!("compiling the MyoLeg model: {e}")))?;
     hide_terrain(&mut model)?;
     Ok(model)
 }

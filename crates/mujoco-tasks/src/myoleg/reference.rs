@@ -22,7 +22,7 @@
 
 use std::path::Path;
 
-use anyhow::{Context, Result, bail};
+use crate::error::{Result, TaskError};
 use mujoco_rs::prelude::*;
 
 use super::{END_EFFECTOR_BODIES, heading_frame_offset, impose_joint_couplings};
@@ -78,24 +78,34 @@ pub struct ReferenceFrame {
 
 /// Parsed CSV: header and rows.
 fn read_csv(path: &Path) -> Result<(Vec<String>, Vec<Vec<f64>>)> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path).map_err(|e| TaskError::io(path, e))?;
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<String> =
-        lines.next().context("empty gait CSV")?.split(',').map(|s| s.trim().to_string()).collect();
+    let header: Vec<String> = lines
+        .next()
+        .ok_or_else(|| TaskError::Reference("empty gait CSV".into()))?
+        .split(',')
+        .map(|s| s.trim().to_string())
+        .collect();
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
         let row: Vec<f64> = line
             .split(',')
             .map(|s| s.trim().parse::<f64>())
             .collect::<Result<_, _>>()
-            .with_context(|| format!("{} row {}: not a number", path.display(), i + 2))?;
+            .map_err(|e| TaskError::Reference(format!("{} row {}: not a number ({e})", path.display(), i + 2)))?;
         if row.len() != header.len() {
-            bail!("{} row {} has {} columns, expected {}", path.display(), i + 2, row.len(), header.len());
+            return Err(TaskError::Reference(format!(
+                "{} row {} has {} columns, expected {}",
+                path.display(),
+                i + 2,
+                row.len(),
+                header.len()
+            )));
         }
         rows.push(row);
     }
     if rows.len() < 3 {
-        bail!("{}: {} rows, expected one gait cycle", path.display(), rows.len());
+        return Err(TaskError::Reference(format!("{}: {} rows, expected one gait cycle", path.display(), rows.len())));
     }
     Ok((header, rows))
 }
@@ -113,11 +123,14 @@ impl ReferenceGait {
     /// kinematics is used). `tracked_qpos` are the qpos addresses of [`TRACKED_JOINTS`].
     pub fn load(csv: &Path, model: &MjModel, tracked_qpos: &[usize; 14], period: f64) -> Result<Self> {
         if !(period.is_finite() && period > 0.0) {
-            bail!("cycle-period {period} is not a positive number of seconds");
+            return Err(TaskError::Reference(format!("cycle-period {period} is not a positive number of seconds")));
         }
         let (header, rows) = read_csv(csv)?;
         let col = |name: &str| -> Result<usize> {
-            header.iter().position(|h| h == name).with_context(|| format!("{} has no column {name}", csv.display()))
+            header
+                .iter()
+                .position(|h| h == name)
+                .ok_or_else(|| TaskError::Reference(format!("{} has no column {name}", csv.display())))
         };
         let tracked_cols: Vec<Option<usize>> =
             CSV_COLUMN_OF_TRACKED.iter().map(|c| c.map(col).transpose()).collect::<Result<_>>()?;
@@ -139,14 +152,20 @@ impl ReferenceGait {
 
         let ee_ids: Vec<usize> = END_EFFECTOR_BODIES
             .iter()
-            .map(|b| model.name_to_id(MjtObjBase::mjOBJ_BODY, b).with_context(|| format!("no body {b}")))
+            .map(|b| {
+                model.name_to_id(MjtObjBase::mjOBJ_BODY, b).ok_or_else(|| TaskError::Reference(format!("no body {b}")))
+            })
             .collect::<Result<_>>()?;
-        let pelvis = model.name_to_id(MjtObjBase::mjOBJ_BODY, "pelvis").context("no body pelvis")?;
-        let root = model.name_to_id(MjtObjBase::mjOBJ_BODY, "root").context("no body root")?;
+        let pelvis = model
+            .name_to_id(MjtObjBase::mjOBJ_BODY, "pelvis")
+            .ok_or_else(|| TaskError::Reference("no body pelvis".into()))?;
+        let root = model
+            .name_to_id(MjtObjBase::mjOBJ_BODY, "root")
+            .ok_or_else(|| TaskError::Reference("no body root".into()))?;
         let mut data = MjData::new(model);
         let mut ee = Vec::with_capacity(n);
         for (i, r) in rows.iter().enumerate() {
-            data.reset_keyframe(0).map_err(|e| anyhow::anyhow!("keyframe 0: {e}"))?;
+            data.reset_keyframe(0).map_err(|e| TaskError::Reference(format!("keyframe 0: {e}")))?;
             {
                 let qpos = data.qpos_mut();
                 for (j, &adr) in tracked_qpos.iter().enumerate() {

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use anyhow::{Context, Result, anyhow};
+use crate::error::{Result, StudyError};
 use serde_json::Value;
 
 use eval::results::{CommonStatesResult, EvalResult, GradientsResult, MarginsResult};
@@ -113,7 +113,7 @@ pub fn load_inputs(dir: &StudyDir) -> Result<Inputs> {
             }
             continue;
         }
-        let text = std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?;
+        let text = std::fs::read_to_string(&path).map_err(StudyError::io(format!("reading {}", path.display())))?;
         match parse_result(job.kind, &text) {
             Ok(result) => inputs.results.entry(job.kind).or_default().push(Loaded {
                 rel: job.output.clone(),
@@ -130,13 +130,15 @@ pub fn load_inputs(dir: &StudyDir) -> Result<Inputs> {
 
 /// Reads `(global step, mean log sigma)` from a trainer's metrics CSV.
 pub(super) fn read_curve(path: &Path) -> Result<Vec<(f64, f64)>> {
-    let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let text = std::fs::read_to_string(path).map_err(StudyError::io(format!("reading {}", path.display())))?;
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().ok_or_else(|| anyhow!("empty metrics file"))?.split(',').collect();
+    let header: Vec<&str> =
+        lines.next().ok_or_else(|| StudyError::Report("empty metrics file".into()))?.split(',').collect();
     let col = |names: &[&str]| header.iter().position(|h| names.contains(&h.trim()));
-    let xs = col(&["global_step", "step", "env_steps"]).ok_or_else(|| anyhow!("no step column in {header:?}"))?;
+    let xs = col(&["global_step", "step", "env_steps"])
+        .ok_or_else(|| StudyError::Report(format!("no step column in {header:?}")))?;
     let ys = col(&["mean_log_std", "mean_log_sigma", "log_std_mean"])
-        .ok_or_else(|| anyhow!("no mean_log_std column in {header:?}"))?;
+        .ok_or_else(|| StudyError::Report(format!("no mean_log_std column in {header:?}")))?;
     let mut out = Vec::new();
     for line in lines {
         let f: Vec<&str> = line.split(',').collect();

@@ -77,16 +77,73 @@ pub(super) mod read {
     pub fn mean_abs_mu(r: &EvalResult) -> Option<f64> {
         r.geometry.as_ref().map(|g| g.mean_abs_mu)
     }
+    pub fn action_dim(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.action_dim as f64)
+    }
     pub fn det_near_bound(r: &EvalResult) -> Option<f64> {
         Some(r.deterministic.near_boundary)
+    }
+    pub fn realized(r: &EvalResult) -> Option<f64> {
+        Some(r.stochastic.near_boundary_realized)
+    }
+    pub fn realized_minus_p11(r: &EvalResult) -> Option<f64> {
+        r.stochastic.realized_minus_p11
+    }
+    pub fn abs_mu_p90(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.abs_mu_quantiles.p90)
+    }
+    pub fn abs_mu_p95(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.abs_mu_quantiles.p95)
+    }
+    pub fn abs_mu_p99(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.abs_mu_quantiles.p99)
+    }
+    pub fn mu_outside(r: &EvalResult) -> Option<f64> {
+        r.geometry.as_ref().map(|g| g.frac_mu_outside)
+    }
+    /// Latent components outside SB3's latent interface box (runs that have one).
+    pub fn latent_clip_rate(r: &EvalResult) -> Option<f64> {
+        r.stochastic.latent_clip.map(|c| c.component_rate)
+    }
+    pub fn latent_clip_analytic(r: &EvalResult) -> Option<f64> {
+        r.stochastic.latent_clip.and_then(|c| c.analytic_component_rate)
+    }
+    /// Clip heads: realized occupancy at the margin read as a fraction of the range.
+    pub fn realized_range(r: &EvalResult) -> Option<f64> {
+        r.stochastic.near_boundary_realized_range.or(Some(r.stochastic.near_boundary_realized))
     }
 }
 
 pub(super) struct Table {
     pub(super) key: &'static str,
     pub(super) caption: &'static str,
-    pub(super) rows: &'static [(&'static str, &'static str)],
+    /// (run label, row name).
+    pub(super) rows: Vec<(String, String)>,
     pub(super) columns: Vec<Column>,
+}
+
+/// How the paper names its conditions and MyoLeg isolation configurations, by run label.
+pub(super) const PAPER_NAMES: &[(&str, &str)] = &[
+    ("latent", "H(u)"),
+    ("none", "No entropy"),
+    ("tanh2-penalty", "Tanh² mean penalty"),
+    ("l2-penalty", "Pre-tanh L2"),
+    ("executed", "H(a)"),
+    ("motor", "Motor, 14D"),
+    ("override", "Override, 80D"),
+    ("filter", "Filter, 80D"),
+    ("symmetric-tau", "Symmetric tau, 80D"),
+    ("beta", "Beta, 80D"),
+];
+
+/// The paper's name of a run label, if it is one of the paper's.
+pub(super) fn paper_name(label: &str) -> Option<&'static str> {
+    PAPER_NAMES.iter().find(|(l, _)| *l == label).map(|(_, n)| *n)
+}
+
+/// Table rows for the paper's labels, in the order given, each with its paper name.
+pub(super) fn rows(labels: &[&str]) -> Vec<(String, String)> {
+    labels.iter().map(|l| (l.to_string(), paper_name(l).expect("a paper label").to_string())).collect()
 }
 
 pub(super) fn fmt_stat(s: Option<Stat>, decimals: usize) -> String {
@@ -111,7 +168,12 @@ pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (Strin
     let mut html = String::new();
     let mut sources = Vec::new();
     let _ = writeln!(md, "## {}\n", t.caption);
-    let _ = writeln!(md, "| Condition | {} |", t.columns.iter().map(|c| c.title).collect::<Vec<_>>().join(" | "));
+    // A `|` inside a Markdown cell would end it.
+    let _ = writeln!(
+        md,
+        "| Condition | {} |",
+        t.columns.iter().map(|c| c.title.replace('|', "\\|")).collect::<Vec<_>>().join(" | ")
+    );
     let _ = writeln!(md, "|---|{}", "---:|".repeat(t.columns.len()));
     let _ = writeln!(tex, "% {}\n\\begin{{tabular}}{{l{}}}\n\\toprule", t.caption, "r".repeat(t.columns.len()));
     let _ = writeln!(
@@ -125,7 +187,8 @@ pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (Strin
         html_escape(t.caption),
         t.columns.iter().map(|c| format!("<th>{}</th>", html_escape(c.title))).collect::<String>()
     );
-    for (label, name) in t.rows {
+    // Rows of conditions the study does not have are left out, not printed as missing.
+    for (label, name) in t.rows.iter().filter(|(l, _)| dir.plan.condition(l).is_some()) {
         let results = final_results(dir, inputs, JobKind::Eval, label);
         sources.extend(results.iter().map(|r| r.rel.clone()));
         let cells: Vec<Option<Stat>> = t
@@ -162,35 +225,102 @@ pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (Strin
 }
 
 pub(super) const MARGIN_ROWS: &[(f64, &str)] = &[(0.01, "1%"), (0.025, "2.5%"), (0.05, "5%"), (0.10, "10%")];
-pub(super) const PRIMARY: &[(&str, &str)] = &[("latent", "H(u)"), ("none", "No entropy"), ("executed", "H(a)")];
+/// The paper's three tanh conditions, the columns of tab:margins.
+pub(super) const PRIMARY: &[&str] = &["latent", "none", "executed"];
 
-pub(super) fn margins_table(dir: &StudyDir, inputs: &Inputs, task: &str) -> (String, String, String, Vec<String>) {
+/// P01 (variance only) of every seed at every margin, for the paper's three tanh conditions: P01
+/// depends on the policy's log sigma alone, so it is a per-seed property worth reading seed by seed.
+pub(super) fn margins_p01_table(dir: &StudyDir, inputs: &Inputs) -> (String, String, String, Vec<String>) {
+    let heads: Vec<&str> = MARGIN_ROWS.iter().map(|m| m.1).collect();
+    let caption = "P01 at every margin, per training seed, percent";
+    let mut md = format!(
+        "## {caption}\n\n| Condition | Seed | {} |\n|---|---|{}\n",
+        heads.join(" | "),
+        "---:|".repeat(heads.len())
+    );
+    let mut tex = format!(
+        "% {caption}\n\\begin{{tabular}}{{ll{}}}\n\\toprule\nCondition & Seed & {} \\\\\n\\midrule\n",
+        "r".repeat(heads.len()),
+        heads.iter().map(|h| h.replace('%', "\\%")).collect::<Vec<_>>().join(" & ")
+    );
+    let mut html = format!(
+        "<h2>{caption}</h2><table><tr><th>Condition</th><th>Seed</th>{}</tr>",
+        heads.iter().map(|h| format!("<th>{h}</th>")).collect::<String>()
+    );
+    let mut sources = Vec::new();
+    for (label, name) in rows(PRIMARY).iter().filter(|(l, _)| dir.plan.condition(l).is_some()) {
+        let mut results = final_results(dir, inputs, JobKind::Margins, label);
+        results.sort_by_key(|r| r.seed);
+        for r in &results {
+            let Some(mr) = r.margins() else { continue };
+            sources.push(r.rel.clone());
+            let rows = mr.rows();
+            let cells: Vec<String> = MARGIN_ROWS
+                .iter()
+                .map(|(m, _)| {
+                    rows.iter()
+                        .find(|(margin, _)| (margin - m).abs() < 1e-12)
+                        .and_then(|(_, c)| c.map(|c| format!("{:.2}", 100.0 * c.p01)))
+                        .unwrap_or_else(|| "missing".into())
+                })
+                .collect();
+            let seed = r.seed.map(|s| s.to_string()).unwrap_or_default();
+            let _ = writeln!(md, "| {name} | {seed} | {} |", cells.join(" | "));
+            let _ = writeln!(tex, "{name} & {seed} & {} \\\\", cells.join(" & "));
+            let _ = writeln!(
+                html,
+                "<tr><td>{}</td><td>{seed}</td>{}</tr>",
+                html_escape(name),
+                cells.iter().map(|c| format!("<td>{c}</td>")).collect::<String>()
+            );
+        }
+    }
+    md.push('\n');
+    tex.push_str("\\bottomrule\n\\end{tabular}\n");
+    html.push_str("</table>\n");
+    (md, tex, html, sources)
+}
+
+/// One study's part of a combined tab:margins: its directory, its loaded results, its task's name
+/// in the table, and how its result paths are named in the sources (empty for the study whose
+/// report this is; the other study's directory otherwise).
+pub(super) struct MarginsPart<'a> {
+    pub(super) dir: &'a StudyDir,
+    pub(super) inputs: &'a Inputs,
+    pub(super) task: String,
+    pub(super) prefix: String,
+}
+
+/// tab:margins: one block of margin rows per study (per task).
+pub(super) fn margins_table(parts: &[MarginsPart<'_>]) -> (String, String, String, Vec<String>) {
     let mut md = format!(
         "## Boundary-margin sensitivity, P11 / P10 in percent, seed mean (tab:margins)\n\n| Task | Margin | {} |\n|---|---|---:|---:|---:|\n",
-        PRIMARY.iter().map(|p| p.1).collect::<Vec<_>>().join(" | ")
+        rows(PRIMARY).iter().map(|p| p.1.as_str()).collect::<Vec<_>>().join(" | ")
     );
     let mut tex = String::from(
         "% Boundary-margin sensitivity (tab:margins)\n\\begin{tabular}{llccc}\n\\toprule\nTask & Margin & $H(u)$ & No entropy & $H(a)$ \\\\\n\\midrule\n",
     );
     let mut html = format!(
         "<h2>Boundary-margin sensitivity, P11 / P10 (%), seed mean</h2><table><tr><th>Task</th><th>Margin</th>{}</tr>",
-        PRIMARY.iter().map(|p| format!("<th>{}</th>", p.1)).collect::<String>()
+        rows(PRIMARY).iter().map(|p| format!("<th>{}</th>", p.1)).collect::<String>()
     );
     let mut sources = Vec::new();
     let mut regression_failures = Vec::new();
-    for (m, mname) in MARGIN_ROWS {
+    for (part, (m, mname)) in parts.iter().flat_map(|p| MARGIN_ROWS.iter().map(move |r| (p, r))) {
+        let (dir, inputs, task) = (part.dir, part.inputs, part.task.as_str());
         let mut cells = Vec::new();
-        for (label, _) in PRIMARY {
+        for label in PRIMARY {
             let results = final_results(dir, inputs, JobKind::Margins, label);
             let mut p11 = Vec::new();
             let mut p10 = Vec::new();
             for r in &results {
-                if !sources.contains(&r.rel) {
-                    sources.push(r.rel.clone());
+                let name = format!("{}{}", part.prefix, r.rel);
+                if !sources.contains(&name) {
+                    sources.push(name.clone());
                 }
                 let Some(mr) = r.margins() else { continue };
-                if mr.regression.as_ref().is_some_and(|g| !g.ok) && !regression_failures.contains(&r.rel) {
-                    regression_failures.push(r.rel.clone());
+                if mr.regression.as_ref().is_some_and(|g| !g.ok) && !regression_failures.contains(&name) {
+                    regression_failures.push(name);
                 }
                 for (margin, cells) in mr.rows() {
                     if (margin - m).abs() < 1e-12
@@ -343,7 +473,10 @@ pub(super) fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, Strin
         cols.iter().map(|c| format!("<th>{}</th>", c.0)).collect::<String>()
     );
     let mut sources = Vec::new();
-    for c in &dir.plan.conditions {
+    // Only the conditions the plan audits: the others have no row to be missing from.
+    let audited =
+        |label: &str| dir.plan.jobs.iter().any(|j| j.kind == JobKind::Gradients && j.label.as_deref() == Some(label));
+    for c in dir.plan.conditions.iter().filter(|c| audited(&c.label)) {
         let rs = final_results(dir, inputs, JobKind::Gradients, &c.label);
         if rs.is_empty() {
             let _ = writeln!(md, "| {} | – | {} |", c.label, vec!["missing"; cols.len()].join(" | "));

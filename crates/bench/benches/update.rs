@@ -1,6 +1,6 @@
 //! Same measurement as `bppo bench update`, without the CLI crate:
-//! `cargo run --release -p ppo --example bench_update -- [dog|myoleg|all] [repeats]`.
-use ppo::bench::bench_update;
+//! `cargo bench -p bench --bench update -- [dog|myoleg|all] [repeats] [f32|f64]`.
+use bench::update::bench_update;
 use ppo::config::Precision;
 use ppo::objective::Condition;
 

@@ -17,7 +17,7 @@ use envs::vec_env::{VecStep, episode_seed};
 use envs::{Env, TaskSpec, VecEnv};
 use rand::{RngExt, SeedableRng};
 
-use crate::{DogStand, TaskRegistry};
+use mujoco_tasks::{DogStand, TaskRegistry};
 
 pub struct BenchSettings {
     /// Control steps per measurement.
@@ -26,13 +26,6 @@ pub struct BenchSettings {
     pub repeats: usize,
     /// Interpreter with dm_control; `None` skips the Python baseline.
     pub python: Option<PathBuf>,
-}
-
-/// `BPPO_PYTHON`, else the checkout's `.venv/bin/python`.
-pub fn default_python() -> PathBuf {
-    std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"))
 }
 
 /// Wall-clock and CPU time of one measurement.
@@ -118,7 +111,7 @@ fn bench_actions(steps: usize) -> Vec<f64> {
 fn bench_raw(steps: usize, actions: &[f64]) -> anyhow::Result<Timing> {
     use mujoco_rs::prelude::*;
     let mut dog = DogStand::new()?;
-    let mut data = MjData::new(Box::new(crate::dog_stand::dog_stand_model()?.clone()));
+    let mut data = MjData::new(Box::new(mujoco_tasks::dog_stand::dog_stand_model()?.clone()));
     let mut obs = vec![0.0; DogStand::OBS_DIM];
     Timing::measure(steps, || {
         let mut episode = 0u64;
@@ -171,7 +164,7 @@ fn bench_vec(steps: usize, actions: &[f64], num_envs: usize, threads: usize) -> 
                 let src = ((t * num_envs + i) % steps) * a;
                 batch[i * a..(i + 1) * a].copy_from_slice(&actions[src..src + a]);
             }
-            venv.step(&batch, &mut out);
+            venv.step(&batch, &mut out)?;
         }
         Ok(())
     })
@@ -237,14 +230,14 @@ pub fn ceiling_steps_per_second(task: &TaskSpec, steps: usize) -> anyhow::Result
             let t = bench_raw(steps, &actions)?;
             Ok(Some(t.steps as f64 / t.wall_s))
         }
-        crate::MyoLegWalk::NAME => {
-            use crate::myoleg::MyoLegOptions;
+        mujoco_tasks::MyoLegWalk::NAME => {
+            use mujoco_tasks::myoleg::MyoLegOptions;
             let options = MyoLegOptions::from_options(&task.options)?;
             let dim = options.action_dim();
-            let lo = if dim == crate::myoleg::NUM_MOTORS { -1.0 } else { 0.0 };
+            let lo = if dim == mujoco_tasks::myoleg::NUM_MOTORS { -1.0 } else { 0.0 };
             let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
             let actions: Vec<f64> = (0..steps * dim).map(|_| lo + (1.0 - lo) * rng.random::<f64>()).collect();
-            Ok(Some(crate::myoleg::task_and_raw_steps_per_second(&options, steps, &actions)?.1))
+            Ok(Some(myoleg_task_and_raw_steps_per_second(&options, steps, &actions)?.1))
         }
         _ => Ok(None),
     }
@@ -253,10 +246,15 @@ pub fn ceiling_steps_per_second(task: &TaskSpec, steps: usize) -> anyhow::Result
 /// The benchmark of a task by name, as the text `bppo env bench` prints.
 pub fn run_task(task: &str, settings: &BenchSettings) -> anyhow::Result<String> {
     match task {
-        crate::DogStand::NAME => Ok(run(settings)?.to_string()),
-        crate::MyoLegWalk::NAME => run_myoleg(settings.steps, settings.repeats),
+        mujoco_tasks::DogStand::NAME => Ok(run(settings)?.to_string()),
+        mujoco_tasks::MyoLegWalk::NAME => run_myoleg(settings.steps, settings.repeats),
+        gym if gym.starts_with(gym_bridge::PREFIX) => run_gym(gym, settings),
         other => {
-            bail!("env bench supports --task {} or {} (got {other:?})", crate::DogStand::NAME, crate::MyoLegWalk::NAME)
+            bail!(
+                "env bench supports --task {}, {} or gym:ENV_ID (got {other:?})",
+                mujoco_tasks::DogStand::NAME,
+                mujoco_tasks::MyoLegWalk::NAME
+            )
         }
     }
 }
@@ -266,7 +264,7 @@ pub fn run_task(task: &str, settings: &BenchSettings) -> anyhow::Result<String> 
 pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
     use std::fmt::Write as _;
 
-    use crate::myoleg::{Actuation, MyoLegOptions, task_and_raw_steps_per_second};
+    use mujoco_tasks::myoleg::{Actuation, MyoLegOptions};
 
     if steps < 2 || repeats == 0 {
         bail!("--steps must be at least 2 and --repeats at least 1 (got {steps} and {repeats})");
@@ -275,12 +273,12 @@ pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
     for actuation in [Actuation::Muscle, Actuation::Motor] {
         let options = MyoLegOptions { actuation, ..MyoLegOptions::default() };
         let name = if actuation == Actuation::Muscle { "muscle" } else { "motor" };
-        let task = TaskSpec::new(crate::MyoLegWalk::NAME).with("actuation", name);
+        let task = TaskSpec::new(mujoco_tasks::MyoLegWalk::NAME).with("actuation", name);
         let (dim, lo, hi) = (options.action_dim(), if name == "muscle" { 0.0 } else { -1.0 }, 1.0);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0xBE4C);
         let actions: Vec<f64> = (0..steps * dim).map(|_| lo + (hi - lo) * rng.random::<f64>()).collect();
         let vec_rate = |num_envs: usize, threads: usize| -> anyhow::Result<f64> {
-            let mut venv = VecEnv::new(&crate::TaskRegistry, &task, num_envs, 0, threads)?;
+            let mut venv = VecEnv::new(&mujoco_tasks::TaskRegistry, &task, num_envs, 0, threads)?;
             let mut out = VecStep::default();
             let per_env = steps / num_envs;
             let mut batch = vec![0.0; num_envs * dim];
@@ -290,11 +288,11 @@ pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
                     let src = ((t * num_envs + i) % steps) * dim;
                     batch[i * dim..(i + 1) * dim].copy_from_slice(&actions[src..src + dim]);
                 }
-                venv.step(&batch, &mut out);
+                venv.step(&batch, &mut out)?;
             }
             Ok((per_env * num_envs) as f64 / start.elapsed().as_secs_f64())
         };
-        task_and_raw_steps_per_second(&options, steps.min(200), &actions[..steps.min(200) * dim])?;
+        myoleg_task_and_raw_steps_per_second(&options, steps.min(200), &actions[..steps.min(200) * dim])?;
         let mut results: Vec<(&str, Vec<f64>)> = vec![
             ("raw mj_step x4 (ceiling, same trajectories)", vec![]),
             ("native MyoLegWalk (Env::step)", vec![]),
@@ -303,7 +301,7 @@ pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
             ("VecEnv, 2 envs, 2 threads", vec![]),
         ];
         for _ in 0..repeats {
-            let (task_rate, raw_rate) = task_and_raw_steps_per_second(&options, steps, &actions)?;
+            let (task_rate, raw_rate) = myoleg_task_and_raw_steps_per_second(&options, steps, &actions)?;
             results[0].1.push(raw_rate);
             results[1].1.push(task_rate);
             results[2].1.push(vec_rate(1, 1)?);
@@ -322,4 +320,134 @@ pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
         }
     }
     Ok(report)
+}
+
+/// The raw `mj_step` ceiling for the benchmark (`bppo env bench --task myoleg-walk`): the same
+/// physics workload as `steps` control steps of `myoleg-walk` under `actions` (row-major,
+/// `steps x action_dim`), i.e. the same episode starts and the same `ctrl`, but nothing besides
+/// `mujoco_tasks::myoleg::FRAME_SKIP` x `mj_step` per control step (no observation, reward, override write or checks).
+/// Returns (task control steps/s, raw control steps/s), both measured here on one thread.
+pub fn myoleg_task_and_raw_steps_per_second(
+    options: &mujoco_tasks::myoleg::MyoLegOptions,
+    steps: usize,
+    actions: &[f64],
+) -> anyhow::Result<(f64, f64)> {
+    use mujoco_rs::prelude::*;
+    let mut env = mujoco_tasks::myoleg::MyoLegWalk::new(options.clone())?;
+    let dim = env.spec().action_dim;
+    if actions.len() != steps * dim {
+        bail!("{} action values for {steps} steps of {dim}", actions.len());
+    }
+    let mut obs = vec![0.0; mujoco_tasks::myoleg::OBS_DIM];
+    // Task loop, recording the state at every episode start and every ctrl vector.
+    // (control step, qpos, qvel, act) at each episode start.
+    type EpisodeStart = (usize, Vec<f64>, Vec<f64>, Vec<f64>);
+    let mut starts: Vec<EpisodeStart> = Vec::new();
+    let mut ctrl = Vec::with_capacity(steps * 94);
+    let mut episode = 0u64;
+    let start = std::time::Instant::now();
+    env.reset(episode, &mut obs);
+    let mut begin = 0;
+    for t in 0..steps {
+        if t == begin {
+            starts.push((t, env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec()));
+        }
+        let out = env.step(&actions[t * dim..(t + 1) * dim], &mut obs);
+        ctrl.extend_from_slice(env.ctrl());
+        if out.done() {
+            episode += 1;
+            env.reset(episode, &mut obs);
+            begin = t + 1;
+        }
+    }
+    let task_rate = steps as f64 / start.elapsed().as_secs_f64();
+    let mut data = MjData::new(Box::new(env.model().clone()));
+    let nu = data.ctrl().len();
+    let mut next = 0;
+    let start = std::time::Instant::now();
+    for t in 0..steps {
+        if next < starts.len() && starts[next].0 == t {
+            let (_, q, v, a) = &starts[next];
+            data.reset();
+            data.qpos_mut().copy_from_slice(q);
+            data.qvel_mut().copy_from_slice(v);
+            data.act_mut().copy_from_slice(a);
+            next += 1;
+        }
+        data.ctrl_mut().copy_from_slice(&ctrl[t * nu..(t + 1) * nu]);
+        for _ in 0..mujoco_tasks::myoleg::FRAME_SKIP {
+            data.step();
+        }
+    }
+    Ok((task_rate, steps as f64 / start.elapsed().as_secs_f64()))
+}
+
+/// Control steps/s of a `gym:` task through bppo's vector environment (one worker process per
+/// instance, stepped from `N` threads) for N = 1 and N = the cores this process may use, next to
+/// SB3's `DummyVecEnv` (N = 1) and `SubprocVecEnv` (N > 1) on the same environment, measured in
+/// the same run by `tools/sb3_vec_bench.py`.
+pub fn run_gym(task: &str, settings: &BenchSettings) -> anyhow::Result<String> {
+    use std::fmt::Write as _;
+
+    let spec = TaskSpec::new(task);
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let counts: Vec<usize> = if cores > 1 { vec![1, cores] } else { vec![1] };
+    let mut ours = Vec::new();
+    for &n in &counts {
+        let mut venv = VecEnv::new(&TaskRegistry, &spec, n, 0, n)?;
+        let (d, lo, hi) = (venv.spec().action_dim, venv.spec().action_low.clone(), venv.spec().action_high.clone());
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(0);
+        let actions: Vec<f64> = (0..512 * n * d).map(|k| rng.random_range(lo[k % d]..=hi[k % d])).collect();
+        let mut out = VecStep::default();
+        let per_env = settings.steps / n;
+        let mut rates = Vec::new();
+        for _ in 0..settings.repeats.max(1) {
+            let t = Timing::measure(per_env * n, || {
+                for t in 0..per_env {
+                    let row = (t % 512) * n * d;
+                    venv.step(&actions[row..row + n * d], &mut out)?;
+                }
+                Ok(())
+            })?;
+            rates.push(t.steps as f64 / t.wall_s);
+        }
+        rates.sort_by(f64::total_cmp);
+        ours.push((n, rates[rates.len() / 2]));
+    }
+    let mut baseline: Option<serde_json::Value> = None;
+    if let Some(python) = &settings.python {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/sb3_vec_bench.py");
+        let list = counts.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(",");
+        let out = std::process::Command::new(python)
+            .arg(&script)
+            .arg(&task[gym_bridge::PREFIX.len()..])
+            .args(["--steps", &settings.steps.to_string(), "--repeats", &settings.repeats.to_string()])
+            .args(["--num-envs", &list])
+            .output()
+            .with_context(|| format!("running {}", script.display()))?;
+        if !out.status.success() {
+            bail!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim());
+        }
+        baseline = Some(serde_json::from_slice(&out.stdout).context("parsing the SB3 baseline's JSON")?);
+    }
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "{task}: control steps/s, {} steps per measurement, median of {}",
+        settings.steps, settings.repeats
+    );
+    for (n, rate) in &ours {
+        let key = if *n == 1 { "dummy_1".to_string() } else { format!("subproc_{n}") };
+        let base = baseline.as_ref().and_then(|b| b[&key].as_f64());
+        let label = if *n == 1 { "DummyVecEnv" } else { "SubprocVecEnv" };
+        match base {
+            Some(b) => {
+                let _ = writeln!(s, "  N = {n}: bppo {rate:>9.1}   SB3 {label} {b:>9.1}   ratio {:.2}x", rate / b);
+            }
+            None => {
+                let _ = writeln!(s, "  N = {n}: bppo {rate:>9.1}");
+            }
+        }
+    }
+    Ok(s)
 }

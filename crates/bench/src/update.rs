@@ -13,10 +13,10 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
-use crate::config::{Precision, TrainConfig};
-use crate::objective::Condition;
-use crate::real::Real;
-use crate::trainer::Trainer;
+use ppo::config::{Precision, TrainConfig};
+use ppo::objective::Condition;
+use ppo::real::Real;
+use ppo::trainer::Trainer;
 
 /// A task with given dimensions and random observations (the update does not care about dynamics).
 struct StandIn {
@@ -28,16 +28,17 @@ impl Env for StandIn {
     fn spec(&self) -> &EnvSpec {
         &self.spec
     }
-    fn reset(&mut self, seed: u64, obs: &mut [f64]) {
+    fn reset(&mut self, seed: u64, obs: &mut [f64]) -> envs::Result<()> {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
         obs.iter_mut().for_each(|o| *o = self.rng.random_range(-1.0..1.0));
+        Ok(())
     }
-    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
+    fn step(&mut self, action: &[f64], obs: &mut [f64]) -> envs::Result<StepOutcome> {
         obs.iter_mut().for_each(|o| *o = self.rng.random_range(-1.0..1.0));
-        StepOutcome {
+        Ok(StepOutcome {
             reward: action.iter().map(|a| -a * a).sum::<f64>() + self.rng.random_range(-1.0..1.0),
             ..Default::default()
-        }
+        })
     }
 }
 
@@ -48,7 +49,7 @@ struct StandInFactory {
 }
 
 impl EnvFactory for StandInFactory {
-    fn make(&self, _task: &TaskSpec) -> anyhow::Result<Box<dyn Env>> {
+    fn make(&self, _task: &TaskSpec) -> envs::Result<Box<dyn Env>> {
         let lo = if self.unit_box { 0.0 } else { -1.0 };
         Ok(Box::new(StandIn {
             spec: EnvSpec {
@@ -96,9 +97,9 @@ pub fn bench_config(
         other => anyhow::bail!("unknown benchmark size {other:?}; expected \"dog\" or \"myoleg\""),
     };
     cfg.precision = precision;
-    cfg.update_threads = crate::config::Threads::Count(update_threads);
+    cfg.update_threads = ppo::config::Threads::Count(update_threads);
     cfg.condition = condition;
-    cfg.env_threads = crate::config::Threads::Count(1);
+    cfg.env_threads = ppo::config::Threads::Count(1);
     cfg.task = TaskSpec::new("stand-in");
     cfg.total_steps = cfg.batch_size() as u64 * 1000;
     cfg.validate()?;

@@ -1,0 +1,49 @@
+"""bppo: policy-geometry diagnostics for bounded-action PPO, on NumPy arrays.
+
+The numbers come from the same Rust code as the ``bppo`` command line (``bppo geometry --json``,
+``bppo entropy --json``); results are dataclasses with the same fields as that JSON. Importing the
+package also registers the native tasks with Gymnasium (``bppo/DogStand-v0``,
+``bppo/MyoLegWalk-v0``, ``bppo/BoundedReach-v0``), so ``gymnasium.make("bppo:bppo/DogStand-v0")``
+works in scripts that never import bppo themselves.
+
+Equation labels (``eq:...``) refer to "Where Entropy Is Measured Matters: Policy Geometry in
+Bounded Continuous-Control PPO".
+"""
+
+# libmujoco is the pinned wheel's; importing mujoco first loads that library for the extension.
+import mujoco as _mujoco  # noqa: F401
+
+from . import _native
+from ._geometry import (
+    AbsMuQuantiles,
+    CellsAtMargin,
+    EntropySummary,
+    FourCells,
+    GeometryReport,
+    TemporalMetrics,
+    entropy,
+    four_cells,
+    matched_lambdas,
+    temporal_metrics,
+)
+from ._diagnose import Diagnosis, diagnose
+from . import envs as _envs
+
+__version__ = _native.__version__
+
+_envs.register_all()
+
+__all__ = [
+    "AbsMuQuantiles",
+    "CellsAtMargin",
+    "Diagnosis",
+    "EntropySummary",
+    "FourCells",
+    "GeometryReport",
+    "TemporalMetrics",
+    "diagnose",
+    "entropy",
+    "four_cells",
+    "matched_lambdas",
+    "temporal_metrics",
+]

@@ -1,0 +1,80 @@
+"""Policies of other libraries as ``bppo.diagnose`` callables: ``obs [B, obs_dim] -> (mu, log_std)``.
+
+Both adapters read the Gaussian the library samples from, in its latent coordinate, and name the
+head it executes through: SB3's and CleanRL's PPO sample u ~ N(mu, sigma^2) and clip u to the box
+(head ``"clip"``); SB3 with ``squash_output`` (gSDE) squashes with tanh (head ``"tanh"``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Optional
+
+import numpy as np
+
+
+@dataclass
+class AdaptedPolicy:
+    """A policy callable plus what ``diagnose`` needs to run it as its library does."""
+
+    policy: Callable
+    head: str
+    obs_transform: Optional[Callable] = None
+
+
+def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
+    """An SB3 on-policy model with a diagonal Gaussian (``PPO("MlpPolicy", ...)``, A2C).
+
+    ``vec_normalize``: the ``VecNormalize`` the model was trained with (loaded from its pickle);
+    its frozen observation statistics are applied before the policy, returns stay raw."""
+    import torch
+    from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
+
+    policy = model.policy
+    if not isinstance(policy.action_dist, (DiagGaussianDistribution, StateDependentNoiseDistribution)):
+        raise ValueError(
+            f"model: action distribution {type(policy.action_dist).__name__}; expected a diagonal Gaussian policy"
+        )
+
+    def call(obs: np.ndarray):
+        with torch.no_grad():
+            x, _ = policy.obs_to_tensor(obs)
+            dist = policy.get_distribution(x).distribution
+            mu = dist.mean.detach().double().cpu().numpy()
+            log_std = torch.log(dist.stddev).detach().double().cpu().numpy()
+        return mu, log_std
+
+    head = "tanh" if getattr(policy, "squash_output", False) else "clip"
+    transform = None
+    if vec_normalize is not None:
+        if not vec_normalize.norm_obs:
+            transform = None
+        else:
+            transform = lambda o: vec_normalize.normalize_obs(o)  # noqa: E731
+    return AdaptedPolicy(call, head, transform)
+
+
+def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPolicy:
+    """A CleanRL ``ppo_continuous_action.py`` ``Agent`` (``actor_mean``, ``actor_logstd``).
+
+    ``obs_rms``: the ``NormalizeObservation`` wrapper's running statistics the agent was trained
+    with (``env.obs_rms``), applied with the script's clip to +-``clip_obs``."""
+    import torch
+
+    for name in ("actor_mean", "actor_logstd"):
+        if not hasattr(agent, name):
+            raise ValueError(f"agent: has no {name}; expected a CleanRL ppo_continuous_action Agent")
+    param = next(agent.parameters())
+
+    def call(obs: np.ndarray):
+        with torch.no_grad():
+            x = torch.as_tensor(obs, dtype=param.dtype, device=param.device)
+            mu = agent.actor_mean(x)
+            log_std = agent.actor_logstd.expand_as(mu)
+        return mu.detach().double().cpu().numpy(), log_std.detach().double().cpu().numpy()
+
+    transform = None
+    if obs_rms is not None:
+        mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
+        transform = lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
+    return AdaptedPolicy(call, "clip", transform)

@@ -1,0 +1,85 @@
+#!/usr/bin/env python3
+"""MyoLeg training throughput, bppo's `sb3-myoleg` preset against Stable-Baselines3's PPO with the same
+hyperparameters on the same task, measured side by side in one invocation:
+
+  .venv/bin/python tools/myoleg_vs_sb3.py [--rollouts 2] [--bppo target/release/bppo]
+
+bppo: `bppo bench train --preset sb3-myoleg --condition none --steps R*24576 --json` (12 envs,
+2048-step rollouts per env, 512-512 ReLU actor and critic, 10 epochs of 128-sample minibatches;
+its default thread counts). SB3 2.x: `PPO("MlpPolicy", SubprocVecEnv(12 x bppo/MyoLegWalk-v0))`
+with n_steps 2048, batch_size 128, n_epochs 10, learning rate 1e-4, gamma 0.99, GAE lambda 0.99,
+clip 0.2, no entropy, net_arch pi/vf [512, 512] ReLU, log_std_init 0, one torch thread per
+process, `learn(R*24576)` timed whole (rollouts and updates). Both use the native MyoLeg physics
+(bppo/MyoLegWalk-v0 is the same Rust task), so the ratio is the trainers'. Prints both figures
+and the ratio.
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def sb3(rollouts: int) -> float:
+    import gymnasium as gym
+    import torch
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import SubprocVecEnv
+
+    torch.set_num_threads(1)
+
+    def make():
+        import bppo  # noqa: F401  (registers the id in the worker)
+
+        return gym.make("bppo/MyoLegWalk-v0")
+
+    venv = SubprocVecEnv([make] * 12)
+    model = PPO(
+        "MlpPolicy",
+        venv,
+        n_steps=2048,
+        batch_size=128,
+        n_epochs=10,
+        learning_rate=1e-4,
+        gamma=0.99,
+        gae_lambda=0.99,
+        clip_range=0.2,
+        ent_coef=0.0,
+        policy_kwargs=dict(net_arch=dict(pi=[512, 512], vf=[512, 512]), activation_fn=torch.nn.ReLU, log_std_init=0.0),
+        device="cpu",
+        seed=0,
+        verbose=0,
+    )
+    steps = rollouts * 12 * 2048
+    t0 = time.perf_counter()
+    model.learn(steps)
+    rate = steps / (time.perf_counter() - t0)
+    venv.close()
+    return rate
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rollouts", type=int, default=2)
+    ap.add_argument("--bppo", default=str(ROOT / "target" / "release" / "bppo"), help="the bppo binary to measure")
+    a = ap.parse_args()
+    os.environ.setdefault("MUJOCO_GL", "disable")
+    steps = a.rollouts * 12 * 2048
+    out = subprocess.run(
+        [a.bppo, "bench", "train", "--preset", "sb3-myoleg", "--condition", "none", "--steps", str(steps), "--json",
+         "--ceiling-steps", "200"],
+        check=True, capture_output=True, text=True,
+    )
+    ours = json.loads(out.stdout.strip().splitlines()[-1])
+    bppo_rate = ours["train_steps_per_s"]
+    sb3_rate = sb3(a.rollouts)
+    print(json.dumps({"steps": steps, "bppo_steps_per_s": bppo_rate, "sb3_steps_per_s": sb3_rate, "ratio": bppo_rate / sb3_rate}))
+    print(f"MyoLeg training, {steps} steps: bppo {bppo_rate:.1f} steps/s, SB3 {sb3_rate:.1f} steps/s, ratio {bppo_rate / sb3_rate:.2f}x")
+
+
+if __name__ == "__main__":
+    main()
