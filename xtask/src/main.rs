@@ -115,7 +115,7 @@ fn pip_install_lock(root: &Path, python: &Path, lock: &str, stamp: &str, what: &
     }
     eprintln!("xtask: installing {lock} into .venv ({what})");
     let status = Command::new(python)
-        .args(["-m", "pip", "install", "--disable-pip-version-check", "--quiet", "-r"])
+        .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-cache-dir", "--quiet", "-r"])
         .arg(&lock_path)
         .status()
         .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
@@ -127,6 +127,63 @@ fn pip_install_lock(root: &Path, python: &Path, lock: &str, stamp: &str, what: &
     write_atomic(&stamp_path, &bytes)
 }
 
+/// Free space in the ML lock's install, in GiB: 5.3 installed plus the largest wheel (torch,
+/// about 0.9) while it is unpacked, when the wheels go in one at a time.
+const ML_LOCK_NEEDS_GIB: f64 = 6.5;
+
+/// Installs the ML lock one pinned wheel at a time (`--no-deps`, no pip cache), so the disk holds
+/// the installed set plus one download rather than every download, the pip cache's copy of each
+/// and the installed set at once (over 11 GiB for PyTorch's CUDA build). A last `pip install -r`
+/// over the whole lock downloads nothing and checks that its dependencies are all satisfied.
+fn pip_install_ml_lock(root: &Path, python: &Path) -> Result<()> {
+    let lock_path = root.join(ML_LOCK);
+    let bytes = fs::read(&lock_path).map_err(|e| format!("cannot read {}: {e}", lock_path.display()))?;
+    let stamp_path = root.join(ML_STAMP);
+    if fs::read(&stamp_path).map(|s| s == bytes).unwrap_or(false) {
+        return Ok(());
+    }
+    let venv = root.join(".venv");
+    if let Some(free) = free_gib(&venv) {
+        if free < ML_LOCK_NEEDS_GIB {
+            return Err(format!(
+                "{} has {free:.1} GiB free; installing {ML_LOCK} (PyTorch's CUDA build, SB3) needs about {ML_LOCK_NEEDS_GIB} GiB",
+                venv.display()
+            ));
+        }
+    }
+    let pins = lock_pins(&String::from_utf8_lossy(&bytes));
+    eprintln!(
+        "xtask: installing {ML_LOCK} into .venv ({} wheels one at a time: PyTorch and SB3 for the adapter tests, about 3 GB)",
+        pins.len()
+    );
+    for pin in &pins {
+        let status = Command::new(python)
+            .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-cache-dir", "--quiet", "--no-deps"])
+            .arg(pin)
+            .status()
+            .map_err(|e| format!("cannot run {}: {e}", python.display()))?;
+        if !status.success() {
+            let free = free_gib(&venv).map(|g| format!("; {g:.1} GiB free in .venv")).unwrap_or_default();
+            return Err(format!("`pip install --no-deps {pin}` from {ML_LOCK} failed ({status}){free}"));
+        }
+    }
+    pip_install_lock(root, python, ML_LOCK, ML_STAMP, "checking its dependencies; everything is installed")
+}
+
+/// The `name==version` lines of a lock, in order.
+fn lock_pins(lock: &str) -> Vec<String> {
+    lock.lines().map(str::trim).filter(|l| !l.is_empty() && !l.starts_with('#')).map(str::to_string).collect()
+}
+
+/// Free space on the file system holding `path` (the nearest existing ancestor), from `df`.
+fn free_gib(path: &Path) -> Option<f64> {
+    let existing = path.ancestors().find(|p| p.exists())?;
+    let out = Command::new("df").arg("-Pk").arg(existing).output().ok()?;
+    let text = String::from_utf8_lossy(&out.stdout);
+    let kib: f64 = text.lines().nth(1)?.split_whitespace().nth(3)?.parse().ok()?;
+    Some(kib / (1024.0 * 1024.0))
+}
+
 /// CleanRL's scripts from PyPI (the 1.2.0 wheel, the last release; it declares Python < 3.11 but
 /// its scripts run on 3.11), for the CleanRL adapter and runner tests. Its dependencies are not
 /// installed: the ML lock provides what the scripts import.
@@ -135,7 +192,7 @@ const CLEANRL: &str = "cleanrl==1.2.0";
 /// PyTorch and SB3 for the Python package's adapter tests (large: see python/requirements-ml.in),
 /// then CleanRL's scripts.
 fn install_ml(root: &Path, env: &PythonEnv) -> Result<()> {
-    pip_install_lock(root, &env.python, ML_LOCK, ML_STAMP, "PyTorch and SB3 for the adapter tests, about 3 GB")?;
+    pip_install_ml_lock(root, &env.python)?;
     let have = Command::new(&env.python)
         .args(["-m", "pip", "show", "--disable-pip-version-check", "cleanrl"])
         .output()
@@ -154,6 +211,7 @@ fn install_ml(root: &Path, env: &PythonEnv) -> Result<()> {
             "install",
             "--disable-pip-version-check",
             "--quiet",
+            "--no-cache-dir",
             "--no-deps",
             "--ignore-requires-python",
         ])
@@ -396,6 +454,25 @@ mod tests {
         )
         .unwrap();
         assert_eq!(rel, PathBuf::from("../../.venv/lib/python3.11/site-packages/mujoco/libmujoco.so.3.17.0"));
+    }
+
+    #[test]
+    fn lock_pins_are_the_requirement_lines_in_order() {
+        let lock = "# header\n# more\ncuda-bindings==13.5.1\n\n  torch==2.15.0\n";
+        assert_eq!(lock_pins(lock), ["cuda-bindings==13.5.1", "torch==2.15.0"]);
+        let shipped = fs::read_to_string(repo_root().join(ML_LOCK)).unwrap();
+        let pins = lock_pins(&shipped);
+        assert!(pins.iter().any(|p| p.starts_with("torch==")), "{pins:?}");
+        assert!(
+            pins.iter().all(|p| p.split_once("==").is_some_and(|(n, v)| !n.is_empty() && !v.is_empty())),
+            "{pins:?}"
+        );
+    }
+
+    #[test]
+    fn free_gib_reads_the_file_system_of_the_nearest_existing_ancestor() {
+        let free = free_gib(&std::env::temp_dir().join("no/such/dir")).expect("df reads the temp dir's file system");
+        assert!(free > 0.0, "{free}");
     }
 
     #[test]
