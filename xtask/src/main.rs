@@ -143,13 +143,11 @@ fn pip_install_ml_lock(root: &Path, python: &Path) -> Result<()> {
         return Ok(());
     }
     let venv = root.join(".venv");
-    if let Some(free) = free_gib(&venv) {
-        if free < ML_LOCK_NEEDS_GIB {
-            return Err(format!(
-                "{} has {free:.1} GiB free; installing {ML_LOCK} (PyTorch's CUDA build, SB3) needs about {ML_LOCK_NEEDS_GIB} GiB",
-                venv.display()
-            ));
-        }
+    if let Some(free) = free_gib(&venv).filter(|&free| free < ML_LOCK_NEEDS_GIB) {
+        return Err(format!(
+            "{} has {free:.1} GiB free; installing {ML_LOCK} (PyTorch's CUDA build, SB3) needs about {ML_LOCK_NEEDS_GIB} GiB",
+            venv.display()
+        ));
     }
     let pins = lock_pins(&String::from_utf8_lossy(&bytes));
     eprintln!(
