@@ -25,7 +25,8 @@ enum Executor {
 enum StudyCommand {
     /// Runs (or resumes) a study: training, evaluations, audits, then the report.
     Run {
-        /// A study spec TOML file, or a built-in name: quick, paper-dog, paper-myoleg, dims, ent-sweep.
+        /// A study spec TOML file, or the name of a built-in spec (quick, paper-dog, paper-myoleg, dims,
+        /// dims-controlled, dispersion, ent-sweep; an unknown name is answered with the list).
         spec: String,
         /// Run the same plan at this fraction of its step budgets and evaluation episodes (whole
         /// rollouts, at least one; at least 2 episodes), in studies/<name>-scaled.

@@ -93,7 +93,8 @@ pub fn build_report_with(dir: &StudyDir, others: &[StudyDir]) -> Result<Report> 
     writeln!(
         md,
         "Values are mean ± sample SD over training seeds ({} seeds planned) at each condition's final evaluated \
-         checkpoint; probabilities in percent. Cells without a verified result read `missing`.\n",
+         checkpoint; probabilities in percent. Cells without a verified result read `missing`; \
+         `n/a` marks a quantity that the condition's head does not have (the Gaussian geometry of a Beta policy).\n",
         dir.spec.seeds.len()
     )?;
     if let Some(note) = &dir.spec.note {
@@ -138,11 +139,11 @@ pub fn build_report_with(dir: &StudyDir, others: &[StudyDir]) -> Result<Report> 
             rows: dims_rows,
             columns: vec![
                 col("d", "$d$", read::action_dim, 1.0, 0),
-                col("P11", "$P_{11}$", read::p11, 100.0, 2),
-                col("P10", "$P_{10}$", read::p10, 100.0, 2),
-                col("P01", "$P_{01}$", read::p01, 100.0, 2),
-                col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 3),
-                col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3),
+                col("P11", "$P_{11}$", read::p11, 100.0, 2).gaussian_only(),
+                col("P10", "$P_{10}$", read::p10, 100.0, 2).gaussian_only(),
+                col("P01", "$P_{01}$", read::p01, 100.0, 2).gaussian_only(),
+                col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 3).gaussian_only(),
+                col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3).gaussian_only(),
                 col("R_stoch", "$R_{\\mathrm{stoch}}$", read::r_stoch, 1.0, 1),
             ],
         });
@@ -162,12 +163,12 @@ pub fn build_report_with(dir: &StudyDir, others: &[StudyDir]) -> Result<Report> 
             caption: "MyoLeg tanh policies (tab:myo3)",
             rows: rows(&["latent", "none", "executed"]),
             columns: vec![
-                col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 4),
+                col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 4).gaussian_only(),
                 col("R_stoch", "$R_{\\mathrm{stoch}}$", read::r_stoch, 1.0, 0),
-                col("P11", "$P_{11}$", read::p11, 100.0, 2),
-                col("P10", "$P_{10}$", read::p10, 100.0, 2),
-                col("P01", "$P_{01}$", read::p01, 100.0, 2),
-                col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3),
+                col("P11", "$P_{11}$", read::p11, 100.0, 2).gaussian_only(),
+                col("P10", "$P_{10}$", read::p10, 100.0, 2).gaussian_only(),
+                col("P01", "$P_{01}$", read::p01, 100.0, 2).gaussian_only(),
+                col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3).gaussian_only(),
                 col("R_det", "$R_{\\mathrm{det}}$", read::r_det, 1.0, 0),
                 col("Det. near bound", "Det. near bound", read::det_near_bound, 100.0, 2),
             ],
@@ -182,13 +183,13 @@ pub fn build_report_with(dir: &StudyDir, others: &[StudyDir]) -> Result<Report> 
             },
             rows: rows(&["latent", "none", "tanh2-penalty", "l2-penalty", "executed"]),
             columns: vec![
-                col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 3),
+                col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 3).gaussian_only(),
                 col("R_stoch", "$R_{\\mathrm{stoch}}$", read::r_stoch, 1.0, 1),
                 col("R_det", "$R_{\\mathrm{det}}$", read::r_det, 1.0, 1),
-                col("P11", "$P_{11}$", read::p11, 100.0, 2),
-                col("P10", "$P_{10}$", read::p10, 100.0, 2),
-                col("P01", "$P_{01}$", read::p01, 100.0, 2),
-                col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3),
+                col("P11", "$P_{11}$", read::p11, 100.0, 2).gaussian_only(),
+                col("P10", "$P_{10}$", read::p10, 100.0, 2).gaussian_only(),
+                col("P01", "$P_{01}$", read::p01, 100.0, 2).gaussian_only(),
+                col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3).gaussian_only(),
             ],
         });
     }
@@ -199,18 +200,21 @@ pub fn build_report_with(dir: &StudyDir, others: &[StudyDir]) -> Result<Report> 
     if !axis {
         let mut columns = vec![
             col("realized (%)", "realized (\\%)", read::realized, 100.0, 2),
-            col("P11 (%)", "$P_{11}$ (\\%)", read::p11, 100.0, 2),
-            col("realized − P11 (pp)", "realized $-\\,P_{11}$ (pp)", read::realized_minus_p11, 100.0, 3),
-            col("|μ| p90", "$|\\mu|$ p90", read::abs_mu_p90, 1.0, 3),
-            col("|μ| p95", "$|\\mu|$ p95", read::abs_mu_p95, 1.0, 3),
-            col("|μ| p99", "$|\\mu|$ p99", read::abs_mu_p99, 1.0, 3),
-            col("μ outside (%)", "$\\mu$ outside (\\%)", read::mu_outside, 100.0, 2),
+            col("P11 (%)", "$P_{11}$ (\\%)", read::p11, 100.0, 2).gaussian_only(),
+            col("realized − P11 (pp)", "realized $-\\,P_{11}$ (pp)", read::realized_minus_p11, 100.0, 3)
+                .gaussian_only(),
+            col("|μ| p90", "$|\\mu|$ p90", read::abs_mu_p90, 1.0, 3).gaussian_only(),
+            col("|μ| p95", "$|\\mu|$ p95", read::abs_mu_p95, 1.0, 3).gaussian_only(),
+            col("|μ| p99", "$|\\mu|$ p99", read::abs_mu_p99, 1.0, 3).gaussian_only(),
+            col("μ outside (%)", "$\\mu$ outside (\\%)", read::mu_outside, 100.0, 2).gaussian_only(),
         ];
         if dir.plan.conditions.iter().any(|c| c.overrides.contains_key("latent_box"))
             || dir.spec.preset == ppo::config::Preset::Sb3Myoleg
         {
-            columns.push(col("latent clip (%)", "latent clip (\\%)", read::latent_clip_rate, 100.0, 4));
-            columns.push(col("analytic tail (%)", "analytic tail (\\%)", read::latent_clip_analytic, 100.0, 4));
+            columns.push(col("latent clip (%)", "latent clip (\\%)", read::latent_clip_rate, 100.0, 4).gaussian_only());
+            columns.push(
+                col("analytic tail (%)", "analytic tail (\\%)", read::latent_clip_analytic, 100.0, 4).gaussian_only(),
+            );
         }
         if dir.plan.conditions.iter().any(|c| c.head == ppo::head::HeadKind::Clip) {
             // The motor condition's like-for-like 5%-of-range threshold (|a| >= 0.90).
@@ -316,7 +320,7 @@ pub fn build_report_with(dir: &StudyDir, others: &[StudyDir]) -> Result<Report> 
          figure{{margin:1.5em 0}}figcaption{{font-size:90%;color:#444}}svg{{max-width:100%;height:auto}}\n\
          </style></head><body>\n<h1>Study <code>{name}</code>: {task} ({preset} preset)</h1>\n\
          <p>Mean ± sample SD over training seeds at each condition's final evaluated checkpoint; probabilities in percent. \
-         Cells without a verified result read <em>missing</em>. Provenance of every table and figure: <code>manifest.json</code>.</p>\n{note}{body}</body></html>\n",
+         Cells without a verified result read <em>missing</em>; <em>n/a</em> marks a quantity that the condition's head does not have. Provenance of every table and figure: <code>manifest.json</code>.</p>\n{note}{body}</body></html>\n",
         note = dir.spec.note.as_deref().map(|n| format!("<p>{}</p>\n", html_escape(n))).unwrap_or_default(),
         name = html_escape(&dir.spec.name),
         task = html_escape(task),
@@ -359,12 +363,12 @@ pub(crate) fn entropy_sweep(dir: &StudyDir) -> Vec<(String, &'static str, f64)> 
 /// dispersion study): dispersion, return and the geometry at the 5% margin.
 fn geometry_and_return() -> Vec<Column> {
     vec![
-        col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 3),
+        col("mean log σ", "$\\overline{\\log\\sigma}$", read::mean_log_std, 1.0, 3).gaussian_only(),
         col("R_stoch", "$R_{\\mathrm{stoch}}$", read::r_stoch, 1.0, 1),
-        col("P11", "$P_{11}$", read::p11, 100.0, 2),
-        col("P10", "$P_{10}$", read::p10, 100.0, 2),
-        col("P01", "$P_{01}$", read::p01, 100.0, 2),
-        col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3),
+        col("P11", "$P_{11}$", read::p11, 100.0, 2).gaussian_only(),
+        col("P10", "$P_{10}$", read::p10, 100.0, 2).gaussian_only(),
+        col("P01", "$P_{01}$", read::p01, 100.0, 2).gaussian_only(),
+        col("E|μ|", "$\\mathbb{E}|\\mu|$", read::mean_abs_mu, 1.0, 3).gaussian_only(),
     ]
 }
 
@@ -448,6 +452,23 @@ mod tests {
         let quick = StudySpec::load("quick").unwrap();
         let dir = StudyDir { root: PathBuf::from("/nonexistent"), plan: Plan::new(&quick), spec: quick };
         assert!(entropy_sweep(&dir).is_empty());
+    }
+
+    #[test]
+    fn a_geometry_column_reads_n_a_for_a_head_without_a_latent_gaussian() {
+        let spec = StudySpec::load("paper-myoleg").unwrap();
+        let plan = Plan::new(&spec);
+        let p11 = col("P11", "P11", read::p11, 100.0, 2).gaussian_only();
+        let realized = col("realized", "realized", read::realized, 100.0, 2);
+        let beta = plan.condition("beta").unwrap().head;
+        let tanh = plan.condition("executed").unwrap().head;
+        assert_eq!(Cell::of(Some(beta), &p11, &[1.0]), Cell::NotApplicable);
+        assert_eq!(Cell::of(Some(beta), &p11, &[1.0]).md(2), "n/a");
+        assert!(!Cell::of(Some(beta), &p11, &[]).is_missing(), "a quantity the head lacks is not missing");
+        assert_eq!(Cell::of(Some(beta), &realized, &[2.0]).md(2), "2.00 (n=1)");
+        assert_eq!(Cell::of(Some(tanh), &p11, &[3.0, 5.0]).md(2), "4.00 ± 1.41");
+        assert!(Cell::of(Some(tanh), &p11, &[]).is_missing(), "a Gaussian head without the value is missing");
+        assert_eq!(Cell::of(Some(tanh), &p11, &[]).md(2), "missing");
     }
 
     #[test]

@@ -33,6 +33,9 @@ pub(super) struct Column {
     pub(super) value: fn(&EvalResult) -> Option<f64>,
     pub(super) scale: f64,
     pub(super) decimals: usize,
+    /// A quantity of the geometry report, which exists only for heads with a latent Gaussian
+    /// (`HeadKind::has_latent_gaussian`); other heads' cells read `n/a`, not `missing`.
+    pub(super) gaussian_only: bool,
 }
 
 pub(super) const fn col(
@@ -42,7 +45,49 @@ pub(super) const fn col(
     scale: f64,
     decimals: usize,
 ) -> Column {
-    Column { title, latex, value, scale, decimals }
+    Column { title, latex, value, scale, decimals, gaussian_only: false }
+}
+
+impl Column {
+    pub(super) const fn gaussian_only(self) -> Column {
+        Column { gaussian_only: true, ..self }
+    }
+}
+
+/// One table cell: a statistic over the seeds' results, `missing` when no result has it, or `n/a`
+/// when the quantity does not exist for the condition's head.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(super) enum Cell {
+    Value(Option<Stat>),
+    NotApplicable,
+}
+
+impl Cell {
+    pub(super) fn of(head: Option<ppo::head::HeadKind>, column: &Column, xs: &[f64]) -> Cell {
+        if column.gaussian_only && head.is_some_and(|h| !h.has_latent_gaussian()) {
+            Cell::NotApplicable
+        } else {
+            Cell::Value(stat(xs))
+        }
+    }
+
+    pub(super) fn md(self, decimals: usize) -> String {
+        match self {
+            Cell::Value(s) => fmt_stat(s, decimals),
+            Cell::NotApplicable => "n/a".into(),
+        }
+    }
+
+    fn tex(self, decimals: usize) -> String {
+        match self {
+            Cell::Value(s) => fmt_stat_tex(s, decimals),
+            Cell::NotApplicable => "n/a".into(),
+        }
+    }
+
+    pub(super) fn is_missing(self) -> bool {
+        self == Cell::Value(None)
+    }
 }
 
 /// The columns every table draws from.
@@ -191,30 +236,31 @@ pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (Strin
     for (label, name) in t.rows.iter().filter(|(l, _)| dir.plan.condition(l).is_some()) {
         let results = final_results(dir, inputs, JobKind::Eval, label);
         sources.extend(results.iter().map(|r| r.rel.clone()));
-        let cells: Vec<Option<Stat>> = t
+        let head = dir.plan.condition(label).map(|c| c.head);
+        let cells: Vec<Cell> = t
             .columns
             .iter()
             .map(|c| {
                 let xs: Vec<f64> =
                     results.iter().filter_map(|r| r.eval().and_then(c.value).map(|x| x * c.scale)).collect();
-                stat(&xs)
+                Cell::of(head, c, &xs)
             })
             .collect();
         let _ = writeln!(
             md,
             "| {name} | {} |",
-            cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat(*s, c.decimals)).collect::<Vec<_>>().join(" | ")
+            cells.iter().zip(&t.columns).map(|(s, c)| s.md(c.decimals)).collect::<Vec<_>>().join(" | ")
         );
         let _ = writeln!(
             tex,
             "{} & {} \\\\",
             name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$"),
-            cells.iter().zip(&t.columns).map(|(s, c)| fmt_stat_tex(*s, c.decimals)).collect::<Vec<_>>().join(" & ")
+            cells.iter().zip(&t.columns).map(|(s, c)| s.tex(c.decimals)).collect::<Vec<_>>().join(" & ")
         );
         let _ = write!(html, "<tr><td>{}</td>", html_escape(name));
         for (s, c) in cells.iter().zip(&t.columns) {
-            let class = if s.is_none() { " class=\"missing\"" } else { "" };
-            let _ = write!(html, "<td{class}>{}</td>", html_escape(&fmt_stat(*s, c.decimals)));
+            let class = if s.is_missing() { " class=\"missing\"" } else { "" };
+            let _ = write!(html, "<td{class}>{}</td>", html_escape(&s.md(c.decimals)));
         }
         html.push_str("</tr>\n");
     }
