@@ -575,7 +575,13 @@ fn draw_grouped_bars<DB: DrawingBackend>(
     let ymin = bottom * 1.12;
     let n = groups.len();
     let names: Vec<String> = groups.iter().map(|g| g.label.clone()).collect();
-    let mut chart = ChartBuilder::on(root)
+    // The legend gets a column of its own to the right, as wide as its longest name, so that it
+    // never covers a bar.
+    let legend_font: TextStyle = ("sans-serif", 14).into_font().into();
+    let name_width = series.iter().filter_map(|s| root.estimate_text_size(s, &legend_font).ok()).map(|(w, _)| w);
+    let legend_width = 30 + name_width.max().unwrap_or(0).min(root.dim_in_pixel().0 / 3);
+    let (plot, legend) = root.split_horizontally(root.dim_in_pixel().0.saturating_sub(legend_width));
+    let mut chart = ChartBuilder::on(&plot)
         .margin(15)
         .x_label_area_size(45)
         .y_label_area_size(60)
@@ -601,9 +607,10 @@ fn draw_grouped_bars<DB: DrawingBackend>(
                 let x0 = gi as f64 - 0.4 + si as f64 * w;
                 Rectangle::new([(x0, 0.0), (x0 + w * 0.9, g.values[si])], c.filled())
             }))
-            .map_err(pe)?
-            .label(*sname)
-            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], c.filled()));
+            .map_err(pe)?;
+        let y = 30 + 24 * si as i32;
+        legend.draw(&Rectangle::new([(4, y - 6), (16, y + 6)], c.filled())).map_err(pe)?;
+        legend.draw(&Text::new(sname.to_string(), (22, y - 8), legend_font.clone())).map_err(pe)?;
         // Every bar carries its value, so that a P10 of 0.4% is still read (and told from zero).
         chart
             .draw_series(groups.iter().enumerate().map(|(gi, g)| {
@@ -628,13 +635,6 @@ fn draw_grouped_bars<DB: DrawingBackend>(
             )
             .map_err(pe)?;
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 14))
-        .draw()
-        .map_err(pe)?;
     Ok(())
 }
 
