@@ -6,6 +6,7 @@
 //! - **Model** (`make_model(floor_size=15, remove_ball=True)`): `dog.xml` from the installed wheel,
 //!   floor size `15 15 .1`; body `ball`, geom `target`, cameras `ball` and `head`, geoms
 //!   `wall_px|nx|py|ny` removed (done on the MjSpec here). Result: nq 80, nv 79, nu 38, na 38.
+//!   bppo also drops the textures, which only colour a rendering (see [`build_dog_stand_model`]).
 //! - **Time**: physics timestep 0.005 s (from the XML), control timestep 0.015 s = 3 substeps,
 //!   15 s = 1000 control steps, then truncation (discount 1, never termination).
 //! - **Step** (`control.Environment.step`, `Physics.step` with `legacy_step=True`): `ctrl = action`
@@ -440,14 +441,21 @@ fn cached_dog_stand_model() -> Result<MjModel> {
     let suite = xml.parent().expect("a file has a parent").to_path_buf();
     let inputs = crate::model_cache::ModelInputs {
         name: "dog-stand",
-        recipe: 1,
+        recipe: 2,
         paths: vec![xml, suite.join("common"), suite.join("dog_assets")],
     };
     crate::model_cache::load_or_build(crate::model_cache::cache_dir().as_deref(), &inputs, build_dog_stand_model)
 }
 
-/// dm_control `dog.make_model(floor_size=15, remove_ball=True)`, on an MjSpec.
+/// The model bppo steps: [`dog_stand_spec`] without its textures, compiled.
 pub fn build_dog_stand_model() -> Result<MjModel> {
+    let mut spec = dog_stand_spec()?;
+    discard_textures(&mut spec)?;
+    spec.compile().map_err(|e| TaskError::Model(format!("cannot compile the dog-stand model: {e}")))
+}
+
+/// dm_control `dog.make_model(floor_size=15, remove_ball=True)`, on an MjSpec.
+pub fn dog_stand_spec() -> Result<MjSpec> {
     let xml = crate::assets::package_file("dm_control", "suite/dog.xml")?;
     let mut spec =
         MjSpec::from_xml(&xml).map_err(|e| TaskError::Model(format!("cannot parse {}: {e}", xml.display())))?;
@@ -467,7 +475,22 @@ pub fn build_dog_stand_model() -> Result<MjModel> {
                 .delete()?;
         }
     }
-    spec.compile().map_err(|e| TaskError::Model(format!("cannot compile the dog-stand model: {e}")))
+    Ok(spec)
+}
+
+/// Removes every texture (and every material's reference to one). Textures only colour a
+/// rendering, which no part of bppo does, and they are 15.6 MB of the 73 MB dog model: every
+/// process that loads the model holds the file and the model at once for a moment, so this is 31 MB
+/// off the peak memory of each evaluation. No physics array changes (a test compares them).
+fn discard_textures(spec: &mut MjSpec) -> Result<()> {
+    for material in spec.material_iter_mut() {
+        material.set_textures("");
+    }
+    while let Some(texture) = spec.texture_iter_mut().next() {
+        // SAFETY: the handle is fetched afresh each time and not used after its deletion.
+        unsafe { texture.delete()? };
+    }
+    Ok(())
 }
 
 impl crate::task::MujocoTask for DogStand {

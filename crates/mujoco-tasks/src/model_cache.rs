@@ -3,7 +3,7 @@
 //!
 //! Compiling dog-stand from `dog.xml` peaks at about 290 MB above the finished model (mesh
 //! processing), which dominated the peak memory of every evaluation; loading the same model from
-//! its MJB costs the model itself (about 73 MB). The MJB holds every array of the compiled model, so
+//! its MJB costs the model itself (about 57 MB). The MJB holds every array of the compiled model, so
 //! a loaded model steps exactly as the compiled one (a test compares their serialisations).
 //!
 //! A cache entry is named by the SHA-256 of everything the model is built from: the MuJoCo

@@ -134,3 +134,29 @@ fn the_cached_model_equals_a_fresh_compile() {
     let fresh = mujoco_tasks::dog_stand::build_dog_stand_model().unwrap();
     assert!(serialised(shared) == serialised(&fresh), "the cached dog-stand model differs from a fresh compile");
 }
+
+/// The model without textures steps exactly as dm_control's model with them: the same states,
+/// sensor readings and actuator activations, bit for bit, under the same controls.
+#[test]
+fn the_model_without_textures_steps_as_dm_controls() {
+    use mujoco_rs::prelude::*;
+    let textured = mujoco_tasks::dog_stand::dog_stand_spec().unwrap().compile().unwrap();
+    let ours = mujoco_tasks::dog_stand::dog_stand_model().unwrap();
+    assert!(textured.ffi().ntex > 0, "dm_control's dog has textures");
+    assert_eq!(ours.ffi().ntex, 0);
+    assert!(ours.size() + 15_000_000 < textured.size(), "{} vs {} bytes", ours.size(), textured.size());
+    let mut a = MjData::new(Box::new(textured));
+    let mut b = MjData::new(Box::new(ours.clone()));
+    let nu = ours.ffi().nu as usize;
+    for t in 0..600 {
+        let ctrl: Vec<f64> = (0..nu).map(|i| ((t * nu + i) as f64 * 0.37).sin()).collect();
+        a.ctrl_mut().copy_from_slice(&ctrl);
+        b.ctrl_mut().copy_from_slice(&ctrl);
+        a.step();
+        b.step();
+        assert_eq!(a.qpos(), b.qpos(), "qpos at step {t}");
+        assert_eq!(a.qvel(), b.qvel(), "qvel at step {t}");
+        assert_eq!(a.act(), b.act(), "act at step {t}");
+        assert_eq!(a.sensordata(), b.sensordata(), "sensors at step {t}");
+    }
+}

@@ -249,6 +249,111 @@ impl<T: Real> Mlp<T> {
     }
 }
 
+/// Forward passes on fewer rows than this (the rollout's one state per environment) are faster
+/// through a [`TransposedMlp`] than through matrixmultiply, whose packing of the weights and 8-row
+/// panels then cost more than the product itself.
+pub const FEW_ROWS: usize = 8;
+
+/// matrixmultiply's depth block (`S_KC`, `D_KC`): it sums a product in blocks of this many terms.
+const GEMM_DEPTH_BLOCK: usize = 256;
+
+/// A snapshot of an [`Mlp`] with every weight matrix stored transposed (`[in, out]`), for forward
+/// passes on a few rows: each input value then multiplies a contiguous row of the transpose, which
+/// vectorises across the outputs. It does not follow later changes of the network's parameters.
+///
+/// The result has the bits of [`Mlp::forward`] on the same rows (a test compares them), so a state
+/// gets the same outputs in the rollout as later in a minibatch: each element is a chain of
+/// multiply-adds in input order starting from zero, fused where the CPU has FMA (as matrixmultiply's
+/// kernel then is), one chain per depth block of 256 terms, each block's sum then added
+/// to the output, which starts as the bias.
+#[derive(Clone, Debug)]
+pub struct TransposedMlp<T: Real> {
+    sizes: Vec<usize>,
+    activation: Activation,
+    /// Per layer: `W^T` (`[in, out]`, row-major) and the bias.
+    layers: Vec<(Vec<T>, Vec<T>)>,
+}
+
+impl<T: Real> TransposedMlp<T> {
+    pub fn snapshot(net: &Mlp<T>) -> Self {
+        let layers = (0..net.num_layers())
+            .map(|l| {
+                let (w, b) = net.layer(l);
+                let (n_in, n_out) = (net.sizes[l], net.sizes[l + 1]);
+                let mut wt = vec![T::ZERO; w.len()];
+                for j in 0..n_out {
+                    for k in 0..n_in {
+                        wt[k * n_out + j] = w[j * n_in + k];
+                    }
+                }
+                (wt, b.to_vec())
+            })
+            .collect();
+        Self { sizes: net.sizes.clone(), activation: net.activation, layers }
+    }
+
+    /// [`Mlp::forward`] on the snapshot's parameters; the tape holds the same layer outputs.
+    pub fn forward(&self, x: &[T], batch: usize, tape: &mut MlpTape<T>) {
+        assert_eq!(x.len(), batch * self.sizes[0], "MLP input must be batch x {}", self.sizes[0]);
+        tape.batch = batch;
+        tape.outs.resize_with(self.layers.len(), Vec::new);
+        let mut acc = Vec::new();
+        for (l, (wt, bias)) in self.layers.iter().enumerate() {
+            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+            let (before, rest) = tape.outs.split_at_mut(l);
+            let input: &[T] = if l == 0 { x } else { &before[l - 1] };
+            let out = &mut rest[0];
+            out.clear();
+            for _ in 0..batch {
+                out.extend_from_slice(bias);
+            }
+            acc.resize(n_out, T::ZERO);
+            for r in 0..batch {
+                add_row_times(&input[r * n_in..(r + 1) * n_in], wt, &mut acc, &mut out[r * n_out..(r + 1) * n_out]);
+            }
+            if l + 1 < self.layers.len() {
+                activate(self.activation, out);
+            }
+        }
+    }
+}
+
+/// `out += x W` for one row `x` (`W`: `[in, out]` row-major), rounded as described at
+/// [`TransposedMlp`]; `acc` is scratch of the output's length.
+fn add_row_times<T: Real>(x: &[T], wt: &[T], acc: &mut [T], out: &mut [T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+            // SAFETY: AVX2 and FMA are available (checked above).
+            return unsafe { add_row_times_fma(x, wt, acc, out) };
+        }
+    }
+    add_row_times_with(x, wt, acc, out, |a, b, c| a.mul(b).add(c))
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn add_row_times_fma<T: Real>(x: &[T], wt: &[T], acc: &mut [T], out: &mut [T]) {
+    add_row_times_with(x, wt, acc, out, |a, b, c| a.mul_add(b, c))
+}
+
+#[inline(always)]
+fn add_row_times_with<T: Real>(x: &[T], wt: &[T], acc: &mut [T], out: &mut [T], multiply_add: impl Fn(T, T, T) -> T) {
+    let n_out = out.len();
+    for k0 in (0..x.len()).step_by(GEMM_DEPTH_BLOCK) {
+        let k1 = (k0 + GEMM_DEPTH_BLOCK).min(x.len());
+        acc.iter_mut().for_each(|a| *a = T::ZERO);
+        for (&xk, row) in x[k0..k1].iter().zip(wt[k0 * n_out..k1 * n_out].chunks_exact(n_out)) {
+            for (a, &w) in acc.iter_mut().zip(row) {
+                *a = multiply_add(xk, w, *a);
+            }
+        }
+        for (o, &a) in out.iter_mut().zip(acc.iter()) {
+            *o = a.add(*o);
+        }
+    }
+}
+
 // The elementwise loops below are compiled a second time for AVX2 and picked at run time; no FMA is
 // enabled, so both versions give identical bits.
 macro_rules! avx2_dispatch {
@@ -405,6 +510,39 @@ mod tests {
         let actor = Mlp::<f32>::new(&[101, 512, 512, 80], Activation::Relu);
         let critic = Mlp::<f32>::new(&[101, 512, 512, 1], Activation::Relu);
         assert_eq!(actor.num_params() + critic.num_params() + 80, 671_393);
+    }
+
+    /// A transposed snapshot's forward pass on a few rows gives the bits of the same rows inside a
+    /// minibatch, in both precisions, for layers shallower and deeper than matrixmultiply's depth block.
+    #[test]
+    fn a_transposed_snapshot_gives_the_bits_of_a_minibatch() {
+        fn check<T: Real>(sizes: &[usize]) {
+            let mut rng = ChaCha8Rng::seed_from_u64(11);
+            let mut net = Mlp::<T>::new(sizes, Activation::Tanh);
+            net.init_orthogonal(&mut rng, 1.3, 0.7);
+            let snapshot = TransposedMlp::snapshot(&net);
+            let n = 16;
+            let x: Vec<T> = (0..n * sizes[0]).map(|i| T::from_f64(((i as f64) * 0.731).sin() * 2.0)).collect();
+            let mut whole = MlpTape::default();
+            net.forward(&x, n, &mut whole);
+            let d_out = *sizes.last().unwrap();
+            for rows in 1..=FEW_ROWS {
+                for start in [0, 5] {
+                    let mut few = MlpTape::default();
+                    snapshot.forward(&x[start * sizes[0]..(start + rows) * sizes[0]], rows, &mut few);
+                    assert_eq!(
+                        few.output(),
+                        &whole.output()[start * d_out..(start + rows) * d_out],
+                        "{} {sizes:?}, {rows} rows from {start}",
+                        T::NAME
+                    );
+                }
+            }
+        }
+        for sizes in [&[223, 64, 64, 38][..], &[101, 512, 512, 80], &[3, 4, 2], &[600, 9, 1]] {
+            check::<f32>(sizes);
+            check::<f64>(sizes);
+        }
     }
 
     #[test]

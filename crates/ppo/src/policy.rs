@@ -10,7 +10,7 @@ use rand::Rng;
 
 use crate::config::{InitScheme, TrainConfig};
 use crate::head::{ActionHead, ClipCounts, HeadKind};
-use crate::mlp::{Mlp, MlpTape};
+use crate::mlp::{FEW_ROWS, Mlp, MlpTape, TransposedMlp};
 use crate::normalize::ObsNormalizer;
 use crate::real::Real;
 
@@ -23,6 +23,13 @@ pub struct Policy<T: Real> {
     pub head: ActionHead,
     /// Observation statistics (updated while training, frozen in a loaded checkpoint).
     pub obs_normalizer: Option<ObsNormalizer>,
+}
+
+/// Snapshots of a policy's actor and critic with transposed weights ([`Policy::rollout_nets`]).
+#[derive(Clone, Debug)]
+pub struct RolloutNets<T: Real> {
+    actor: TransposedMlp<T>,
+    critic: TransposedMlp<T>,
 }
 
 /// Reusable buffers for forward passes.
@@ -99,12 +106,39 @@ impl<T: Real> Policy<T> {
         actor_out: &mut Vec<f64>,
         values: Option<&mut Vec<f64>>,
     ) {
+        self.forward_normalized_with(None, obs, n, ws, actor_out, values)
+    }
+
+    /// Transposed snapshots of the actor and critic for many forward passes on a few states each
+    /// (the rollout's), while the parameters stay as they are now.
+    pub fn rollout_nets(&self) -> RolloutNets<T> {
+        RolloutNets { actor: TransposedMlp::snapshot(&self.actor), critic: TransposedMlp::snapshot(&self.critic) }
+    }
+
+    /// [`Policy::forward_normalized`], through `nets` (taken from this policy's current parameters)
+    /// when there are fewer than [`FEW_ROWS`] states. The outputs are the same bits either way.
+    pub fn forward_normalized_with(
+        &self,
+        nets: Option<&RolloutNets<T>>,
+        obs: &[f64],
+        n: usize,
+        ws: &mut PolicyWorkspace<T>,
+        actor_out: &mut Vec<f64>,
+        values: Option<&mut Vec<f64>>,
+    ) {
+        let nets = nets.filter(|_| n < FEW_ROWS);
         ws.obs.clear();
         ws.obs.extend(obs.iter().map(|&x| T::from_f64(x)));
-        self.actor.forward(&ws.obs, n, &mut ws.actor_tape);
+        match nets {
+            Some(nets) => nets.actor.forward(&ws.obs, n, &mut ws.actor_tape),
+            None => self.actor.forward(&ws.obs, n, &mut ws.actor_tape),
+        }
         self.actor_rows(&ws.actor_tape, n, actor_out);
         if let Some(v) = values {
-            self.critic.forward(&ws.obs, n, &mut ws.critic_tape);
+            match nets {
+                Some(nets) => nets.critic.forward(&ws.obs, n, &mut ws.critic_tape),
+                None => self.critic.forward(&ws.obs, n, &mut ws.critic_tape),
+            }
             v.clear();
             v.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
         }

@@ -23,6 +23,8 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
     fn sub(self, o: Self) -> Self;
     fn div(self, o: Self) -> Self;
     fn sqrt(self) -> Self;
+    /// `self * a + b` rounded once (a fused multiply-add; fast only where the CPU has FMA).
+    fn mul_add(self, a: Self, b: Self) -> Self;
     /// `C = alpha * A B + beta * C` with arbitrary strides (matrixmultiply's sgemm/dgemm).
     ///
     /// # Safety
@@ -87,6 +89,10 @@ macro_rules! impl_real {
             #[inline]
             fn sqrt(self) -> Self {
                 <$t>::sqrt(self)
+            }
+            #[inline(always)]
+            fn mul_add(self, a: Self, b: Self) -> Self {
+                <$t>::mul_add(self, a, b)
             }
             #[inline]
             unsafe fn gemm(

@@ -31,6 +31,7 @@ use crate::config::{TrainConfig, Truncation};
 use crate::head::ClipCounts;
 use crate::loss::{LossSettings, LossStats};
 use crate::metrics::IterationMetrics;
+use crate::mlp::FEW_ROWS;
 use crate::normalize::RewardNormalizer;
 use crate::pair::UpdateThreads;
 use crate::policy::{Policy, PolicyWorkspace, mean_log_dispersion};
@@ -208,8 +209,17 @@ impl<T: Real> Trainer<T> {
         let mut term_obs = vec![0.0; od];
         let gsde = self.policy.head.gsde;
         let mut phi = Vec::new();
+        // The parameters stay fixed through the rollout: one transposed snapshot serves every step.
+        let nets = (n_envs < FEW_ROWS).then(|| self.policy.rollout_nets());
         for t in 0..steps {
-            self.policy.forward_normalized(&self.current_obs, n_envs, &mut self.ws, &mut out, Some(&mut values));
+            self.policy.forward_normalized_with(
+                nets.as_ref(),
+                &self.current_obs,
+                n_envs,
+                &mut self.ws,
+                &mut out,
+                Some(&mut values),
+            );
             self.rollout.push_obs(&self.current_obs);
             // gSDE: one exploration matrix per environment, drawn in environment order from the
             // action-noise stream at the rollout's start and every `sample_freq` steps.
@@ -266,7 +276,14 @@ impl<T: Real> Trainer<T> {
             if !timeouts.is_empty() {
                 let obs: Vec<f64> = timeouts.iter().flat_map(|(_, o)| o.iter().copied()).collect();
                 let (mut o2, mut v2) = (Vec::new(), Vec::new());
-                self.policy.forward_normalized(&obs, timeouts.len(), &mut self.ws, &mut o2, Some(&mut v2));
+                self.policy.forward_normalized_with(
+                    nets.as_ref(),
+                    &obs,
+                    timeouts.len(),
+                    &mut self.ws,
+                    &mut o2,
+                    Some(&mut v2),
+                );
                 let base = self.rollout.len() - n_envs;
                 for (j, (i, _)) in timeouts.iter().enumerate() {
                     self.rollout.bootstrap_timeout(base + i, self.cfg.gamma, v2[j]);

@@ -26,7 +26,7 @@ enum BenchCommand {
     Update(UpdateArgs),
     /// Training steps/s of a preset on a task (rollouts, updates, metrics, checkpoints: a real run
     /// in a scratch directory) next to the raw-physics ceiling of the same task, measured in the
-    /// same process right after.
+    /// same process in slices between the training iterations.
     Train(TrainBenchArgs),
 }
 
@@ -47,9 +47,10 @@ struct TrainBenchArgs {
     /// Further trainer settings, `KEY=VALUE` as for `bppo train --set`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-    /// Control steps of the raw-physics ceiling measurement.
-    #[arg(long, default_value_t = 3000)]
-    ceiling_steps: usize,
+    /// Control steps of each raw-physics ceiling slice, one after every iteration (default: one
+    /// environment's rollout, `num_steps`).
+    #[arg(long)]
+    ceiling_steps: Option<usize>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -148,19 +149,52 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let scratch = std::env::temp_dir().join(format!("bppo-bench-train-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&scratch);
     let lock = create_run_dir(&scratch, &cfg)?;
+    // The machine's speed drifts over seconds (shared VMs), so the ceiling is measured in a slice
+    // after every iteration, outside the training clock, and each iteration is compared with its
+    // own slice; the median of those ratios is the figure that a burst of load moves least.
+    let slice = a.ceiling_steps.unwrap_or(cfg.num_steps).max(100);
     let (wall, cpu) = (Instant::now(), process_cpu_seconds());
-    let summary = train_holding(lock, &cfg, &TaskRegistry, &scratch, false, &mut |_| {});
+    let mut iteration_s: Vec<f64> = Vec::new();
+    let mut slice_rates: Vec<f64> = Vec::new();
+    let mut slice_error = None;
+    let mut iteration_start = Instant::now();
+    let summary = train_holding(lock, &cfg, &TaskRegistry, &scratch, false, &mut |_| {
+        iteration_s.push(iteration_start.elapsed().as_secs_f64());
+        match ceiling_steps_per_second(&cfg.task, slice) {
+            Ok(Some(rate)) => slice_rates.push(rate),
+            Ok(None) => {}
+            Err(e) => slice_error = Some(e),
+        }
+        iteration_start = Instant::now();
+    });
     let (wall_s, cpu_s) = (wall.elapsed().as_secs_f64(), process_cpu_seconds() - cpu);
     let _ = std::fs::remove_dir_all(&scratch);
     let summary = summary.context("the benchmark's training run")?;
-    let train_rate = summary.global_step as f64 / wall_s;
-    let ceiling = ceiling_steps_per_second(&cfg.task, a.ceiling_steps)?;
+    if let Some(e) = slice_error {
+        return Err(e.context("the ceiling measurement"));
+    }
+    let batch = cfg.batch_size() as f64;
+    let train_s: f64 = iteration_s.iter().sum();
+    let train_rate = summary.global_step as f64 / train_s;
+    // From the second iteration on: without the start-up (model load, first allocation).
+    let steady_rate =
+        (iteration_s.len() > 1).then(|| batch * (iteration_s.len() - 1) as f64 / iteration_s[1..].iter().sum::<f64>());
+    let ceiling = (!slice_rates.is_empty())
+        .then(|| slice_rates.len() as f64 * slice as f64 / slice_rates.iter().map(|r| slice as f64 / r).sum::<f64>());
+    let ratio = |r: Option<f64>| Some(r? / ceiling?);
+    let mut paired: Vec<f64> = iteration_s.iter().zip(&slice_rates).skip(1).map(|(t, c)| batch / t / c).collect();
+    paired.sort_by(f64::total_cmp);
+    let median_paired = (!paired.is_empty()).then(|| {
+        let m = paired.len() / 2;
+        if paired.len() % 2 == 1 { paired[m] } else { 0.5 * (paired[m - 1] + paired[m]) }
+    });
     let row = serde_json::json!({
         "task": cfg.task.name, "preset": cfg.preset, "condition": cfg.condition, "num_envs": cfg.num_envs,
         "env_threads": cfg.env_threads(), "update_threads": cfg.update_threads(),
-        "steps": summary.global_step, "wall_s": wall_s, "cpu_percent": 100.0 * cpu_s / wall_s,
-        "train_steps_per_s": train_rate, "ceiling_steps_per_s": ceiling,
-        "train_over_ceiling": ceiling.map(|c| train_rate / c),
+        "steps": summary.global_step, "train_s": train_s, "wall_s": wall_s, "cpu_percent": 100.0 * cpu_s / wall_s,
+        "train_steps_per_s": train_rate, "steady_steps_per_s": steady_rate, "ceiling_steps_per_s": ceiling,
+        "train_over_ceiling": ratio(Some(train_rate)), "steady_over_ceiling": ratio(steady_rate),
+        "median_iteration_over_ceiling": median_paired,
     });
     if a.json {
         println!("{row}");
@@ -175,9 +209,23 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
             cfg.update_threads(),
             summary.global_step
         );
-        println!("  training        {train_rate:>10.1} steps/s   CPU {:.0}%", 100.0 * cpu_s / wall_s);
+        println!(
+            "  training        {train_rate:>10.1} steps/s   CPU {:.0}% (with the ceiling slices)",
+            100.0 * cpu_s / wall_s
+        );
+        if let Some(r) = steady_rate {
+            println!("  from iteration 2 {r:>9.1} steps/s");
+        }
         match ceiling {
-            Some(c) => println!("  raw ceiling     {c:>10.1} steps/s   training / ceiling {:.3}", train_rate / c),
+            Some(c) => {
+                println!("  raw ceiling     {c:>10.1} steps/s   training / ceiling {:.3}", train_rate / c);
+                if let Some(r) = steady_rate {
+                    println!("                                     from iteration 2 / ceiling {:.3}", r / c);
+                }
+                if let Some(m) = median_paired {
+                    println!("                 median of each iteration / its own ceiling slice {m:.3}");
+                }
+            }
             None => println!("  raw ceiling     (not a MuJoCo task)"),
         }
     }
