@@ -4,7 +4,7 @@ Usage: python tools/eval_memory.py [--bppo target/release/bppo] [--dir /tmp/bppo
 
 Trains two tiny Dog-Stand checkpoints (4,096 steps, H(u) and H(a)) unless they exist, then runs
 each command as a child process and reads its peak RSS from os.wait4 (the child's own ru_maxrss,
-in KiB on Linux): the evaluator at 1, 30 and 60 episodes per mode, the margins audit at 30, the
+in KiB on Linux): the evaluator at 1, 30, 60 and 120 episodes per mode, the margins audit at 30, the
 common-state audit with two donors of 10 episodes, and the 30-episode evaluation once more with
 the model cache disabled (BPPO_MODEL_CACHE=""), which compiles the model in the process.
 """
@@ -46,7 +46,7 @@ def main():
     rows = []
     # Warm the model cache first, so that every measured row below loads the model.
     peak_kib([a.bppo, "eval", runs["latent"], "--checkpoint", "4096", "--episodes", "1"])
-    for e in [1, 30, 60]:
+    for e in [1, 30, 60, 120]:
         rows.append((f"bppo eval, {e} + {e} episodes", peak_kib(
             [a.bppo, "eval", runs["latent"], "--checkpoint", "4096", "--episodes", str(e)])))
     rows.append(("bppo audit margins, 30 episodes", peak_kib(

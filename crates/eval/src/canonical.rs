@@ -21,7 +21,7 @@ use geometry::temporal::TemporalCounts;
 use ppo::policy::{PolicyEval, mean_log_dispersion};
 use serde_json::{Value, json};
 
-use crate::collect::{Collected, Mode, Record, collect};
+use crate::collect::{Collected, Episode, Mode, Record, collect_folding};
 use crate::protocol::Stream;
 use crate::results::{
     ActionTrace, Deterministic, EVAL_SCHEMA, EvalResult, LatentClip, Returns, Stochastic, TRACE_STEPS, Temporal,
@@ -89,29 +89,68 @@ pub fn occupancy_threshold(policy: &dyn PolicyEval, m: f64) -> Result<f64> {
     Ok(margin.normalized_threshold(&bx)?)
 }
 
-/// Fraction of executed components within the margin (|y| >= threshold).
-pub fn occupancy(c: &Collected, threshold: f64) -> f64 {
-    let (mut near, mut total) = (0usize, 0usize);
-    for e in &c.episodes {
-        near += e.y.iter().filter(|y| y.abs() >= threshold).count();
-        total += e.y.len();
-    }
-    near as f64 / total.max(1) as f64
+/// The executed-action statistics of one mode's episodes, folded in episode order as they are
+/// collected ([`collect_folding`]) so that no episode's actions stay in memory: near-boundary
+/// counts at each threshold, the temporal sums (added in the order one pass over every episode
+/// takes, so the same bits), and the first episode's opening steps for the action trace.
+pub struct ActionStats {
+    action_dim: usize,
+    thresholds: Vec<f64>,
+    near: Vec<usize>,
+    components: usize,
+    temporal: TemporalCounts,
+    trace: Option<Vec<f64>>,
 }
 
-fn temporal(c: &Collected, control_dt: f64) -> Result<Temporal> {
-    let mut t = TemporalCounts::new(c.action_dim)?;
-    for e in &c.episodes {
-        t.add_episode(&e.y, RangeMargin::paper_default())?;
+impl ActionStats {
+    pub fn new(action_dim: usize, thresholds: Vec<f64>) -> Result<Self> {
+        Ok(Self {
+            action_dim,
+            near: vec![0; thresholds.len()],
+            thresholds,
+            components: 0,
+            temporal: TemporalCounts::new(action_dim)?,
+            trace: None,
+        })
     }
-    let m = t.finish(control_dt)?;
-    Ok(Temporal {
-        flip_rate_hz: m.flip_rate_hz,
-        mean_dwell_s: m.mean_dwell_s,
-        mean_abs_diff: m.mean_abs_first_difference,
-        flips: m.flips,
-        transitions: m.transitions,
-    })
+
+    /// Adds an episode's executed actions and frees them.
+    pub fn add(&mut self, e: &mut Episode) -> Result<()> {
+        let y = std::mem::take(&mut e.y);
+        for (near, &t) in self.near.iter_mut().zip(&self.thresholds) {
+            *near += y.iter().filter(|v| v.abs() >= t).count();
+        }
+        self.components += y.len();
+        self.temporal.add_episode(&y, RangeMargin::paper_default())?;
+        if self.trace.is_none() {
+            self.trace = Some(y[..e.len.min(TRACE_STEPS) * self.action_dim].to_vec());
+        }
+        Ok(())
+    }
+
+    /// Fraction of executed components within the margin of threshold `k` (|y| >= threshold).
+    pub fn occupancy(&self, k: usize) -> f64 {
+        self.near[k] as f64 / self.components.max(1) as f64
+    }
+
+    fn temporal(&self, control_dt: f64) -> Result<Temporal> {
+        let m = self.temporal.finish(control_dt)?;
+        Ok(Temporal {
+            flip_rate_hz: m.flip_rate_hz,
+            mean_dwell_s: m.mean_dwell_s,
+            mean_abs_diff: m.mean_abs_first_difference,
+            flips: m.flips,
+            transitions: m.transitions,
+        })
+    }
+
+    /// The first episode's opening steps, with their near-boundary fraction at `threshold`.
+    fn trace(&self, threshold: f64) -> Option<ActionTrace> {
+        let y = self.trace.clone()?;
+        let d = self.action_dim;
+        let near = y.iter().filter(|v| v.abs() >= threshold).count() as f64 / y.len().max(1) as f64;
+        Some(ActionTrace { steps: y.len() / d, action_dim: d, y, near_boundary: near })
+    }
 }
 
 fn returns(c: &Collected) -> Returns {
@@ -127,8 +166,14 @@ fn returns(c: &Collected) -> Returns {
 }
 
 /// The canonical stochastic state set: what `bppo eval` and `bppo audit margins` both analyse.
-pub fn canonical_states(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<Collected> {
-    collect(
+/// Its executed actions go into `actions` as the episodes are collected and are not kept.
+pub fn canonical_states(
+    run: &FrozenRun,
+    factory: &dyn EnvFactory,
+    s: &EvalSettings,
+    actions: &mut ActionStats,
+) -> Result<Collected> {
+    collect_folding(
         run.policy(),
         factory,
         run.task(),
@@ -137,16 +182,26 @@ pub fn canonical_states(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSetti
         s.episodes,
         Mode::Stochastic,
         Record::CANONICAL_STOCHASTIC,
+        &mut |e| actions.add(e),
     )
 }
 
 /// Runs the canonical evaluation.
 pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<EvalResult> {
     let policy = run.policy();
+    let d = policy.action_dim();
     let threshold = occupancy_threshold(policy, s.margin)?;
-    let mut stoch = canonical_states(run, factory, s)?;
+    let is_clip = policy.head().kind == ppo::head::HeadKind::Clip;
+    // Clip heads also report occupancy at the margin read as a fraction of the range.
+    let mut thresholds = vec![threshold];
+    if is_clip {
+        thresholds.push(RangeMargin::new(s.margin)?.normalized_threshold());
+    }
+    let mut stoch_actions = ActionStats::new(d, thresholds)?;
+    let mut stoch = canonical_states(run, factory, s, &mut stoch_actions)?;
     let actor_out = stoch.take_actor_out();
-    let det = collect(
+    let mut det_actions = ActionStats::new(d, vec![threshold])?;
+    let det = collect_folding(
         policy,
         factory,
         run.task(),
@@ -155,13 +210,13 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         s.episodes,
         Mode::Deterministic,
         Record::ACTIONS,
+        &mut |e| det_actions.add(e),
     )?;
     let control_dt = factory.make(run.task())?.spec().control_dt;
     let n = stoch.n_states();
-    let d = stoch.action_dim;
     let geometry = geometry_report(policy, &actor_out, n, &[s.margin])?;
 
-    let realized = occupancy(&stoch, threshold);
+    let realized = stoch_actions.occupancy(0);
     // Binomial standard error treating components as independent: a yardstick for "agrees with
     // P11 within sampling error", not an exact interval (components within a state correlate).
     let p11 = geometry.as_ref().map(|g| g.cells().p11);
@@ -171,7 +226,7 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         near_boundary_realized: realized,
         realized_minus_p11: p11.map(|p| realized - p),
         realized_se: p11.map(|p| (p * (1.0 - p) / (n * d) as f64).sqrt()),
-        temporal: temporal(&stoch, control_dt)?,
+        temporal: stoch_actions.temporal(control_dt)?,
         latent_clip: match policy.head().latent_box {
             Some(b) => Some(LatentClip {
                 half_width: b,
@@ -184,14 +239,12 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
             None => None,
         },
         beta_edge_clamps: clip.beta_edge_clamps,
-        near_boundary_realized_range: (policy.head().kind == ppo::head::HeadKind::Clip)
-            .then(|| -> Result<f64> { Ok(occupancy(&stoch, RangeMargin::new(s.margin)?.normalized_threshold())) })
-            .transpose()?,
+        near_boundary_realized_range: is_clip.then(|| stoch_actions.occupancy(1)),
     };
     let deterministic = Deterministic {
         returns: returns(&det),
-        near_boundary: occupancy(&det, threshold),
-        temporal: temporal(&det, control_dt)?,
+        near_boundary: det_actions.occupancy(0),
+        temporal: det_actions.temporal(control_dt)?,
     };
     Ok(EvalResult {
         header: run.header(EVAL_SCHEMA, &s.to_json()),
@@ -204,12 +257,7 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         beta_log_dispersion: (!policy.head().has_latent_gaussian())
             .then(|| mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n)),
         geometry,
-        trace: stoch.episodes.first().map(|e| {
-            let steps = e.len.min(TRACE_STEPS);
-            let y = e.y[..steps * d].to_vec();
-            let near = y.iter().filter(|v| v.abs() >= threshold).count() as f64 / y.len().max(1) as f64;
-            ActionTrace { steps, action_dim: d, y, near_boundary: near }
-        }),
+        trace: stoch_actions.trace(threshold),
     })
 }
 

@@ -11,6 +11,7 @@ use envs::{Env, EnvFactory, TaskSpec};
 use ppo::head::ClipCounts;
 use ppo::policy::PolicyEval;
 use rayon::prelude::*;
+use std::sync::Mutex;
 
 use crate::protocol::{Stream, noise_rng, reset_seed};
 
@@ -114,11 +115,13 @@ fn concat_taking(episodes: &mut [Episode], field: impl Fn(&mut Episode) -> &mut 
 /// Runs `episodes` episodes (indices `0..episodes` of `stream`) of `policy` on `task`, keeping
 /// the arrays `record` names.
 ///
-/// Each rayon worker builds one task instance and reuses it for the episodes it runs (building a
-/// MuJoCo task compiles its model, which costs about as much as a few hundred control steps). This
-/// cannot change any number: `Env::reset(seed)` puts the task in a state that is a pure function of
-/// the seed (the contract the trainer's resume relies on too), and the tests check that results do
-/// not depend on the thread count, i.e. on which episodes shared an instance.
+/// Each rayon worker takes a task instance from a shared pool (building one when the pool is
+/// empty) and returns it after its episode (building a MuJoCo task costs about as much as a few
+/// hundred control steps). This cannot change any number: `Env::reset(seed)` puts the task in a
+/// state that is a pure function of the seed (the contract the trainer's resume relies on too),
+/// and the tests check that results do not depend on the thread count, i.e. on which episodes
+/// shared an instance.
+#[allow(clippy::too_many_arguments)]
 pub fn collect(
     policy: &dyn PolicyEval,
     factory: &dyn EnvFactory,
@@ -129,21 +132,51 @@ pub fn collect(
     mode: Mode,
     record: Record,
 ) -> Result<Collected> {
+    collect_folding(policy, factory, task, eval_seed, stream, episodes, mode, record, &mut |_| Ok(()))
+}
+
+/// [`collect`], handing each episode's record to `fold` in episode order as soon as its chunk of
+/// episodes has run (a few per thread at a time); what `fold` leaves in a record is kept. A fold
+/// that takes an array out of each record keeps the memory for it bounded by one chunk, whatever
+/// the episode count.
+#[allow(clippy::too_many_arguments)]
+pub fn collect_folding(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    eval_seed: u64,
+    stream: Stream,
+    episodes: usize,
+    mode: Mode,
+    record: Record,
+    fold: &mut dyn FnMut(&mut Episode) -> Result<()>,
+) -> Result<Collected> {
     if episodes == 0 {
         return Err(EvalError::Input("episodes = 0: expected at least one episode".into()));
     }
-    let eps: Vec<Episode> = (0..episodes as u64)
-        .into_par_iter()
-        .map_init(
-            || None::<Box<dyn Env>>,
-            |env, i| {
-                if env.is_none() {
-                    *env = Some(factory.make(task)?);
-                }
-                run_episode_on(env.as_deref_mut().expect("built above"), policy, eval_seed, stream, i, mode, record)
-            },
-        )
-        .collect::<Result<_>>()?;
+    let chunk = 4 * rayon::current_num_threads().max(1);
+    let pool: Mutex<Vec<Box<dyn Env>>> = Mutex::new(Vec::new());
+    let mut eps = Vec::with_capacity(episodes);
+    for start in (0..episodes).step_by(chunk) {
+        let end = (start + chunk).min(episodes);
+        let ran: Vec<Episode> = (start as u64..end as u64)
+            .into_par_iter()
+            .map(|i| {
+                let taken = pool.lock().expect("no thread panics holding the pool").pop();
+                let mut env = match taken {
+                    Some(env) => env,
+                    None => factory.make(task)?,
+                };
+                let episode = run_episode_on(env.as_mut(), policy, eval_seed, stream, i, mode, record);
+                pool.lock().expect("no thread panics holding the pool").push(env);
+                episode
+            })
+            .collect::<Result<_>>()?;
+        for mut e in ran {
+            fold(&mut e)?;
+            eps.push(e);
+        }
+    }
     Ok(Collected {
         episodes: eps,
         obs_dim: policy.obs_dim(),

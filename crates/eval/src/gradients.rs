@@ -25,7 +25,7 @@ use crate::error::{EvalError, Result};
 use envs::{EnvFactory, StepOutcome};
 use ppo::config::Truncation;
 use ppo::head::ClipCounts;
-use ppo::loss::{GradientParts, LossGrads, LossSettings, Minibatch, minibatch_loss};
+use ppo::loss::{GradientParts, LossGrads, LossSettings, Minibatch, RolloutRows, minibatch_loss};
 use ppo::rollout::RolloutBuffer;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -203,12 +203,14 @@ pub fn minibatch<'a>(run: &'a FrozenRun, buf: &'a Buffer, eps: &'a [f64]) -> Min
         actor_out: &buf.actor_out,
         log_std: run.policy().log_std(),
         values: &buf.values,
-        samples: &buf.samples,
-        old_logp: &buf.logp,
-        advantages: &buf.advantages,
-        returns: &buf.returns,
-        old_values: &buf.values,
-        entropy_eps: eps,
+        rollout: RolloutRows {
+            samples: &buf.samples,
+            old_logp: &buf.logp,
+            advantages: &buf.advantages,
+            returns: &buf.returns,
+            old_values: &buf.values,
+            entropy_eps: eps,
+        },
     }
 }
 

@@ -9,7 +9,7 @@ use std::collections::BTreeMap;
 use crate::error::{EvalError, Result};
 use envs::EnvFactory;
 
-use crate::canonical::{EvalSettings, canonical_states, geometry_report, occupancy, occupancy_threshold};
+use crate::canonical::{ActionStats, EvalSettings, canonical_states, geometry_report, occupancy_threshold};
 use crate::results::{CellCheck, EvalResult, MARGINS_SCHEMA, MarginsResult, Regression};
 use crate::run::FrozenRun;
 
@@ -45,11 +45,12 @@ pub fn audit(
         }
     }
     let policy = run.policy();
-    let mut states = canonical_states(run, factory, s)?;
+    let thresholds = MARGINS.iter().map(|&m| occupancy_threshold(policy, m)).collect::<Result<Vec<_>>>()?;
+    let mut actions = ActionStats::new(policy.action_dim(), thresholds)?;
+    let mut states = canonical_states(run, factory, s, &mut actions)?;
     let n = states.n_states();
     let geometry = geometry_report(policy, &states.take_actor_out(), n, &MARGINS)?;
-    let realized =
-        MARGINS.iter().map(|&m| Ok(occupancy(&states, occupancy_threshold(policy, m)?))).collect::<Result<Vec<_>>>()?;
+    let realized = (0..MARGINS.len()).map(|k| actions.occupancy(k)).collect();
     let regression = eval.map(|e| {
         let checked = MARGINS.iter().position(|&m| m == CHECKED_MARGIN).expect("the sweep includes 5%");
         let mut ok = true;

@@ -7,8 +7,10 @@
 //!   `tanh|u| = (1 - e)/(1 + e)`, `2 log sech u = 2 (ln 2 - |u| - ln(1 + e))`. Using `ln(1 + e)`
 //!   instead of `ln_1p(e)` loses only relative precision of a term that is added to `ln 2 - |u|`, so
 //!   the absolute error stays ~1e-16.
+//! * [`exp_fast`], [`ln_fast`]: `exp` and `ln` within 2 ulp of libm, in forms that vectorise.
 //! * [`antithetic_executed_entropy_fast`]: the appendix estimator of
-//!   `geometry::entropy::antithetic_executed_entropy_into` on top of it (tested to agree to 1e-12).
+//!   `geometry::entropy::antithetic_executed_entropy_into` on top of them, along the dimensions
+//!   four at a time under AVX2 (tested to agree to 1e-12).
 
 use geometry::maps::SquashMap;
 
@@ -42,8 +44,108 @@ pub fn log_sech2_and_tanh_fast(u: f64) -> (f64, f64) {
     (2.0 * (std::f64::consts::LN_2 - a - (1.0 + e).ln()), t.copysign(u))
 }
 
+/// `exp(x)` within 2 ulp of libm's (tested on `[-708, 708]`), in a form the compiler vectorises:
+/// `x = k ln 2 + r` with `|r| <= ln 2 / 2` (Cody-Waite, fdlibm's split of `ln 2`), `exp(r)` by its
+/// Taylor series to `r^13` (truncation below 1e-17), `2^k` written into the exponent bits. `x` is
+/// clamped to `[-708, 708]` first (where `exp` is about `3e-308` and `3e307`).
+#[inline(always)]
+pub fn exp_fast(x: f64) -> f64 {
+    // Adding 1.5 * 2^52 rounds to an integer that then sits in the low bits of the mantissa.
+    const SHIFT: f64 = 6_755_399_441_055_744.0;
+    const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3DEA_39EF_3579_3C76);
+    const C: [f64; 14] = [
+        1.0,
+        1.0,
+        1.0 / 2.0,
+        1.0 / 6.0,
+        1.0 / 24.0,
+        1.0 / 120.0,
+        1.0 / 720.0,
+        1.0 / 5_040.0,
+        1.0 / 40_320.0,
+        1.0 / 362_880.0,
+        1.0 / 3_628_800.0,
+        1.0 / 39_916_800.0,
+        1.0 / 479_001_600.0,
+        1.0 / 6_227_020_800.0,
+    ];
+    let x = x.clamp(-708.0, 708.0);
+    let shifted = x * std::f64::consts::LOG2_E + SHIFT;
+    let k = shifted - SHIFT;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let mut p = C[13];
+    for c in C[..13].iter().rev() {
+        p = p * r + c;
+    }
+    let k_int = shifted.to_bits().wrapping_sub(SHIFT.to_bits()) as i64;
+    p * f64::from_bits(((k_int + 1023) as u64) << 52)
+}
+
+/// `ln(x)` for positive normal `x`, within 2 ulp of libm's (tested), in a form the compiler
+/// vectorises: `x = 2^e f` with `f` in `[sqrt(1/2), sqrt(2))` from the bits, then
+/// `ln f = 2 atanh(s)`, `s = (f - 1)/(f + 1)`, `|s| < 0.172`, by its series to `s^23`
+/// (truncation below 1e-18), plus `e ln 2` in two parts.
+#[inline(always)]
+pub fn ln_fast(x: f64) -> f64 {
+    const LN2_HI: f64 = f64::from_bits(0x3FE6_2E42_FEE0_0000);
+    const LN2_LO: f64 = f64::from_bits(0x3DEA_39EF_3579_3C76);
+    const MANTISSA: u64 = (1 << 52) - 1;
+    let bits = x.to_bits();
+    let mut e = ((bits >> 52) as i64) - 1023;
+    let mut f = f64::from_bits((bits & MANTISSA) | (1023 << 52));
+    if f >= std::f64::consts::SQRT_2 {
+        f *= 0.5;
+        e += 1;
+    }
+    let s = (f - 1.0) / (f + 1.0);
+    let s2 = s * s;
+    let mut p = 1.0 / 23.0;
+    for n in (0..11).rev() {
+        p = p * s2 + 1.0 / (2 * n + 1) as f64;
+    }
+    let e = e as f64;
+    (e * LN2_HI + 2.0 * s * p) + e * LN2_LO
+}
+
 /// Same contract as `geometry::entropy::antithetic_executed_entropy_into`.
 pub fn antithetic_executed_entropy_fast(
+    map: SquashMap,
+    mu: &[f64],
+    log_std: &[f64],
+    eps_half: &[f64],
+    grad_mu: &mut [f64],
+    grad_log_std: &mut [f64],
+) -> f64 {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is available (checked above).
+            return unsafe { antithetic_executed_entropy_avx2(map, mu, log_std, eps_half, grad_mu, grad_log_std) };
+        }
+    }
+    antithetic_executed_entropy_portable(map, mu, log_std, eps_half, grad_mu, grad_log_std)
+}
+
+// Compiled a second time for AVX2 without FMA, so both versions give identical bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn antithetic_executed_entropy_avx2(
+    map: SquashMap,
+    mu: &[f64],
+    log_std: &[f64],
+    eps_half: &[f64],
+    grad_mu: &mut [f64],
+    grad_log_std: &mut [f64],
+) -> f64 {
+    antithetic_executed_entropy_portable(map, mu, log_std, eps_half, grad_mu, grad_log_std)
+}
+
+/// Dimensions summed together in one pass over the samples (stack arrays of this length).
+const DIMENSION_CHUNK: usize = 64;
+
+#[inline(always)]
+fn antithetic_executed_entropy_portable(
     map: SquashMap,
     mu: &[f64],
     log_std: &[f64],
@@ -56,28 +158,40 @@ pub fn antithetic_executed_entropy_fast(
     let inv_k = 1.0 / (2 * m) as f64;
     let mut sum_lj = 0.0;
     let mut h_u = 0.0;
-    for i in 0..d {
-        let sigma = log_std[i].exp();
-        h_u += log_std[i] + geometry::special::HALF_LOG_2PI_E;
-        // sum_k 2 log sech u_k = sum_k 2 (ln 2 - |u_k|) - 2 ln prod_k (1 + e_k), e_k = exp(-2|u_k|):
-        // one logarithm per dimension instead of K (the product is at most 2^K).
-        let (mut lin, mut prod, mut gm, mut gs) = (0.0, 1.0, 0.0, 0.0);
-        for r in 0..m {
-            let e = eps_half[r * d + i];
-            let (up, un) = (mu[i] + sigma * e, mu[i] - sigma * e);
-            let (ap, an) = (up.abs(), un.abs());
-            let (ep, en) = ((-2.0 * ap).exp(), (-2.0 * an).exp());
-            let tp = ((1.0 - ep) / (1.0 + ep)).copysign(up);
-            let tn = ((1.0 - en) / (1.0 + en)).copysign(un);
-            lin += 2.0 * (2.0 * std::f64::consts::LN_2 - ap - an);
-            prod *= (1.0 + ep) * (1.0 + en);
-            gm += tp + tn;
-            gs += (tp - tn) * e;
+    for i0 in (0..d).step_by(DIMENSION_CHUNK) {
+        let n = DIMENSION_CHUNK.min(d - i0);
+        let (mu, log_std) = (&mu[i0..i0 + n], &log_std[i0..i0 + n]);
+        let mut sigma = [0.0; DIMENSION_CHUNK];
+        for (s, l) in sigma.iter_mut().zip(log_std) {
+            *s = exp_fast(*l);
         }
-        let lj = lin - 2.0 * prod.ln();
-        sum_lj += lj;
-        grad_mu[i] = -2.0 * gm * inv_k;
-        grad_log_std[i] = 1.0 - 2.0 * sigma * gs * inv_k;
+        // Per dimension: sum_k 2 log sech u_k = sum_k 2 (ln 2 - |u_k|) - 2 ln prod_k (1 + e_k),
+        // e_k = exp(-2|u_k|): one logarithm per dimension instead of K (the product is at most 2^K).
+        // The samples are the outer loop so that the inner one runs along the dimensions, which
+        // vectorises; each dimension still sums its samples in order.
+        let (mut lin, mut prod) = ([0.0; DIMENSION_CHUNK], [1.0; DIMENSION_CHUNK]);
+        let (mut gm, mut gs) = ([0.0; DIMENSION_CHUNK], [0.0; DIMENSION_CHUNK]);
+        for r in 0..m {
+            let eps = &eps_half[r * d + i0..r * d + i0 + n];
+            for j in 0..n {
+                let e = eps[j];
+                let (up, un) = (mu[j] + sigma[j] * e, mu[j] - sigma[j] * e);
+                let (ap, an) = (up.abs(), un.abs());
+                let (ep, en) = (exp_fast(-2.0 * ap), exp_fast(-2.0 * an));
+                let tp = ((1.0 - ep) / (1.0 + ep)).copysign(up);
+                let tn = ((1.0 - en) / (1.0 + en)).copysign(un);
+                lin[j] += 2.0 * (2.0 * std::f64::consts::LN_2 - ap - an);
+                prod[j] *= (1.0 + ep) * (1.0 + en);
+                gm[j] += tp + tn;
+                gs[j] += (tp - tn) * e;
+            }
+        }
+        for j in 0..n {
+            h_u += log_std[j] + geometry::special::HALF_LOG_2PI_E;
+            sum_lj += lin[j] - 2.0 * ln_fast(prod[j]);
+            grad_mu[i0 + j] = -2.0 * gm[j] * inv_k;
+            grad_log_std[i0 + j] = 1.0 - 2.0 * sigma[j] * gs[j] * inv_k;
+        }
     }
     let offset = match map {
         SquashMap::Tanh01 => -std::f64::consts::LN_2,
@@ -103,6 +217,60 @@ mod tests {
         assert!(worst < 3e-7, "max error {worst}");
         assert_eq!(tanh_f32(0.0), 0.0);
         assert!(tanh_f32(100.0) <= 1.0 && tanh_f32(-100.0) >= -1.0);
+    }
+
+    #[test]
+    fn exp_fast_is_within_two_ulp_of_libm() {
+        let mut worst = 0.0f64;
+        let mut x = 708.0f64;
+        while x > -708.0 {
+            let (ours, libm) = (exp_fast(x), x.exp());
+            worst = worst.max(((ours - libm) / libm).abs());
+            x -= 0.000_731;
+        }
+        assert!(worst <= 2.0 * f64::EPSILON, "max relative error {worst:e}");
+        assert_eq!(exp_fast(0.0), 1.0);
+        assert_eq!(exp_fast(-0.0), 1.0);
+        assert_eq!(exp_fast(-1e-300), 1.0);
+        assert!(exp_fast(-1e6) > 0.0 && exp_fast(-1e6) < 1e-307);
+        assert!(exp_fast(1e6).is_finite() && exp_fast(1e6) > 1e307);
+    }
+
+    #[test]
+    fn ln_fast_is_within_two_ulp_of_libm() {
+        let mut worst = 0.0f64;
+        let mut x = 1e-300f64;
+        while x < 1e300 {
+            let (ours, libm) = (ln_fast(x), x.ln());
+            // Relative to the result, or to 1 where the result is smaller (x near 1).
+            worst = worst.max((ours - libm).abs() / libm.abs().max(1.0));
+            x *= 1.000_371;
+        }
+        assert!(worst <= 2.0 * f64::EPSILON, "max error {worst:e}");
+        assert_eq!(ln_fast(1.0), 0.0);
+        assert_eq!(ln_fast(2.0), std::f64::consts::LN_2);
+        // The estimator's range: products of 1 + exp(-2|u|), from 1 to 2^K.
+        let mut y = 1.0f64;
+        while y < 16.0 {
+            assert!((ln_fast(y) - y.ln()).abs() <= 2.0 * f64::EPSILON * y.ln().max(1.0), "ln {y}");
+            y += 0.000_37;
+        }
+    }
+
+    /// More dimensions than one chunk, and many samples, against the exact estimator.
+    #[test]
+    fn fast_estimator_matches_geometry_over_chunks() {
+        let d = 150;
+        let mu: Vec<f64> = (0..d).map(|i| ((i as f64) * 0.37).sin() * 6.0).collect();
+        let ls: Vec<f64> = (0..d).map(|i| ((i as f64) * 0.11).cos() - 0.5).collect();
+        let eps: Vec<f64> = (0..d * 3).map(|i| ((i as f64) * 0.73).sin() * 2.0).collect();
+        let (mut g1, mut s1, mut g2, mut s2) = (vec![0.0; d], vec![0.0; d], vec![0.0; d], vec![0.0; d]);
+        let h1 = antithetic_executed_entropy_into(SquashMap::Tanh11, &mu, &ls, &eps, &mut g1, &mut s1);
+        let h2 = antithetic_executed_entropy_fast(SquashMap::Tanh11, &mu, &ls, &eps, &mut g2, &mut s2);
+        assert!((h1 - h2).abs() < 1e-11, "{h1} vs {h2}");
+        for i in 0..d {
+            assert!((g1[i] - g2[i]).abs() < 1e-12 && (s1[i] - s2[i]).abs() < 1e-12, "dimension {i}");
+        }
     }
 
     #[test]

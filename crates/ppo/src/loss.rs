@@ -41,12 +41,11 @@ pub struct LossSettings {
     pub fast_math: bool,
 }
 
-/// One minibatch, everything in f64. Row `s` of `actor_out` has `head.actor_outputs()` values.
-pub struct Minibatch<'a> {
-    pub n: usize,
-    pub actor_out: &'a [f64],
-    pub log_std: &'a [f64],
-    pub values: &'a [f64],
+/// What the rollout recorded for a minibatch's states (state `s` in row `s`), with the entropy
+/// estimator's noise drawn for them: the part of a minibatch that no forward pass changes.
+#[derive(Clone, Copy)]
+pub struct RolloutRows<'a> {
+    /// The latent samples (`d` per state).
     pub samples: &'a [f64],
     pub old_logp: &'a [f64],
     pub advantages: &'a [f64],
@@ -54,6 +53,16 @@ pub struct Minibatch<'a> {
     pub old_values: &'a [f64],
     /// The entropy term's standard normals, `objective.entropy_noise_per_state(d)` per state.
     pub entropy_eps: &'a [f64],
+}
+
+/// One minibatch, everything in f64: the current networks' outputs on its states and the
+/// rollout's records of them. Row `s` of `actor_out` has `head.actor_outputs()` values.
+pub struct Minibatch<'a> {
+    pub n: usize,
+    pub actor_out: &'a [f64],
+    pub log_std: &'a [f64],
+    pub values: &'a [f64],
+    pub rollout: RolloutRows<'a>,
 }
 
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -140,8 +149,8 @@ pub fn minibatch_loss(
 
     // Advantage normalisation (per minibatch, unbiased std).
     let (adv_mean, adv_scale) = if s.norm_adv {
-        let m = mb.advantages.iter().sum::<f64>() * inv_n;
-        let var = mb.advantages.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (n as f64 - 1.0);
+        let m = mb.rollout.advantages.iter().sum::<f64>() * inv_n;
+        let var = mb.rollout.advantages.iter().map(|a| (a - m).powi(2)).sum::<f64>() / (n as f64 - 1.0);
         (m, 1.0 / (var.sqrt() + 1e-8))
     } else {
         (0.0, 1.0)
@@ -154,12 +163,12 @@ pub fn minibatch_loss(
     let noise = obj.entropy_noise_per_state(d);
     for k in 0..n {
         let out = &mb.actor_out[k * w..(k + 1) * w];
-        let x = &mb.samples[k * d..(k + 1) * d];
+        let x = &mb.rollout.samples[k * d..(k + 1) * d];
         // Surrogate.
         let logp = head.log_prob_grad(out, mb.log_std, x, &mut d_out, &mut d_ls)?;
-        let logratio = logp - mb.old_logp[k];
+        let logratio = logp - mb.rollout.old_logp[k];
         let ratio = logratio.exp();
-        let a = (mb.advantages[k] - adv_mean) * adv_scale;
+        let a = (mb.rollout.advantages[k] - adv_mean) * adv_scale;
         let pg1 = -a * ratio;
         let pg2 = -a * ratio.clamp(1.0 - s.clip_coef, 1.0 + s.clip_coef);
         st.pg_loss += pg1.max(pg2) * inv_n;
@@ -183,7 +192,7 @@ pub fn minibatch_loss(
         }
 
         // Entropy: H_s and dH_s/d(out), dH_s/d log sigma.
-        let eps = &mb.entropy_eps[k * noise..(k + 1) * noise];
+        let eps = &mb.rollout.entropy_eps[k * noise..(k + 1) * noise];
         let h = head.entropy_grad(obj.entropy, out, mb.log_std, eps, s.fast_math, &mut d_out, &mut d_ls)?;
         st.entropy += h * inv_n;
         if obj.entropy_bonus && obj.ent_coef != 0.0 {
@@ -221,7 +230,7 @@ pub fn minibatch_loss(
         }
 
         // Value loss.
-        let (v, r, v_old) = (mb.values[k], mb.returns[k], mb.old_values[k]);
+        let (v, r, v_old) = (mb.values[k], mb.rollout.returns[k], mb.rollout.old_values[k]);
         let e_u = v - r;
         let scale = s.value_loss_scale * inv_n;
         if s.clip_vloss {
@@ -278,12 +287,14 @@ mod tests {
                 actor_out: &self.out,
                 log_std: &self.log_std,
                 values: &self.values,
-                samples: &self.samples,
-                old_logp: &self.old_logp,
-                advantages: &self.adv,
-                returns: &self.returns,
-                old_values: &self.old_values,
-                entropy_eps: &self.eps,
+                rollout: RolloutRows {
+                    samples: &self.samples,
+                    old_logp: &self.old_logp,
+                    advantages: &self.adv,
+                    returns: &self.returns,
+                    old_values: &self.old_values,
+                    entropy_eps: &self.eps,
+                },
             }
         }
         fn loss(&self) -> f64 {

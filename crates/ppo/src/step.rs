@@ -7,7 +7,7 @@
 
 use crate::adam::Adam;
 use crate::error::{PpoError, Result};
-use crate::loss::{LossGrads, LossSettings, LossStats, Minibatch, minibatch_loss};
+use crate::loss::{LossGrads, LossSettings, LossStats, Minibatch, RolloutRows, minibatch_loss};
 use crate::mlp::MlpTape;
 use crate::pair::UpdateThreads;
 use crate::policy::Policy;
@@ -18,13 +18,7 @@ use crate::real::Real;
 pub struct MinibatchInput<'a, T> {
     pub n: usize,
     pub obs: &'a [T],
-    pub samples: &'a [f64],
-    pub old_logp: &'a [f64],
-    pub advantages: &'a [f64],
-    pub returns: &'a [f64],
-    pub old_values: &'a [f64],
-    /// The entropy estimator's standard normals, `objective.entropy_noise_per_state(d)` per state.
-    pub entropy_eps: &'a [f64],
+    pub rollout: RolloutRows<'a>,
 }
 
 /// Buffers of a step, reused from minibatch to minibatch. After a step, `grad_actor`,
@@ -90,18 +84,8 @@ pub fn minibatch_step<T: Real>(
     policy.actor_rows(&ws.actor_tape, n, &mut ws.actor_out);
     ws.values.clear();
     ws.values.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
-    let loss_mb = Minibatch {
-        n,
-        actor_out: &ws.actor_out,
-        log_std: &policy.log_std,
-        values: &ws.values,
-        samples: mb.samples,
-        old_logp: mb.old_logp,
-        advantages: mb.advantages,
-        returns: mb.returns,
-        old_values: mb.old_values,
-        entropy_eps: mb.entropy_eps,
-    };
+    let loss_mb =
+        Minibatch { n, actor_out: &ws.actor_out, log_std: &policy.log_std, values: &ws.values, rollout: mb.rollout };
     let stats = minibatch_loss(&policy.head, settings, &loss_mb, &mut ws.loss_grads, None)?;
     if !stats.total.is_finite() {
         return Ok(Err(NonFiniteLoss(stats)));

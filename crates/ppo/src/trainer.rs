@@ -29,7 +29,7 @@ use crate::checkpoint::{
 };
 use crate::config::{TrainConfig, Truncation};
 use crate::head::ClipCounts;
-use crate::loss::{LossSettings, LossStats};
+use crate::loss::{LossSettings, LossStats, RolloutRows};
 use crate::metrics::IterationMetrics;
 use crate::mlp::FEW_ROWS;
 use crate::normalize::RewardNormalizer;
@@ -388,12 +388,14 @@ impl<T: Real> Trainer<T> {
                 let mb = MinibatchInput {
                     n: chunk.len(),
                     obs: &mb_obs,
-                    samples: &s,
-                    old_logp: &lp,
-                    advantages: &adv,
-                    returns: &ret,
-                    old_values: &val,
-                    entropy_eps: &eps,
+                    rollout: RolloutRows {
+                        samples: &s,
+                        old_logp: &lp,
+                        advantages: &adv,
+                        returns: &ret,
+                        old_values: &val,
+                        entropy_eps: &eps,
+                    },
                 };
                 let report = minibatch_step(
                     &mut self.policy,

@@ -6,6 +6,7 @@ use geometry::penalty::MeanPenalty;
 use ppo::adam::Adam;
 use ppo::config::TrainConfig;
 use ppo::head::HeadKind;
+use ppo::loss::RolloutRows;
 use ppo::objective::Condition;
 use ppo::pair::UpdateThreads;
 use ppo::policy::Policy;
@@ -34,12 +35,14 @@ fn loss_and_grads(p: &Policy<f64>, cfg: &TrainConfig, d: &Data, n: usize) -> (f6
     let mb = MinibatchInput {
         n,
         obs: &d.obs,
-        samples: &d.samples,
-        old_logp: &d.old_logp,
-        advantages: &d.adv,
-        returns: &d.ret,
-        old_values: &d.old_v,
-        entropy_eps: &d.eps,
+        rollout: RolloutRows {
+            samples: &d.samples,
+            old_logp: &d.old_logp,
+            advantages: &d.adv,
+            returns: &d.ret,
+            old_values: &d.old_v,
+            entropy_eps: &d.eps,
+        },
     };
     let settings = cfg.loss_settings().unwrap();
     let threads = UpdateThreads::new(1).unwrap();

@@ -15,6 +15,7 @@ use std::process::Command;
 use envs::EnvSpec;
 use ppo::adam::Adam;
 use ppo::config::{Precision, TrainConfig};
+use ppo::loss::RolloutRows;
 use ppo::objective::{Condition, EntropyTerm};
 use ppo::pair::UpdateThreads;
 use ppo::policy::{Policy, PolicyEval};
@@ -141,12 +142,14 @@ fn run<T: Real>(case: &Case, precision: Precision) -> RustRun {
         let mb = MinibatchInput {
             n: N,
             obs: &obs_t,
-            samples: &b.samples,
-            old_logp: &b.old_logp,
-            advantages: &b.adv,
-            returns: &b.ret,
-            old_values: &b.old_v,
-            entropy_eps: &b.eps,
+            rollout: RolloutRows {
+                samples: &b.samples,
+                old_logp: &b.old_logp,
+                advantages: &b.adv,
+                returns: &b.ret,
+                old_values: &b.old_v,
+                entropy_eps: &b.eps,
+            },
         };
         let r = minibatch_step(&mut p, &settings, &mut adam, &threads, lr, cfg.max_grad_norm, &mb, &mut ws)
             .unwrap()
