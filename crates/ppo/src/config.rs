@@ -339,8 +339,7 @@ impl TrainConfig {
             reward_clip: 10.0,
             precision: Precision::F32,
             env_threads: Threads::AUTO,
-            // The Dog-size networks (64-64) are too small for a second update thread to pay off.
-            update_threads: Threads::Count(1),
+            update_threads: Threads::AUTO,
             checkpoint_steps: vec![2_015_232, 2_519_040, 3_000_320],
             checkpoint_every: 0,
             resume_every: 1,

@@ -109,9 +109,8 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
         );
     }
     for size in sizes {
-        let threads: &[usize] = if size == "myoleg" { &[1, 2] } else { &[1] };
         for &p in &precisions {
-            for &th in threads {
+            for th in [1, 2] {
                 let t = bench_update(size, p, th, condition, a.repeats)?;
                 if a.json {
                     println!("{}", serde_json::to_string(&t)?);
