@@ -44,17 +44,20 @@ impl Timing {
     }
 }
 
-/// CPU seconds used so far by every thread of this process (`/proc/self/task/*/schedstat`, ns).
+/// CPU seconds (user + system) used so far by this process, every thread it has had included.
 pub fn process_cpu_seconds() -> f64 {
-    let mut ns = 0u64;
-    if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
-        for t in tasks.flatten() {
-            if let Ok(text) = std::fs::read_to_string(t.path().join("schedstat")) {
-                ns += text.split_whitespace().next().and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
-            }
+    // getrusage counts every thread the process has had, including pools that have already
+    // exited (a training run's env-stepping and update threads end with the run).
+    let mut usage = std::mem::MaybeUninit::<libc::rusage>::zeroed();
+    // SAFETY: `usage` is a valid, writable rusage; RUSAGE_SELF needs nothing else.
+    let usage = unsafe {
+        if libc::getrusage(libc::RUSAGE_SELF, usage.as_mut_ptr()) != 0 {
+            return 0.0;
         }
-    }
-    ns as f64 * 1e-9
+        usage.assume_init()
+    };
+    let seconds = |t: libc::timeval| t.tv_sec as f64 + t.tv_usec as f64 * 1e-6;
+    seconds(usage.ru_utime) + seconds(usage.ru_stime)
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
