@@ -19,7 +19,12 @@ from pathlib import Path
 
 
 def run(cmd):
-    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL)
+    try:
+        p = subprocess.run(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    except OSError as e:
+        sys.exit(f"cannot run {cmd[0]!r}: {e.strerror} (expected a bppo binary)")
+    if p.returncode != 0:
+        sys.exit(f"{' '.join(cmd)} failed (exit {p.returncode}): {(p.stderr.strip().splitlines() or [''])[-1]}")
 
 
 def without_code(v):

@@ -215,3 +215,10 @@ fn sigterm_stops_after_an_iteration_and_resume_finishes_identically() {
     assert!(final_checkpoint(&run) == final_checkpoint(&reference), "final checkpoint differs after the stop");
     assert_eq!(metrics_without_sps(&run), metrics_without_sps(&reference));
 }
+
+#[test]
+fn bench_train_refuses_bad_input() {
+    let e = run_err(&["bench", "train", "--ceiling-steps", "5"]);
+    assert!(e.contains("'5'") && e.contains("--ceiling-steps") && e.contains("100.."), "{e}");
+    assert!(run_err(&["bench", "train", "--set", "minibatch_size=99999"]).contains("minibatch_size = 99999"));
+}

@@ -3,10 +3,6 @@
 //!
 //! * [`tanh_f32`]: odd rational minimax approximation `x P(x^2) / Q(x^2)` (degrees 13/6) on
 //!   `|x| <= 7.905`, saturating beyond; max abs error about 1e-7 (tested against f64 `tanh`).
-//! * [`log_sech2_and_tanh_fast`]: `(2 log sech u, tanh u)` from a single `exp(-2|u|)`:
-//!   `tanh|u| = (1 - e)/(1 + e)`, `2 log sech u = 2 (ln 2 - |u| - ln(1 + e))`. Using `ln(1 + e)`
-//!   instead of `ln_1p(e)` loses only relative precision of a term that is added to `ln 2 - |u|`, so
-//!   the absolute error stays ~1e-16.
 //! * [`exp_fast`], [`ln_fast`]: `exp` and `ln` within 2 ulp of libm, in forms that vectorise.
 //! * [`antithetic_executed_entropy_fast`]: the appendix estimator of
 //!   `geometry::entropy::antithetic_executed_entropy_into` on top of them, along the dimensions
@@ -34,14 +30,6 @@ pub fn tanh_f32(x: f32) -> f32 {
     let p = x * (A1 + x2 * (A3 + x2 * (A5 + x2 * (A7 + x2 * (A9 + x2 * (A11 + x2 * A13))))));
     let q = B0 + x2 * (B2 + x2 * (B4 + x2 * B6));
     p / q
-}
-
-#[inline(always)]
-pub fn log_sech2_and_tanh_fast(u: f64) -> (f64, f64) {
-    let a = u.abs();
-    let e = (-2.0 * a).exp();
-    let t = (1.0 - e) / (1.0 + e);
-    (2.0 * (std::f64::consts::LN_2 - a - (1.0 + e).ln()), t.copysign(u))
 }
 
 /// `exp(x)` within 2 ulp of libm's (tested on `[-708, 708]`), in a form the compiler vectorises:

@@ -47,10 +47,10 @@ struct TrainBenchArgs {
     /// Further trainer settings, `KEY=VALUE` as for `bppo train --set`.
     #[arg(long = "set", value_name = "KEY=VALUE")]
     set: Vec<String>,
-    /// Control steps of each raw-physics ceiling slice, one after every iteration (default: one
-    /// environment's rollout, `num_steps`).
-    #[arg(long)]
-    ceiling_steps: Option<usize>,
+    /// Control steps of each raw-physics ceiling slice, one after every iteration, at least 100
+    /// (default: one environment's rollout, `num_steps`, or 100 if that is fewer).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(100..))]
+    ceiling_steps: Option<u64>,
     /// Print one JSON object instead of a table.
     #[arg(long)]
     json: bool,
@@ -151,7 +151,7 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     // The machine's speed drifts over seconds (shared VMs), so the ceiling is measured in a slice
     // after every iteration, outside the training clock, and each iteration is compared with its
     // own slice; the median of those ratios is the figure that a burst of load moves least.
-    let slice = a.ceiling_steps.unwrap_or(cfg.num_steps).max(100);
+    let slice = a.ceiling_steps.map_or(cfg.num_steps.max(100), |n| n as usize);
     let (wall, cpu) = (Instant::now(), process_cpu_seconds());
     let mut iteration_s: Vec<f64> = Vec::new();
     let mut slice_rates: Vec<f64> = Vec::new();
