@@ -222,3 +222,35 @@ fn bench_train_refuses_bad_input() {
     assert!(e.contains("'5'") && e.contains("--ceiling-steps") && e.contains("100.."), "{e}");
     assert!(run_err(&["bench", "train", "--set", "minibatch_size=99999"]).contains("minibatch_size = 99999"));
 }
+
+/// A tiny dog-stand benchmark reports training next to both ceilings: uniform random actions and
+/// the replay of the run's own steps.
+#[test]
+fn bench_train_reports_both_ceilings() {
+    let o = Command::new(BIN)
+        .args(["bench", "train", "--steps", "384", "--ceiling-steps", "100", "--json"])
+        .args(["--set", "num_steps=128", "--set", "minibatch_size=64", "--set", "update_epochs=1"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{o:?}");
+    let row: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(row["task"], "dog-stand");
+    assert_eq!(row["steps"], 384);
+    for key in [
+        "ceiling_steps_per_s",
+        "own_trajectories_ceiling_steps_per_s",
+        "median_iteration_over_ceiling",
+        "median_iteration_over_own_trajectories",
+    ] {
+        let v = row[key].as_f64().unwrap_or_else(|| panic!("{key} missing: {row}"));
+        assert!(v.is_finite() && v > 0.0, "{key} = {v}");
+    }
+    let share = row["median_share_outside_rollout_and_update"].as_f64().unwrap();
+    assert!((0.0..1.0).contains(&share), "{share}");
+}
+
+#[test]
+fn bench_update_refuses_a_third_thread() {
+    let e = run_err(&["bench", "update", "--threads", "3"]);
+    assert!(e.contains("'3'") && e.contains("--threads") && e.contains("1..=2"), "{e}");
+}

@@ -21,6 +21,7 @@
 //! what the gradient audits of the paper read (Section "Gradient diagnostics").
 
 use crate::error::Result;
+use crate::pair::UpdateThreads;
 use serde::{Deserialize, Serialize};
 
 use crate::head::ActionHead;
@@ -117,14 +118,125 @@ pub struct GradientParts {
     pub penalty_log_std: Vec<f64>,
 }
 
-/// Loss value, statistics and gradients of one minibatch (see the module docs).
+/// The terms of the loss that depend on one state alone: its log-density at the stored sample
+/// and its entropy term, each with its gradients with respect to the actor outputs (`w`) and log
+/// sigma (`d`). They are computed for every state before the loss sums them in state order, so
+/// the states can be split over the update's two threads without changing a bit of any sum.
+#[derive(Clone, Debug, Default)]
+pub struct StateTerms {
+    /// One row per state: `[log p, d log p / d out, d log p / d log sigma, H, dH / d out,
+    /// dH / d log sigma]`.
+    rows: Vec<f64>,
+    w: usize,
+    d: usize,
+}
+
+/// One state's [`StateTerms`] row, split into its parts.
+struct StateRow<'a> {
+    logp: f64,
+    logp_out: &'a [f64],
+    logp_log_std: &'a [f64],
+    entropy: f64,
+    entropy_out: &'a [f64],
+    entropy_log_std: &'a [f64],
+}
+
+impl StateTerms {
+    fn stride(&self) -> usize {
+        2 * (1 + self.w + self.d)
+    }
+
+    /// Fills every state's row, the first half of the states on this thread and the second on
+    /// the helper when `threads` has one.
+    fn compute(
+        &mut self,
+        head: &ActionHead,
+        s: &LossSettings,
+        mb: &Minibatch<'_>,
+        threads: &UpdateThreads,
+    ) -> Result<()> {
+        (self.w, self.d) = (head.actor_outputs(), head.action_dim());
+        let stride = self.stride();
+        self.rows.clear();
+        self.rows.resize(mb.n * stride, 0.0);
+        let half = if threads.is_parallel() { mb.n / 2 } else { mb.n };
+        let (first, second) = self.rows.split_at_mut(half * stride);
+        let (mut failed_a, mut failed_b) = (None, None);
+        threads.join(
+            || failed_a = fill_state_rows(head, s, mb, 0, first, stride).err(),
+            || failed_b = fill_state_rows(head, s, mb, half, second, stride).err(),
+        );
+        // Each half stops at its first failure, so this is the error a loop over the states in
+        // order meets first.
+        match failed_a.or(failed_b) {
+            Some(e) => Err(e),
+            None => Ok(()),
+        }
+    }
+
+    fn row(&self, k: usize) -> StateRow<'_> {
+        let (w, d) = (self.w, self.d);
+        let r = &self.rows[k * self.stride()..(k + 1) * self.stride()];
+        let (logp, r) = r.split_first().expect("row holds log p");
+        let (logp_out, r) = r.split_at(w);
+        let (logp_log_std, r) = r.split_at(d);
+        let (entropy, r) = r.split_first().expect("row holds H");
+        let (entropy_out, entropy_log_std) = r.split_at(w);
+        StateRow { logp: *logp, logp_out, logp_log_std, entropy: *entropy, entropy_out, entropy_log_std }
+    }
+}
+
+/// The rows of states `first..` (as many as `rows` holds).
+fn fill_state_rows(
+    head: &ActionHead,
+    s: &LossSettings,
+    mb: &Minibatch<'_>,
+    first: usize,
+    rows: &mut [f64],
+    stride: usize,
+) -> Result<()> {
+    let (w, d) = (head.actor_outputs(), head.action_dim());
+    let obj = &s.objective;
+    let noise = obj.entropy_noise_per_state(d);
+    for (j, row) in rows.chunks_exact_mut(stride).enumerate() {
+        let k = first + j;
+        let out = &mb.actor_out[k * w..(k + 1) * w];
+        let x = &mb.rollout.samples[k * d..(k + 1) * d];
+        let eps = &mb.rollout.entropy_eps[k * noise..(k + 1) * noise];
+        let (logp, r) = row.split_first_mut().expect("row holds log p");
+        let (logp_out, r) = r.split_at_mut(w);
+        let (logp_log_std, r) = r.split_at_mut(d);
+        let (entropy, r) = r.split_first_mut().expect("row holds H");
+        let (entropy_out, entropy_log_std) = r.split_at_mut(w);
+        *logp = head.log_prob_grad(out, mb.log_std, x, logp_out, logp_log_std)?;
+        *entropy = head.entropy_grad(obj.entropy, out, mb.log_std, eps, s.fast_math, entropy_out, entropy_log_std)?;
+    }
+    Ok(())
+}
+
+/// Loss value, statistics and gradients of one minibatch (see the module docs), on this thread.
 pub fn minibatch_loss(
     head: &ActionHead,
     s: &LossSettings,
     mb: &Minibatch<'_>,
     grads: &mut LossGrads,
-    mut parts: Option<&mut GradientParts>,
+    parts: Option<&mut GradientParts>,
 ) -> Result<LossStats> {
+    minibatch_loss_with(head, s, mb, grads, parts, &UpdateThreads::default(), &mut StateTerms::default())
+}
+
+/// [`minibatch_loss`] with the per-state terms computed on `threads` into `terms` (reused from
+/// minibatch to minibatch); the result is the same to the bit for any thread count.
+pub fn minibatch_loss_with(
+    head: &ActionHead,
+    s: &LossSettings,
+    mb: &Minibatch<'_>,
+    grads: &mut LossGrads,
+    mut parts: Option<&mut GradientParts>,
+    threads: &UpdateThreads,
+    terms: &mut StateTerms,
+) -> Result<LossStats> {
+    terms.compute(head, s, mb, threads)?;
     let n = mb.n;
     let d = head.action_dim();
     let w = head.actor_outputs();
@@ -157,15 +269,12 @@ pub fn minibatch_loss(
     };
 
     let mut st = LossStats::default();
-    let mut d_out = vec![0.0; w];
-    let mut d_ls = vec![0.0; d];
     let obj = &s.objective;
-    let noise = obj.entropy_noise_per_state(d);
     for k in 0..n {
         let out = &mb.actor_out[k * w..(k + 1) * w];
-        let x = &mb.rollout.samples[k * d..(k + 1) * d];
         // Surrogate.
-        let logp = head.log_prob_grad(out, mb.log_std, x, &mut d_out, &mut d_ls)?;
+        let row_terms = terms.row(k);
+        let (logp, d_out, d_ls) = (row_terms.logp, row_terms.logp_out, row_terms.logp_log_std);
         let logratio = logp - mb.rollout.old_logp[k];
         let ratio = logratio.exp();
         let a = (mb.rollout.advantages[k] - adv_mean) * adv_scale;
@@ -180,7 +289,7 @@ pub fn minibatch_loss(
         for j in 0..w {
             row[j] += g_logp * d_out[j];
         }
-        head.add_log_std_grad(out, g_logp, &d_ls, row, &mut grads.d_log_std);
+        head.add_log_std_grad(out, g_logp, d_ls, row, &mut grads.d_log_std);
         if let Some(p) = parts.as_deref_mut() {
             for j in 0..w {
                 p.surrogate_out[k * w + j] = g_logp * d_out[j];
@@ -188,12 +297,11 @@ pub fn minibatch_loss(
             for i in 0..d {
                 p.surrogate_log_std[i] += g_logp * d_ls[i];
             }
-            head.add_log_std_grad(out, g_logp, &d_ls, &mut p.surrogate_out[k * w..(k + 1) * w], &mut []);
+            head.add_log_std_grad(out, g_logp, d_ls, &mut p.surrogate_out[k * w..(k + 1) * w], &mut []);
         }
 
         // Entropy: H_s and dH_s/d(out), dH_s/d log sigma.
-        let eps = &mb.rollout.entropy_eps[k * noise..(k + 1) * noise];
-        let h = head.entropy_grad(obj.entropy, out, mb.log_std, eps, s.fast_math, &mut d_out, &mut d_ls)?;
+        let (h, d_out, d_ls) = (row_terms.entropy, row_terms.entropy_out, row_terms.entropy_log_std);
         st.entropy += h * inv_n;
         if obj.entropy_bonus && obj.ent_coef != 0.0 {
             let c = -obj.ent_coef * inv_n;
@@ -201,7 +309,7 @@ pub fn minibatch_loss(
                 row[j] += c * d_out[j];
             }
             if head.has_latent_gaussian() {
-                head.add_log_std_grad(out, c, &d_ls, row, &mut grads.d_log_std);
+                head.add_log_std_grad(out, c, d_ls, row, &mut grads.d_log_std);
             }
             if let Some(p) = parts.as_deref_mut() {
                 for j in 0..w {
@@ -211,7 +319,7 @@ pub fn minibatch_loss(
                     for i in 0..d {
                         p.entropy_log_std[i] += c * d_ls[i];
                     }
-                    head.add_log_std_grad(out, c, &d_ls, &mut p.entropy_out[k * w..(k + 1) * w], &mut []);
+                    head.add_log_std_grad(out, c, d_ls, &mut p.entropy_out[k * w..(k + 1) * w], &mut []);
                 }
             }
         }
@@ -515,5 +623,66 @@ mod tests {
         for &x in &p.entropy_out {
             assert!((x - 2.0 * 0.1 * 4f64.tanh() / 5.0).abs() < 1e-4, "{x}");
         }
+    }
+
+    /// Splitting the per-state terms over two threads changes no bit of the loss, its statistics,
+    /// its gradients or their parts (5 states: the halves are 2 and 3).
+    #[test]
+    fn two_threads_give_the_bits_of_one() {
+        let threads = UpdateThreads::new(2).unwrap();
+        let clamp = StateLogStd::new(LogStdKind::StateClamp, Some([-0.3, 0.3])).unwrap();
+        let cases = [
+            case(HeadKind::Tanh, EntropyKind::Executed, None, true, 1),
+            case(HeadKind::Clip, EntropyKind::Latent, Some((MeanPenalty::L2, 0.2)), false, 2),
+            case(HeadKind::Beta, EntropyKind::Latent, None, true, 3),
+            state_case(HeadKind::Tanh, EntropyKind::Executed, None, false, 4, clamp),
+        ];
+        let mut terms = StateTerms::default();
+        for mut c in cases {
+            c.settings.fast_math = true;
+            let (mut g1, mut p1) = (LossGrads::default(), GradientParts::default());
+            let st1 = minibatch_loss(&c.head, &c.settings, &c.mb(), &mut g1, Some(&mut p1)).unwrap();
+            let (mut g2, mut p2) = (LossGrads::default(), GradientParts::default());
+            let st2 = minibatch_loss_with(&c.head, &c.settings, &c.mb(), &mut g2, Some(&mut p2), &threads, &mut terms)
+                .unwrap();
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(format!("{st1:?}"), format!("{st2:?}"));
+            for (a, b) in [
+                (&g1.d_actor_out, &g2.d_actor_out),
+                (&g1.d_log_std, &g2.d_log_std),
+                (&g1.d_values, &g2.d_values),
+                (&p1.surrogate_out, &p2.surrogate_out),
+                (&p1.entropy_out, &p2.entropy_out),
+                (&p1.penalty_out, &p2.penalty_out),
+                (&p1.surrogate_log_std, &p2.surrogate_log_std),
+                (&p1.entropy_log_std, &p2.entropy_log_std),
+            ] {
+                assert_eq!(bits(a), bits(b));
+            }
+        }
+    }
+
+    /// With bad outputs in both halves, two threads report the error of the first bad state, as
+    /// one thread does.
+    #[test]
+    fn two_threads_report_the_first_bad_state() {
+        let mut c = case(HeadKind::Beta, EntropyKind::Latent, None, false, 5);
+        let w = c.head.actor_outputs();
+        c.out[w + 1] = f64::NAN;
+        c.out[4 * w + 2] = f64::NAN;
+        let serial = minibatch_loss(&c.head, &c.settings, &c.mb(), &mut LossGrads::default(), None).unwrap_err();
+        let threads = UpdateThreads::new(2).unwrap();
+        let split = minibatch_loss_with(
+            &c.head,
+            &c.settings,
+            &c.mb(),
+            &mut LossGrads::default(),
+            None,
+            &threads,
+            &mut StateTerms::default(),
+        )
+        .unwrap_err();
+        assert!(serial.to_string().contains("dimension 1"), "{serial}");
+        assert_eq!(serial.to_string(), split.to_string());
     }
 }

@@ -183,6 +183,11 @@ impl UpdateThreads {
         Ok(Self { helper: if n > 1 { Some(PairWorker::new()?) } else { None } })
     }
 
+    /// Whether there are two threads.
+    pub fn is_parallel(&self) -> bool {
+        self.helper.is_some()
+    }
+
     /// Runs `a` and `b`, on two threads when there are two.
     pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
         match &self.helper {

@@ -7,7 +7,7 @@
 
 use crate::adam::Adam;
 use crate::error::{PpoError, Result};
-use crate::loss::{LossGrads, LossSettings, LossStats, Minibatch, RolloutRows, minibatch_loss};
+use crate::loss::{LossGrads, LossSettings, LossStats, Minibatch, RolloutRows, StateTerms, minibatch_loss_with};
 use crate::mlp::MlpTape;
 use crate::pair::UpdateThreads;
 use crate::policy::Policy;
@@ -28,6 +28,7 @@ pub struct StepWorkspace<T: Real> {
     actor_tape: MlpTape<T>,
     critic_tape: MlpTape<T>,
     pub loss_grads: LossGrads,
+    state_terms: StateTerms,
     d_out_t: Vec<T>,
     d_val_t: Vec<T>,
     actor_out: Vec<f64>,
@@ -86,7 +87,8 @@ pub fn minibatch_step<T: Real>(
     ws.values.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
     let loss_mb =
         Minibatch { n, actor_out: &ws.actor_out, log_std: &policy.log_std, values: &ws.values, rollout: mb.rollout };
-    let stats = minibatch_loss(&policy.head, settings, &loss_mb, &mut ws.loss_grads, None)?;
+    let stats =
+        minibatch_loss_with(&policy.head, settings, &loss_mb, &mut ws.loss_grads, None, threads, &mut ws.state_terms)?;
     if !stats.total.is_finite() {
         return Ok(Err(NonFiniteLoss(stats)));
     }

@@ -2,13 +2,14 @@
 //! tests). Other families add their own subcommand variant here.
 
 use std::process::ExitCode;
+use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
+use bench::replay::{DogTrajectories, RecordingFactory};
 use bench::tasks::{ceiling_steps_per_second, process_cpu_seconds};
 use bench::update::bench_update;
 use clap::{Args, Subcommand};
-use mujoco_tasks::TaskRegistry;
 use ppo::config::{Flags, Precision, Preset, resolve};
 use ppo::objective::Condition;
 use ppo::run_dir::{create_run_dir, train_holding};
@@ -26,7 +27,8 @@ enum BenchCommand {
     Update(UpdateArgs),
     /// Training steps/s of a preset on a task (rollouts, updates, metrics, checkpoints: a real run
     /// in a scratch directory) next to the raw-physics ceiling of the same task, measured in the
-    /// same process in slices between the training iterations.
+    /// same process in slices between the training iterations; on dog-stand also next to a bare
+    /// mj_step replay of each iteration's own steps.
     Train(TrainBenchArgs),
 }
 
@@ -77,6 +79,9 @@ struct UpdateArgs {
     /// Entropy condition of the measured loss (executed: the K = 4 estimator).
     #[arg(long, value_enum, default_value_t = Condition::Executed)]
     condition: Condition,
+    /// Update threads, 1 or 2 (default: both).
+    #[arg(long, value_parser = clap::value_parser!(u8).range(1..=2))]
+    threads: Option<u8>,
     /// Update phases timed per variant (the median is reported).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
@@ -110,7 +115,8 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
     }
     for size in sizes {
         for &p in &precisions {
-            for th in [1, 2] {
+            let threads: Vec<usize> = a.threads.map_or(vec![1, 2], |t| vec![t as usize]);
+            for &th in &threads {
                 let t = bench_update(size, p, th, condition, a.repeats)?;
                 if a.json {
                     println!("{}", serde_json::to_string(&t)?);
@@ -156,11 +162,23 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let mut iteration_s: Vec<f64> = Vec::new();
     let mut slice_rates: Vec<f64> = Vec::new();
     let mut slice_error = None;
+    // Dog-stand instances also log what they simulate, and after each iteration that iteration's
+    // own steps are replayed through a bare mj_step loop: the physics work of the iteration alone.
+    let trajectories = Arc::new(DogTrajectories::default());
+    let factory = RecordingFactory { log: trajectories.clone() };
+    let mut replay_rates: Vec<f64> = Vec::new();
     let mut iteration_start = Instant::now();
-    let summary = train_holding(lock, &cfg, &TaskRegistry, &scratch, false, &mut |_| {
+    let mut inner_s: Vec<f64> = Vec::new();
+    let summary = train_holding(lock, &cfg, &factory, &scratch, false, &mut |m| {
         iteration_s.push(iteration_start.elapsed().as_secs_f64());
+        inner_s.push(cfg.batch_size() as f64 / m.sps);
         match ceiling_steps_per_second(&cfg.task, slice) {
             Ok(Some(rate)) => slice_rates.push(rate),
+            Ok(None) => {}
+            Err(e) => slice_error = Some(e),
+        }
+        match trajectories.replay_steps_per_second() {
+            Ok(Some(rate)) => replay_rates.push(rate),
             Ok(None) => {}
             Err(e) => slice_error = Some(e),
         }
@@ -181,12 +199,24 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let ceiling = (!slice_rates.is_empty())
         .then(|| slice_rates.len() as f64 * slice as f64 / slice_rates.iter().map(|r| slice as f64 / r).sum::<f64>());
     let ratio = |r: Option<f64>| Some(r? / ceiling?);
-    let mut paired: Vec<f64> = iteration_s.iter().zip(&slice_rates).skip(1).map(|(t, c)| batch / t / c).collect();
-    paired.sort_by(f64::total_cmp);
-    let median_paired = (!paired.is_empty()).then(|| {
-        let m = paired.len() / 2;
-        if paired.len() % 2 == 1 { paired[m] } else { 0.5 * (paired[m - 1] + paired[m]) }
-    });
+    // Each iteration against the slice measured right after it, from the second iteration on.
+    let median_paired = |rates: &[f64]| {
+        let mut paired: Vec<f64> = iteration_s.iter().zip(rates).skip(1).map(|(t, c)| batch / t / c).collect();
+        paired.sort_by(f64::total_cmp);
+        (!paired.is_empty()).then(|| {
+            let m = paired.len() / 2;
+            if paired.len() % 2 == 1 { paired[m] } else { 0.5 * (paired[m - 1] + paired[m]) }
+        })
+    };
+    let median_replay = median_paired(&replay_rates);
+    // The share of an iteration spent after the rollout and update: metrics, TensorBoard,
+    // checkpoints and the resume state.
+    let mut outside: Vec<f64> = iteration_s.iter().zip(&inner_s).skip(1).map(|(t, i)| 1.0 - i / t).collect();
+    outside.sort_by(f64::total_cmp);
+    let median_outside = outside.get(outside.len() / 2).copied();
+    let replay_ceiling = (!replay_rates.is_empty())
+        .then(|| replay_rates.len() as f64 / replay_rates.iter().map(|r| 1.0 / r).sum::<f64>());
+    let median_paired = median_paired(&slice_rates);
     let row = serde_json::json!({
         "task": cfg.task.name, "preset": cfg.preset, "condition": cfg.condition, "num_envs": cfg.num_envs,
         "env_threads": cfg.env_threads(), "update_threads": cfg.update_threads(),
@@ -194,6 +224,9 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
         "train_steps_per_s": train_rate, "steady_steps_per_s": steady_rate, "ceiling_steps_per_s": ceiling,
         "train_over_ceiling": ratio(Some(train_rate)), "steady_over_ceiling": ratio(steady_rate),
         "median_iteration_over_ceiling": median_paired,
+        "own_trajectories_ceiling_steps_per_s": replay_ceiling,
+        "median_iteration_over_own_trajectories": median_replay,
+        "median_share_outside_rollout_and_update": median_outside,
     });
     if a.json {
         println!("{row}");
@@ -215,6 +248,9 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
         if let Some(r) = steady_rate {
             println!("  from iteration 2 {r:>9.1} steps/s");
         }
+        if let Some(o) = median_outside {
+            println!("  metrics, checkpoints, resume state: {:.1}% of an iteration (median)", 100.0 * o);
+        }
         match ceiling {
             Some(c) => {
                 println!("  raw ceiling     {c:>10.1} steps/s   training / ceiling {:.3}", train_rate / c);
@@ -226,6 +262,10 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
                 }
             }
             None => println!("  raw ceiling     (not a MuJoCo task)"),
+        }
+        if let (Some(c), Some(m)) = (replay_ceiling, median_replay) {
+            println!("  raw mj_step on the run's own trajectories {c:>10.1} steps/s");
+            println!("                 median of each iteration / the replay of its own steps {m:.3}");
         }
     }
     Ok(ExitCode::SUCCESS)
