@@ -9,9 +9,13 @@ bppo: `bppo bench train --preset sb3-myoleg --condition none --steps R*24576 --j
 its default thread counts). SB3 2.x: `PPO("MlpPolicy", SubprocVecEnv(12 x bppo/MyoLegWalk-v0))`
 with n_steps 2048, batch_size 128, n_epochs 10, learning rate 1e-4, gamma 0.99, GAE lambda 0.99,
 clip 0.2, no entropy, net_arch pi/vf [512, 512] ReLU, log_std_init 0, one torch thread per
-process, `learn(R*24576)` timed whole (rollouts and updates). Both use the native MyoLeg physics
-(bppo/MyoLegWalk-v0 is the same Rust task), so the ratio is the trainers'. Prints both figures
-and the ratio.
+process. Both use the native MyoLeg physics (bppo/MyoLegWalk-v0 is the same Rust task), so the
+ratio is the trainers'.
+
+Two timings per side: training alone (SB3: `learn(R*24576)`, rollouts and updates, after the
+SubprocVecEnv and the model are built; bppo: its training run less its setup, the building of the
+trainer and its environments) and with the setup (SB3: from before the SubprocVecEnv is built;
+bppo: the whole training run). Prints all four and both ratios.
 """
 
 import argparse
@@ -24,7 +28,8 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def sb3(rollouts: int) -> float:
+def sb3(rollouts: int) -> tuple[float, float]:
+    """Steps per second of `learn` alone, and with building the environments and the model."""
     import gymnasium as gym
     import torch
     from stable_baselines3 import PPO
@@ -37,6 +42,7 @@ def sb3(rollouts: int) -> float:
 
         return gym.make("bppo/MyoLegWalk-v0")
 
+    t_setup = time.perf_counter()
     venv = SubprocVecEnv([make] * 12)
     model = PPO(
         "MlpPolicy",
@@ -57,9 +63,9 @@ def sb3(rollouts: int) -> float:
     steps = rollouts * 12 * 2048
     t0 = time.perf_counter()
     model.learn(steps)
-    rate = steps / (time.perf_counter() - t0)
+    t1 = time.perf_counter()
     venv.close()
-    return rate
+    return steps / (t1 - t0), steps / (t1 - t_setup)
 
 
 def main():
@@ -75,9 +81,15 @@ def main():
         check=True, capture_output=True, text=True,
     )
     ours = json.loads(out.stdout.strip().splitlines()[-1])
-    bppo_rate = ours["train_steps_per_s"]
-    sb3_rate = sb3(a.rollouts)
-    print(json.dumps({"steps": steps, "bppo_steps_per_s": bppo_rate, "sb3_steps_per_s": sb3_rate, "ratio": bppo_rate / sb3_rate}))
+    bppo_rate, bppo_with_setup = ours["after_setup_steps_per_s"], ours["train_steps_per_s"]
+    sb3_rate, sb3_with_setup = sb3(a.rollouts)
+    print(json.dumps({
+        "steps": steps,
+        "bppo_steps_per_s": bppo_rate, "sb3_steps_per_s": sb3_rate, "ratio": bppo_rate / sb3_rate,
+        "bppo_setup_s": ours["setup_s"],
+        "bppo_with_setup_steps_per_s": bppo_with_setup, "sb3_with_setup_steps_per_s": sb3_with_setup,
+        "ratio_with_setup": bppo_with_setup / sb3_with_setup,
+    }))
     print(f"MyoLeg training, {steps} steps: bppo {bppo_rate:.1f} steps/s, SB3 {sb3_rate:.1f} steps/s, ratio {bppo_rate / sb3_rate:.2f}x")
 
 

@@ -245,6 +245,9 @@ fn bench_train_reports_both_ceilings() {
         let v = row[key].as_f64().unwrap_or_else(|| panic!("{key} missing: {row}"));
         assert!(v.is_finite() && v > 0.0, "{key} = {v}");
     }
+    let (setup, train) = (row["setup_s"].as_f64().unwrap(), row["train_s"].as_f64().unwrap());
+    assert!(setup > 0.0 && setup < train, "setup {setup} s of {train} s");
+    assert!(row["after_setup_steps_per_s"].as_f64().unwrap() > row["train_steps_per_s"].as_f64().unwrap());
     let share = row["median_share_outside_rollout_and_update"].as_f64().unwrap();
     assert!((0.0..1.0).contains(&share), "{share}");
 }

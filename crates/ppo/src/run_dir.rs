@@ -29,6 +29,9 @@ pub struct RunSummary {
     pub global_step: u64,
     pub final_checkpoint: PathBuf,
     pub last: Option<IterationMetrics>,
+    /// Wall seconds from the call to the first iteration: building (or restoring) the trainer,
+    /// its environments with their first resets, and the run directory's files.
+    pub setup_seconds: f64,
 }
 
 /// The exit status of `bppo train` (and of a study job around it) that stopped on request with its
@@ -144,6 +147,7 @@ fn train_typed<T: Real>(
     resume: bool,
     observer: &mut dyn FnMut(&IterationMetrics),
 ) -> Result<RunSummary> {
+    let setup = std::time::Instant::now();
     let metrics_path = dir.join(METRICS_FILE);
     let resume_path = dir.join(RESUME_FILE);
     std::fs::create_dir_all(dir.join("checkpoints"))
@@ -175,6 +179,7 @@ fn train_typed<T: Real>(
     let total = trainer.num_iterations();
     let batch = cfg.batch_size() as u64;
     let mut final_path = dir.join("checkpoints").join(format!("{}.safetensors", checkpoint_stem(total * batch)));
+    let setup_seconds = setup.elapsed().as_secs_f64();
     while !trainer.is_done() {
         let prev = trainer.global_step;
         let m = trainer.run_iteration()?;
@@ -232,6 +237,7 @@ fn train_typed<T: Real>(
         global_step: trainer.global_step,
         final_checkpoint: final_path,
         last,
+        setup_seconds,
     })
 }
 

@@ -193,6 +193,9 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let batch = cfg.batch_size() as f64;
     let train_s: f64 = iteration_s.iter().sum();
     let train_rate = summary.global_step as f64 / train_s;
+    // Without building the trainer and its environments, as a peer's timing of `learn` alone.
+    let setup_s = summary.setup_seconds;
+    let after_setup_rate = summary.global_step as f64 / (train_s - setup_s);
     // From the second iteration on: without the start-up (model load, first allocation).
     let steady_rate =
         (iteration_s.len() > 1).then(|| batch * (iteration_s.len() - 1) as f64 / iteration_s[1..].iter().sum::<f64>());
@@ -221,7 +224,8 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
         "task": cfg.task.name, "preset": cfg.preset, "condition": cfg.condition, "num_envs": cfg.num_envs,
         "env_threads": cfg.env_threads(), "update_threads": cfg.update_threads(),
         "steps": summary.global_step, "train_s": train_s, "wall_s": wall_s, "cpu_percent": 100.0 * cpu_s / wall_s,
-        "train_steps_per_s": train_rate, "steady_steps_per_s": steady_rate, "ceiling_steps_per_s": ceiling,
+        "train_steps_per_s": train_rate, "setup_s": setup_s, "after_setup_steps_per_s": after_setup_rate,
+        "steady_steps_per_s": steady_rate, "ceiling_steps_per_s": ceiling,
         "train_over_ceiling": ratio(Some(train_rate)), "steady_over_ceiling": ratio(steady_rate),
         "median_iteration_over_ceiling": median_paired,
         "own_trajectories_ceiling_steps_per_s": replay_ceiling,
@@ -244,6 +248,9 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
         println!(
             "  training        {train_rate:>10.1} steps/s   CPU {:.0}% (with the ceiling slices)",
             100.0 * cpu_s / wall_s
+        );
+        println!(
+            "  after setup     {after_setup_rate:>10.1} steps/s   (setup: trainer and environments, {setup_s:.2} s)"
         );
         if let Some(r) = steady_rate {
             println!("  from iteration 2 {r:>9.1} steps/s");
