@@ -68,7 +68,7 @@ impl EnvFactory for StandInFactory {
 
 #[derive(Clone, Debug, Serialize)]
 pub struct UpdateTiming {
-    pub size: String,
+    pub size: UpdateSize,
     pub precision: String,
     pub update_threads: usize,
     pub minibatches: usize,
@@ -80,21 +80,30 @@ pub struct UpdateTiming {
     pub ms_per_minibatch: f64,
 }
 
-/// The configuration benchmarked for a size (`dog` or `myoleg`).
+geometry::named_enum! {
+    /// The two network sizes of the paper.
+    pub enum UpdateSize: "size" {
+        /// CleanRL Dog-Stand: 223-64-64-38 tanh, 320 minibatches of 64.
+        Dog = "dog",
+        /// SB3 MyoLeg: 101-512-512-80 ReLU, 160 minibatches of 128.
+        Myoleg = "myoleg",
+    }
+}
+
+/// The configuration benchmarked for a size.
 pub fn bench_config(
-    size: &str,
+    size: UpdateSize,
     precision: Precision,
     update_threads: usize,
     condition: Condition,
 ) -> anyhow::Result<(TrainConfig, StandInDims)> {
     let (mut cfg, dims) = match size {
-        "dog" => (TrainConfig::cleanrl_dog(), StandInDims { obs_dim: 223, action_dim: 38, unit_box: false }),
-        "myoleg" => {
+        UpdateSize::Dog => (TrainConfig::cleanrl_dog(), StandInDims { obs_dim: 223, action_dim: 38, unit_box: false }),
+        UpdateSize::Myoleg => {
             let mut c = TrainConfig::sb3_myoleg();
             c.num_envs = 1;
             (c, StandInDims { obs_dim: 101, action_dim: 80, unit_box: true })
         }
-        other => anyhow::bail!("unknown benchmark size {other:?}; expected \"dog\" or \"myoleg\""),
     };
     cfg.precision = precision;
     cfg.update_threads = ppo::config::Threads::Count(update_threads);
@@ -114,7 +123,7 @@ pub struct StandInDims {
 
 /// Times `repeats` update phases after one warm-up rollout + update.
 pub fn bench_update(
-    size: &str,
+    size: UpdateSize,
     precision: Precision,
     update_threads: usize,
     condition: Condition,
@@ -127,7 +136,7 @@ pub fn bench_update(
     }
 }
 
-fn run<T: Real>(size: &str, cfg: TrainConfig, dims: StandInDims, repeats: usize) -> anyhow::Result<UpdateTiming> {
+fn run<T: Real>(size: UpdateSize, cfg: TrainConfig, dims: StandInDims, repeats: usize) -> anyhow::Result<UpdateTiming> {
     let factory = StandInFactory { obs_dim: dims.obs_dim, action_dim: dims.action_dim, unit_box: dims.unit_box };
     let mut t = Trainer::<T>::new(cfg.clone(), &factory)?;
     t.run_iteration()?; // fills the rollout (and warms caches)
@@ -142,7 +151,7 @@ fn run<T: Real>(size: &str, cfg: TrainConfig, dims: StandInDims, repeats: usize)
     let median = sorted[sorted.len() / 2];
     let minibatches = cfg.update_epochs * cfg.batch_size() / cfg.minibatch_size;
     Ok(UpdateTiming {
-        size: size.to_string(),
+        size,
         precision: T::NAME.to_string(),
         update_threads: cfg.update_threads(),
         minibatches,

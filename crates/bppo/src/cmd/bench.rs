@@ -8,7 +8,7 @@ use std::time::Instant;
 use anyhow::Context;
 use bench::replay::{DogTrajectories, RecordingFactory};
 use bench::tasks::{ceiling_steps_per_second, process_cpu_seconds};
-use bench::update::bench_update;
+use bench::update::{UpdateSize, bench_update};
 use clap::{Args, Subcommand};
 use ppo::config::{Flags, Precision, Preset, resolve};
 use ppo::objective::Condition;
@@ -58,16 +58,6 @@ struct TrainBenchArgs {
     json: bool,
 }
 
-geometry::named_enum! {
-    /// The two network sizes of the paper.
-    enum UpdateSize: "size" {
-        /// CleanRL Dog-Stand: 223-64-64-38 tanh, 320 minibatches of 64.
-        Dog = "dog",
-        /// SB3 MyoLeg: 101-512-512-80 ReLU, 160 minibatches of 128.
-        Myoleg = "myoleg",
-    }
-}
-
 #[derive(Args)]
 struct UpdateArgs {
     /// Network size (default: both).
@@ -98,10 +88,7 @@ pub fn run_bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
 }
 
 fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
-    let sizes: Vec<&str> = match a.size {
-        None => vec!["dog", "myoleg"],
-        Some(s) => vec![s.name()],
-    };
+    let sizes: Vec<UpdateSize> = a.size.map_or(UpdateSize::ALL.to_vec(), |s| vec![s]);
     let precisions: Vec<Precision> = match a.precision {
         None => vec![Precision::F32, Precision::F64],
         Some(p) => vec![p],
@@ -123,7 +110,7 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
                 } else {
                     println!(
                         "{:<7} {:<4} {:>7} {:>8} x{:<3} {:>10.4} {:>14.3}",
-                        t.size,
+                        t.size.name(),
                         t.precision,
                         t.update_threads,
                         t.minibatches,
