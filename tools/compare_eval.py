@@ -17,6 +17,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dog_checkpoints import dog_checkpoints
+
 
 def run(cmd):
     try:
@@ -43,12 +45,7 @@ def main():
     a = ap.parse_args()
     d = Path(a.dir)
     d.mkdir(parents=True, exist_ok=True)
-    dog = {}
-    for cond in ["latent", "executed"]:
-        dog[cond] = d / f"dog-{cond}"
-        if not (dog[cond] / "checkpoints" / "step-000000004096.safetensors").exists():
-            run([a.new, "train", "--quiet", "--task", "dog-stand", "--preset", "cleanrl-dog", "--condition", cond,
-                 "--seed", "0", "--steps", "4096", "--set", "checkpoint_steps=[4096]", "--out", str(dog[cond])])
+    dog = dog_checkpoints(a.new, d, run)
     clip = d / "reach-clip"
     if not (clip / "checkpoints" / "step-000000008192.safetensors").exists():
         run([a.new, "train", "--quiet", "--task", "bounded-reach", "--preset", "quick", "--head", "clip",

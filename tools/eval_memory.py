@@ -15,6 +15,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from dog_checkpoints import dog_checkpoints
+
 
 def peak_kib(cmd, env=None):
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
@@ -33,16 +35,7 @@ def main():
     a = ap.parse_args()
     d = Path(a.dir)
     d.mkdir(parents=True, exist_ok=True)
-    runs = {}
-    for cond in ["latent", "executed"]:
-        run = d / f"dog-{cond}"
-        if not (run / "checkpoints" / "step-000000004096.safetensors").exists():
-            subprocess.run(
-                [a.bppo, "train", "--quiet", "--task", "dog-stand", "--preset", "cleanrl-dog", "--condition", cond,
-                 "--seed", "0", "--steps", "4096", "--set", "checkpoint_steps=[4096]", "--out", str(run)],
-                check=True,
-            )
-        runs[cond] = str(run)
+    runs = {cond: str(path) for cond, path in dog_checkpoints(a.bppo, d, lambda cmd: subprocess.run(cmd, check=True)).items()}
     rows = []
     # Warm the model cache first, so that every measured row below loads the model.
     peak_kib([a.bppo, "eval", runs["latent"], "--checkpoint", "4096", "--episodes", "1"])
