@@ -60,25 +60,18 @@ impl DogTrajectories {
         let mut dog = DogStand::new()?;
         let mut data = MjData::new(Box::new(mujoco_tasks::dog_stand::dog_stand_model()?.clone()));
         let mut obs = vec![0.0; DogStand::OBS_DIM];
-        let mut last_state = Vec::new();
         let timing = Timing::measure(steps, || {
             for t in &taken {
-                last_state = replay(t, &mut dog, &mut data, &mut obs)?;
+                replay(t, &mut dog, &mut data, &mut obs)?;
             }
             Ok(())
         })?;
-        drop(last_state);
         Ok(Some(timing.steps as f64 / timing.wall_s))
     }
 }
 
-/// Simulates one trajectory on `data` and returns the state it ends in.
-fn replay(
-    t: &Trajectory,
-    dog: &mut DogStand,
-    data: &mut MjData<Box<MjModel>>,
-    obs: &mut [f64],
-) -> anyhow::Result<Vec<f64>> {
+/// Simulates one trajectory on `data`.
+fn replay(t: &Trajectory, dog: &mut DogStand, data: &mut MjData<Box<MjModel>>, obs: &mut [f64]) -> anyhow::Result<()> {
     if let Some(start) = &t.start {
         data.set_state(start, STATE)?;
     }
@@ -98,7 +91,7 @@ fn replay(
             data.step();
         }
     }
-    Ok(data.state(STATE).into_vec())
+    Ok(())
 }
 
 /// [`TaskRegistry`] whose dog-stand instances log what they simulate into one
@@ -181,7 +174,8 @@ mod tests {
             let taken = std::mem::take(&mut *lock(&lock(&log.instances)[0]));
             assert_eq!(taken.steps, steps);
             assert_eq!(taken.start.is_some(), slice == 1);
-            let end = replay(&taken, &mut dog, &mut data, &mut obs).unwrap();
+            replay(&taken, &mut dog, &mut data, &mut obs).unwrap();
+            let end = data.state(STATE);
             // The environment's own state, read through a second recording slice's snapshot.
             env.step(&action, &mut obs).unwrap();
             let snapshot = std::mem::take(&mut *lock(&lock(&log.instances)[0])).start.unwrap();
