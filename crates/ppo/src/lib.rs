@@ -30,8 +30,9 @@
 //!   iteration [`trainer::Trainer::run_iteration`]; configs from [`config::resolve`] /
 //!   [`config::TrainConfig::preset`]; rollouts in [`rollout::RolloutBuffer`].
 //!
-//! Numerics: networks are generic over [`real::Real`] (`f32` default for training speed, `f64` for
-//! tests); everything else (losses, distributions, GAE, normalisers, Adam moments, log sigma) is f64.
+//! Numerics: networks and Adam on their parameters are generic over [`real::Real`] (`f32` default
+//! for training speed, `f64` for tests); everything else (losses, distributions, GAE, normalisers,
+//! log sigma and its moments) is f64.
 //! Every gradient is tested against f64 central differences.
 
 pub mod adam;

@@ -250,16 +250,17 @@ impl<T: Real> Mlp<T> {
 }
 
 /// Forward passes on fewer rows than this (the rollout's one state per environment) are faster
-/// through a [`TransposedMlp`] than through matrixmultiply, whose packing of the weights and 8-row
-/// panels then cost more than the product itself.
-pub const FEW_ROWS: usize = 8;
+/// through a [`PackedMlp`] than through matrixmultiply, which packs the weights again on every call
+/// (measured at Dog and MyoLeg size: 1.6x at 12 rows of 101-512-512-80, even at 20-28).
+pub const FEW_ROWS: usize = 20;
 
 /// matrixmultiply's depth block (`S_KC`, `D_KC`): it sums a product in blocks of this many terms.
 const GEMM_DEPTH_BLOCK: usize = 256;
 
-/// A snapshot of an [`Mlp`] with every weight matrix stored transposed (`[in, out]`), for forward
-/// passes on a few rows: each input value then multiplies a contiguous row of the transpose, which
-/// vectorises across the outputs. It does not follow later changes of the network's parameters.
+/// A snapshot of an [`Mlp`] with every weight matrix packed once into panels of
+/// [`COLUMN_BLOCK`] output columns (`[in, COLUMN_BLOCK]` each, contiguous, the last one padded with
+/// zero columns), for forward passes on a few rows without matrixmultiply's packing of the weights
+/// on every call. It does not follow later changes of the network's parameters.
 ///
 /// The result has the bits of [`Mlp::forward`] on the same rows (a test compares them), so a state
 /// gets the same outputs in the rollout as later in a minibatch: each element is a chain of
@@ -267,26 +268,32 @@ const GEMM_DEPTH_BLOCK: usize = 256;
 /// kernel then is), one chain per depth block of 256 terms, each block's sum then added
 /// to the output, which starts as the bias.
 #[derive(Clone, Debug)]
-pub struct TransposedMlp<T: Real> {
+pub struct PackedMlp<T: Real> {
     sizes: Vec<usize>,
     activation: Activation,
-    /// Per layer: `W^T` (`[in, out]`, row-major) and the bias.
+    /// Per layer: the weight panels and the bias.
     layers: Vec<(Vec<T>, Vec<T>)>,
 }
 
-impl<T: Real> TransposedMlp<T> {
+/// Output columns of a weight panel, summed side by side in registers (two AVX vectors of f32).
+const COLUMN_BLOCK: usize = 16;
+/// Rows taken together: each loaded piece of a panel serves this many rows.
+const ROW_BLOCK: usize = 4;
+
+impl<T: Real> PackedMlp<T> {
     pub fn snapshot(net: &Mlp<T>) -> Self {
         let layers = (0..net.num_layers())
             .map(|l| {
                 let (w, b) = net.layer(l);
                 let (n_in, n_out) = (net.sizes[l], net.sizes[l + 1]);
-                let mut wt = vec![T::ZERO; w.len()];
+                let mut panels = vec![T::ZERO; n_out.div_ceil(COLUMN_BLOCK) * n_in * COLUMN_BLOCK];
                 for j in 0..n_out {
+                    let panel = &mut panels[(j / COLUMN_BLOCK) * n_in * COLUMN_BLOCK..];
                     for k in 0..n_in {
-                        wt[k * n_out + j] = w[j * n_in + k];
+                        panel[k * COLUMN_BLOCK + j % COLUMN_BLOCK] = w[j * n_in + k];
                     }
                 }
-                (wt, b.to_vec())
+                (panels, b.to_vec())
             })
             .collect();
         Self { sizes: net.sizes.clone(), activation: net.activation, layers }
@@ -297,9 +304,8 @@ impl<T: Real> TransposedMlp<T> {
         assert_eq!(x.len(), batch * self.sizes[0], "MLP input must be batch x {}", self.sizes[0]);
         tape.batch = batch;
         tape.outs.resize_with(self.layers.len(), Vec::new);
-        let mut acc = Vec::new();
-        for (l, (wt, bias)) in self.layers.iter().enumerate() {
-            let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
+        for (l, (panels, bias)) in self.layers.iter().enumerate() {
+            let n_in = self.sizes[l];
             let (before, rest) = tape.outs.split_at_mut(l);
             let input: &[T] = if l == 0 { x } else { &before[l - 1] };
             let out = &mut rest[0];
@@ -307,10 +313,7 @@ impl<T: Real> TransposedMlp<T> {
             for _ in 0..batch {
                 out.extend_from_slice(bias);
             }
-            acc.resize(n_out, T::ZERO);
-            for r in 0..batch {
-                add_row_times(&input[r * n_in..(r + 1) * n_in], wt, &mut acc, &mut out[r * n_out..(r + 1) * n_out]);
-            }
+            add_rows_times(input, n_in, panels, out);
             if l + 1 < self.layers.len() {
                 activate(self.activation, out);
             }
@@ -318,38 +321,96 @@ impl<T: Real> TransposedMlp<T> {
     }
 }
 
-/// `out += x W` for one row `x` (`W`: `[in, out]` row-major), rounded as described at
-/// [`TransposedMlp`]; `acc` is scratch of the output's length.
-fn add_row_times<T: Real>(x: &[T], wt: &[T], acc: &mut [T], out: &mut [T]) {
+/// `out += x W` for the rows of `x` (`rows x n_in`), `W` packed as in [`PackedMlp`], `out`
+/// (`rows x n_out`) rounded as described there.
+fn add_rows_times<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
             // SAFETY: AVX2 and FMA are available (checked above).
-            return unsafe { add_row_times_fma(x, wt, acc, out) };
+            return unsafe { add_rows_times_fma(x, n_in, panels, out) };
         }
     }
-    add_row_times_with(x, wt, acc, out, |a, b, c| a.mul(b).add(c))
+    add_rows_times_with(x, n_in, panels, out, |a, b, c| a.mul(b).add(c))
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn add_row_times_fma<T: Real>(x: &[T], wt: &[T], acc: &mut [T], out: &mut [T]) {
-    add_row_times_with(x, wt, acc, out, |a, b, c| a.mul_add(b, c))
+unsafe fn add_rows_times_fma<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
+    add_rows_times_with(x, n_in, panels, out, |a, b, c| a.mul_add(b, c))
 }
 
+/// Blocking rows and columns only decides which chains run side by side; every output element is
+/// still its own chain over each depth block.
 #[inline(always)]
-fn add_row_times_with<T: Real>(x: &[T], wt: &[T], acc: &mut [T], out: &mut [T], multiply_add: impl Fn(T, T, T) -> T) {
-    let n_out = out.len();
-    for k0 in (0..x.len()).step_by(GEMM_DEPTH_BLOCK) {
-        let k1 = (k0 + GEMM_DEPTH_BLOCK).min(x.len());
-        acc.iter_mut().for_each(|a| *a = T::ZERO);
-        for (&xk, row) in x[k0..k1].iter().zip(wt[k0 * n_out..k1 * n_out].chunks_exact(n_out)) {
-            for (a, &w) in acc.iter_mut().zip(row) {
-                *a = multiply_add(xk, w, *a);
+fn add_rows_times_with<T: Real>(
+    x: &[T],
+    n_in: usize,
+    panels: &[T],
+    out: &mut [T],
+    multiply_add: impl Fn(T, T, T) -> T + Copy,
+) {
+    let rows = x.len() / n_in;
+    if rows == 0 {
+        return;
+    }
+    let n_out = out.len() / rows;
+    for r0 in (0..rows).step_by(ROW_BLOCK) {
+        let r1 = (r0 + ROW_BLOCK).min(rows);
+        let (x, out) = (&x[r0 * n_in..r1 * n_in], &mut out[r0 * n_out..r1 * n_out]);
+        for (p, panel) in panels.chunks_exact(n_in * COLUMN_BLOCK).enumerate() {
+            for k0 in (0..n_in).step_by(GEMM_DEPTH_BLOCK) {
+                let at = Block { x, n_in, panel, depth: k0..(k0 + GEMM_DEPTH_BLOCK).min(n_in) };
+                let columns = p * COLUMN_BLOCK..((p + 1) * COLUMN_BLOCK).min(n_out);
+                match r1 - r0 {
+                    4 => add_sums(at.sums::<4>(multiply_add), out, n_out, columns),
+                    3 => add_sums(at.sums::<3>(multiply_add), out, n_out, columns),
+                    2 => add_sums(at.sums::<2>(multiply_add), out, n_out, columns),
+                    _ => add_sums(at.sums::<1>(multiply_add), out, n_out, columns),
+                }
             }
         }
-        for (o, &a) in out.iter_mut().zip(acc.iter()) {
-            *o = a.add(*o);
+    }
+}
+
+/// One depth block of `R` rows times one panel.
+struct Block<'a, T> {
+    x: &'a [T],
+    n_in: usize,
+    panel: &'a [T],
+    depth: std::ops::Range<usize>,
+}
+
+impl<T: Real> Block<'_, T> {
+    /// The block's sums, row by row, column by column.
+    #[inline(always)]
+    fn sums<const R: usize>(&self, multiply_add: impl Fn(T, T, T) -> T) -> [[T; COLUMN_BLOCK]; R] {
+        let mut acc = [[T::ZERO; COLUMN_BLOCK]; R];
+        for k in self.depth.clone() {
+            let w: &[T; COLUMN_BLOCK] = self.panel[k * COLUMN_BLOCK..][..COLUMN_BLOCK].try_into().unwrap();
+            for (r, acc) in acc.iter_mut().enumerate() {
+                let xk = self.x[r * self.n_in + k];
+                for (a, &w) in acc.iter_mut().zip(w) {
+                    *a = multiply_add(xk, w, *a);
+                }
+            }
+        }
+        acc
+    }
+}
+
+/// Adds a block's sums to `columns` of the first `R` rows of `out` (`n_out` wide).
+#[inline(always)]
+fn add_sums<T: Real, const R: usize>(
+    sums: [[T; COLUMN_BLOCK]; R],
+    out: &mut [T],
+    n_out: usize,
+    columns: std::ops::Range<usize>,
+) {
+    for (r, sums) in sums.iter().enumerate() {
+        let o = &mut out[r * n_out..(r + 1) * n_out][columns.clone()];
+        for (o, &s) in o.iter_mut().zip(sums) {
+            *o = s.add(*o);
         }
     }
 }
@@ -512,16 +573,17 @@ mod tests {
         assert_eq!(actor.num_params() + critic.num_params() + 80, 671_393);
     }
 
-    /// A transposed snapshot's forward pass on a few rows gives the bits of the same rows inside a
-    /// minibatch, in both precisions, for layers shallower and deeper than matrixmultiply's depth block.
+    /// A packed snapshot's forward pass on a few rows gives the bits of the same rows inside a
+    /// minibatch, in both precisions, for layers shallower and deeper than matrixmultiply's depth
+    /// block and narrower and wider than a panel.
     #[test]
-    fn a_transposed_snapshot_gives_the_bits_of_a_minibatch() {
+    fn a_packed_snapshot_gives_the_bits_of_a_minibatch() {
         fn check<T: Real>(sizes: &[usize]) {
             let mut rng = ChaCha8Rng::seed_from_u64(11);
             let mut net = Mlp::<T>::new(sizes, Activation::Tanh);
             net.init_orthogonal(&mut rng, 1.3, 0.7);
-            let snapshot = TransposedMlp::snapshot(&net);
-            let n = 16;
+            let snapshot = PackedMlp::snapshot(&net);
+            let n = FEW_ROWS + 5;
             let x: Vec<T> = (0..n * sizes[0]).map(|i| T::from_f64(((i as f64) * 0.731).sin() * 2.0)).collect();
             let mut whole = MlpTape::default();
             net.forward(&x, n, &mut whole);

@@ -10,7 +10,7 @@
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -31,6 +31,8 @@ unsafe impl Send for Job {}
 
 struct Shared {
     state: AtomicU8,
+    /// Whether the helper parks as soon as its job is done instead of spinning for the next one.
+    rest_after: AtomicBool,
     job: std::sync::Mutex<Option<Job>>,
 }
 
@@ -41,15 +43,30 @@ pub struct PairWorker {
 
 impl PairWorker {
     pub fn new() -> std::io::Result<Self> {
-        let shared = Arc::new(Shared { state: AtomicU8::new(IDLE), job: std::sync::Mutex::new(None) });
+        let shared = Arc::new(Shared {
+            state: AtomicU8::new(IDLE),
+            rest_after: AtomicBool::new(false),
+            job: std::sync::Mutex::new(None),
+        });
         let s = Arc::clone(&shared);
         let handle = std::thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
         Ok(Self { shared, handle: Some(handle) })
     }
 
     /// Runs `a` here and `b` on the helper thread; returns when both have finished. A panic in
-    /// either is re-raised here after both have stopped.
+    /// either is re-raised here after both have stopped. The helper then spins for the next job.
     pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
+        self.join_resting(a, b, false)
+    }
+
+    /// [`PairWorker::join`] after which the helper parks at once: for a join followed by work on
+    /// other threads (the environments' steps), which a spinning helper would take a core from.
+    pub fn join_then_rest<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
+        self.join_resting(a, b, true)
+    }
+
+    fn join_resting<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B, rest_after: bool) {
+        self.shared.rest_after.store(rest_after, Ordering::Relaxed);
         let mut b = Some(b);
         let mut call_b = move || {
             if let Some(b) = b.take() {
@@ -104,17 +121,19 @@ impl PairWorker {
 fn helper_loop(s: &Shared) {
     loop {
         let mut idle_since = Instant::now();
+        let mut spin = !s.rest_after.load(Ordering::Relaxed);
         loop {
             match s.state.load(Ordering::Acquire) {
                 POSTED => break,
                 EXIT => return,
                 _ => {
-                    if idle_since.elapsed() < SPIN {
+                    if spin && idle_since.elapsed() < SPIN {
                         std::hint::spin_loop();
                     } else {
                         // `unpark` before `park` makes `park` return at once, so no post is missed.
                         std::thread::park();
                         idle_since = Instant::now();
+                        spin = true;
                     }
                 }
             }
@@ -162,6 +181,21 @@ mod tests {
                 std::thread::sleep(Duration::from_millis(5)); // helper parks, must still wake
             }
         }
+        // A helper told to rest parks at once and still takes the next job, rested or not.
+        for i in 0..50u64 {
+            let (mut y, mut tb) = (0, None);
+            let post = |y: &mut u64, tb: &mut Option<std::thread::ThreadId>| {
+                *y = i + 1;
+                *tb = Some(std::thread::current().id());
+            };
+            if i % 2 == 0 {
+                w.join_then_rest(|| (), || post(&mut y, &mut tb));
+            } else {
+                w.join(|| (), || post(&mut y, &mut tb));
+            }
+            assert_eq!(y, i + 1);
+            assert_ne!(tb, Some(here), "b must run on the helper thread");
+        }
         let r = catch_unwind(AssertUnwindSafe(|| w.join(|| (), || panic!("boom"))));
         assert!(r.is_err());
         let mut z = 0;
@@ -192,6 +226,18 @@ impl UpdateThreads {
     pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
         match &self.helper {
             Some(h) => h.join(a, b),
+            None => {
+                a();
+                b();
+            }
+        }
+    }
+
+    /// [`UpdateThreads::join`], after which the second thread parks at once
+    /// ([`PairWorker::join_then_rest`]).
+    pub fn join_then_rest<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
+        match &self.helper {
+            Some(h) => h.join_then_rest(a, b),
             None => {
                 a();
                 b();

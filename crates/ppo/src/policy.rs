@@ -10,8 +10,9 @@ use rand::Rng;
 
 use crate::config::{InitScheme, TrainConfig};
 use crate::head::{ActionHead, ClipCounts, HeadKind};
-use crate::mlp::{FEW_ROWS, Mlp, MlpTape, TransposedMlp};
+use crate::mlp::{FEW_ROWS, Mlp, MlpTape, PackedMlp};
 use crate::normalize::ObsNormalizer;
+use crate::pair::UpdateThreads;
 use crate::real::Real;
 
 #[derive(Clone, Debug, PartialEq)]
@@ -25,11 +26,11 @@ pub struct Policy<T: Real> {
     pub obs_normalizer: Option<ObsNormalizer>,
 }
 
-/// Snapshots of a policy's actor and critic with transposed weights ([`Policy::rollout_nets`]).
+/// Snapshots of a policy's actor and critic with packed weights ([`Policy::rollout_nets`]).
 #[derive(Clone, Debug)]
 pub struct RolloutNets<T: Real> {
-    actor: TransposedMlp<T>,
-    critic: TransposedMlp<T>,
+    actor: PackedMlp<T>,
+    critic: PackedMlp<T>,
 }
 
 /// Reusable buffers for forward passes.
@@ -106,20 +107,23 @@ impl<T: Real> Policy<T> {
         actor_out: &mut Vec<f64>,
         values: Option<&mut Vec<f64>>,
     ) {
-        self.forward_normalized_with(None, obs, n, ws, actor_out, values)
+        self.forward_normalized_with(None, &UpdateThreads::default(), obs, n, ws, actor_out, values)
     }
 
-    /// Transposed snapshots of the actor and critic for many forward passes on a few states each
+    /// Packed snapshots of the actor and critic for many forward passes on a few states each
     /// (the rollout's), while the parameters stay as they are now.
     pub fn rollout_nets(&self) -> RolloutNets<T> {
-        RolloutNets { actor: TransposedMlp::snapshot(&self.actor), critic: TransposedMlp::snapshot(&self.critic) }
+        RolloutNets { actor: PackedMlp::snapshot(&self.actor), critic: PackedMlp::snapshot(&self.critic) }
     }
 
     /// [`Policy::forward_normalized`], through `nets` (taken from this policy's current parameters)
-    /// when there are fewer than [`FEW_ROWS`] states. The outputs are the same bits either way.
+    /// when there are fewer than [`FEW_ROWS`] states, and with the actor and the critic side by side
+    /// on `threads` when the work is worth a hand-over. The outputs are the same bits either way.
+    #[allow(clippy::too_many_arguments)]
     pub fn forward_normalized_with(
         &self,
         nets: Option<&RolloutNets<T>>,
+        threads: &UpdateThreads,
         obs: &[f64],
         n: usize,
         ws: &mut PolicyWorkspace<T>,
@@ -129,21 +133,36 @@ impl<T: Real> Policy<T> {
         let nets = nets.filter(|_| n < FEW_ROWS);
         ws.obs.clear();
         ws.obs.extend(obs.iter().map(|&x| T::from_f64(x)));
-        match nets {
-            Some(nets) => nets.actor.forward(&ws.obs, n, &mut ws.actor_tape),
-            None => self.actor.forward(&ws.obs, n, &mut ws.actor_tape),
-        }
-        self.actor_rows(&ws.actor_tape, n, actor_out);
-        if let Some(v) = values {
-            match nets {
-                Some(nets) => nets.critic.forward(&ws.obs, n, &mut ws.critic_tape),
-                None => self.critic.forward(&ws.obs, n, &mut ws.critic_tape),
+        let PolicyWorkspace { obs, actor_tape, critic_tape } = ws;
+        let mut actor = || match nets {
+            Some(nets) => nets.actor.forward(obs, n, actor_tape),
+            None => self.actor.forward(obs, n, actor_tape),
+        };
+        match values {
+            None => actor(),
+            Some(v) => {
+                let mut critic = || match nets {
+                    Some(nets) => nets.critic.forward(obs, n, critic_tape),
+                    None => self.critic.forward(obs, n, critic_tape),
+                };
+                if n * (self.actor.num_params() + self.critic.num_params()) >= PARALLEL_FORWARD_WORK {
+                    threads.join_then_rest(actor, critic);
+                } else {
+                    actor();
+                    critic();
+                }
+                v.clear();
+                v.extend(critic_tape.output().iter().map(|x| x.to_f64()));
             }
-            v.clear();
-            v.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
         }
+        self.actor_rows(actor_tape, n, actor_out);
     }
 }
+
+/// Multiply-adds of a forward pass (rows times parameters) from which the actor and the critic run
+/// on two threads: the hand-over costs a few microseconds, a Dog-size pass on one state about two,
+/// a MyoLeg-size pass on 12 states about 300.
+const PARALLEL_FORWARD_WORK: usize = 1 << 20;
 
 impl<T: Real> Policy<T> {
     /// The actor output rows (`n x head.actor_outputs()`, f64) of the actor's last forward pass on

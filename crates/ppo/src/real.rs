@@ -2,8 +2,9 @@
 //!
 //! Networks ([`crate::mlp::Mlp`]) are generic over [`Real`] so that the same code runs in `f64`
 //! (every gradient test, finite differences) and in `f32` (the default training precision, chosen
-//! by the update benchmark in BENCHMARKS.md). Everything outside the network layers (losses,
-//! distributions, GAE, normalisers, Adam moments) is computed in `f64`.
+//! by the update benchmark in BENCHMARKS.md), and so does Adam on the networks' parameters (torch
+//! keeps the moments in the parameter dtype). Everything else (losses, distributions, GAE,
+//! normalisers, log sigma and its moments) is computed in `f64`.
 
 use std::fmt::Debug;
 

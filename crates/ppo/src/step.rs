@@ -64,7 +64,7 @@ impl std::fmt::Display for NonFiniteLoss {
 pub fn minibatch_step<T: Real>(
     policy: &mut Policy<T>,
     settings: &LossSettings,
-    adam: &mut Adam,
+    adam: &mut Adam<T>,
     threads: &UpdateThreads,
     lr: f64,
     max_grad_norm: f64,

@@ -63,7 +63,7 @@ pub struct Trainer<T: Real> {
     pub cfg: TrainConfig,
     pub spec: EnvSpec,
     pub policy: Policy<T>,
-    pub adam: Adam,
+    pub adam: Adam<T>,
     /// The loss's settings, with the condition resolved for the head.
     settings: LossSettings,
     vec_env: VecEnv,
@@ -90,7 +90,7 @@ impl<T: Real> Trainer<T> {
         let spec = vec_env.spec().clone();
         let mut rng_init = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "init"));
         let policy = Policy::<T>::new(&cfg, &spec, &mut rng_init)?;
-        let adam = Adam::new(policy.num_params(), cfg.adam_eps);
+        let adam = Adam::for_policy(&policy, cfg.adam_eps);
         let reward_norm = cfg.normalize_reward.then(|| RewardNormalizer::new(cfg.num_envs, cfg.gamma, cfg.reward_clip));
         let mut t = Self::assemble(cfg, spec, policy, adam, vec_env, reward_norm)?;
         // The initial observations pass through the normaliser like every later one (Gymnasium's
@@ -107,7 +107,7 @@ impl<T: Real> Trainer<T> {
         cfg: TrainConfig,
         spec: EnvSpec,
         policy: Policy<T>,
-        adam: Adam,
+        adam: Adam<T>,
         vec_env: VecEnv,
         reward_norm: Option<RewardNormalizer>,
     ) -> Result<Self> {
@@ -214,6 +214,7 @@ impl<T: Real> Trainer<T> {
         for t in 0..steps {
             self.policy.forward_normalized_with(
                 nets.as_ref(),
+                &self.threads,
                 &self.current_obs,
                 n_envs,
                 &mut self.ws,
@@ -278,6 +279,7 @@ impl<T: Real> Trainer<T> {
                 let (mut o2, mut v2) = (Vec::new(), Vec::new());
                 self.policy.forward_normalized_with(
                     nets.as_ref(),
+                    &self.threads,
                     &obs,
                     timeouts.len(),
                     &mut self.ws,
@@ -459,8 +461,9 @@ impl<T: Real> Trainer<T> {
             ts.push("obs_rms.mean", &n.rms.mean);
             ts.push("obs_rms.var", &n.rms.var);
         }
-        ts.push("adam.m", &self.adam.m);
-        ts.push("adam.v", &self.adam.v);
+        let (adam_m, adam_v) = self.adam.moments_f64();
+        ts.push("adam.m", &adam_m);
+        ts.push("adam.v", &adam_v);
         ts.push("env.obs", &self.current_obs);
         for (i, a) in snap.actions.iter().enumerate() {
             ts.push(&format!("env.actions.{i}"), a);
@@ -475,14 +478,14 @@ impl<T: Real> Trainer<T> {
         let mut vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, meta.env.base_seed, cfg.env_threads())?;
         let spec = vec_env.spec().clone();
         let policy = file.policy::<T>()?;
-        let mut adam = Adam::new(policy.num_params(), meta.adam.eps);
+        let mut adam = Adam::for_policy(&policy, meta.adam.eps);
         adam.t = meta.adam.t;
-        adam.m = file.tensor("adam.m")?;
-        adam.v = file.tensor("adam.v")?;
-        if adam.m.len() != policy.num_params() || adam.v.len() != policy.num_params() {
+        let (m, v): (Vec<f64>, Vec<f64>) = (file.tensor("adam.m")?, file.tensor("adam.v")?);
+        if adam.set_moments_f64(&m, &v).is_none() {
             return Err(PpoError::Checkpoint(format!(
-                "optimiser state has {} moments for {} parameters",
-                adam.m.len(),
+                "optimiser state has {} and {} moments for {} parameters",
+                m.len(),
+                v.len(),
                 policy.num_params()
             )));
         }

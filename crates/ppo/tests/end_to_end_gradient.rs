@@ -30,7 +30,7 @@ struct Data {
 /// its clip and Adam step.
 fn loss_and_grads(p: &Policy<f64>, cfg: &TrainConfig, d: &Data, n: usize) -> (f64, Vec<f64>, Vec<f64>, Vec<f64>) {
     let mut policy = p.clone();
-    let mut adam = Adam::new(policy.num_params(), 1e-8);
+    let mut adam = Adam::for_policy(&policy, 1e-8);
     let mut ws = StepWorkspace::default();
     let mb = MinibatchInput {
         n,

@@ -132,7 +132,7 @@ fn run<T: Real>(case: &Case, precision: Precision) -> RustRun {
     let noise = settings.objective.entropy_noise_per_state(ACT);
     let data = batches(&p, noise, &mut rng);
     let before = params(&p);
-    let mut adam = Adam::new(p.num_params(), cfg.adam_eps);
+    let mut adam = Adam::for_policy(&p, cfg.adam_eps);
     let threads = UpdateThreads::new(1).unwrap();
     let mut ws = StepWorkspace::<T>::default();
     let lr = cfg.learning_rate;

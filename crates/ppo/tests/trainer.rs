@@ -46,6 +46,7 @@ fn results_do_not_depend_on_thread_counts() {
         (Condition::Latent, HeadKind::Beta, LogStdKind::Parameter),
         (Condition::Executed, HeadKind::Tanh, LogStdKind::StateTanh),
         (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
     ]
     .into_iter()
     .enumerate()
@@ -57,6 +58,12 @@ fn results_do_not_depend_on_thread_counts() {
             if k == 3 {
                 c.exploration = Exploration::Gsde;
                 c.gsde.sample_freq = 8;
+            }
+            if k == 4 {
+                // Wide enough that the rollout's forward passes run the actor and the critic on
+                // two threads.
+                c.network.actor_hidden = vec![512, 512];
+                c.network.critic_hidden = vec![512, 512];
             }
             c.env_threads = ppo::config::Threads::Count(env_threads);
             c.update_threads = ppo::config::Threads::Count(update_threads);
