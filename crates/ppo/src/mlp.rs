@@ -251,7 +251,8 @@ impl<T: Real> Mlp<T> {
 
 /// Forward passes on fewer rows than this (the rollout's one state per environment) are faster
 /// through a [`PackedMlp`] than through matrixmultiply, which packs the weights again on every call
-/// (measured at Dog and MyoLeg size: 1.6x at 12 rows of 101-512-512-80, even at 20-28).
+/// (measured at Dog and MyoLeg size: 1.6x faster at 12 rows of 101-512-512-80; the two are even at
+/// 24-28 rows).
 pub const FEW_ROWS: usize = 20;
 
 /// matrixmultiply's depth block (`S_KC`, `D_KC`): it sums a product in blocks of this many terms.

@@ -224,20 +224,18 @@ impl UpdateThreads {
 
     /// Runs `a` and `b`, on two threads when there are two.
     pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
-        match &self.helper {
-            Some(h) => h.join(a, b),
-            None => {
-                a();
-                b();
-            }
-        }
+        self.join_resting(a, b, false)
     }
 
     /// [`UpdateThreads::join`], after which the second thread parks at once
     /// ([`PairWorker::join_then_rest`]).
     pub fn join_then_rest<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
+        self.join_resting(a, b, true)
+    }
+
+    fn join_resting<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B, rest_after: bool) {
         match &self.helper {
-            Some(h) => h.join_then_rest(a, b),
+            Some(h) => h.join_resting(a, b, rest_after),
             None => {
                 a();
                 b();
