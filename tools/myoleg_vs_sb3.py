@@ -33,6 +33,7 @@ def sb3(rollouts: int) -> tuple[float, float]:
     import gymnasium as gym
     import torch
     from stable_baselines3 import PPO
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.vec_env import SubprocVecEnv
 
     torch.set_num_threads(1)
@@ -60,6 +61,8 @@ def sb3(rollouts: int) -> tuple[float, float]:
         seed=0,
         verbose=0,
     )
+    # Without a logger of its own, `learn` configures one in a new temporary folder on every call.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     steps = rollouts * 12 * 2048
     t0 = time.perf_counter()
     model.learn(steps)
