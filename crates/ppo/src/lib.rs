@@ -44,6 +44,7 @@ pub mod gsde;
 pub use error::{PpoError, Result};
 pub mod fastmath;
 pub mod gae;
+pub mod gemm;
 pub mod head;
 pub mod loss;
 pub mod metrics;

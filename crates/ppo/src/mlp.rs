@@ -1,4 +1,5 @@
-//! A multilayer perceptron with hand-written backpropagation on `matrixmultiply`.
+//! A multilayer perceptron with hand-written backpropagation on [`crate::gemm::product`]
+//! (matrixmultiply, or for f32 on AVX-512F a kernel of its own with the same rounding).
 //!
 //! Chosen over burn and candle because it measured faster at both network sizes (BENCHMARKS.md), takes
 //! about ten crates to build, and `d loss / d output` is an ordinary buffer rather than a freed
@@ -11,6 +12,7 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
+use crate::gemm::{self, Operand, Shape};
 use crate::real::Real;
 
 /// Hidden-layer nonlinearity (the output layer is linear).
@@ -50,6 +52,8 @@ pub struct MlpTape<T: Real> {
     outs: Vec<Vec<T>>,
     delta: Vec<T>,
     delta_prev: Vec<T>,
+    /// Scratch of [`gemm::product`].
+    panel: Vec<T>,
 }
 
 impl<T: Real> MlpTape<T> {
@@ -143,11 +147,12 @@ impl<T: Real> Mlp<T> {
         assert_eq!(x.len(), batch * self.sizes[0], "MLP input must be batch x {}", self.sizes[0]);
         tape.batch = batch;
         tape.outs.resize_with(self.num_layers(), Vec::new);
+        let MlpTape { outs, panel, .. } = tape;
         let layers = self.num_layers();
         for l in 0..layers {
             let (n_in, n_out) = (self.sizes[l], self.sizes[l + 1]);
             let (wo, bo) = self.offsets[l];
-            let (before, rest) = tape.outs.split_at_mut(l);
+            let (before, rest) = outs.split_at_mut(l);
             let input: &[T] = if l == 0 { x } else { &before[l - 1] };
             let out = &mut rest[0];
             out.clear();
@@ -156,25 +161,14 @@ impl<T: Real> Mlp<T> {
             for _ in 0..batch {
                 out.extend_from_slice(bias);
             }
-            // SAFETY: input is batch x n_in, W is n_out x n_in (read as its transpose), out batch x n_out.
-            unsafe {
-                T::gemm(
-                    batch,
-                    n_in,
-                    n_out,
-                    T::ONE,
-                    input.as_ptr(),
-                    n_in as isize,
-                    1,
-                    self.params[wo..].as_ptr(),
-                    1,
-                    n_in as isize,
-                    T::ONE,
-                    out.as_mut_ptr(),
-                    n_out as isize,
-                    1,
-                );
-            }
+            let w = &self.params[wo..wo + n_out * n_in];
+            gemm::product(
+                Shape::add(batch, n_in, n_out),
+                Operand::rows(input, n_in),
+                Operand::transposed(w, n_in),
+                out,
+                panel,
+            );
             if l + 1 < layers {
                 activate(self.activation, out);
             }
@@ -187,7 +181,7 @@ impl<T: Real> Mlp<T> {
         let batch = tape.batch;
         assert_eq!(grad.len(), self.params.len());
         assert_eq!(d_out.len(), batch * self.output_dim());
-        let MlpTape { outs, delta, delta_prev, .. } = tape;
+        let MlpTape { outs, delta, delta_prev, panel, .. } = tape;
         delta.clear();
         delta.extend_from_slice(d_out);
         for l in (0..self.num_layers()).rev() {
@@ -195,24 +189,9 @@ impl<T: Real> Mlp<T> {
             let (wo, bo) = self.offsets[l];
             let input: &[T] = if l == 0 { x } else { &outs[l - 1] };
             // dW = delta^T X  (n_out x n_in)
-            unsafe {
-                T::gemm(
-                    n_out,
-                    batch,
-                    n_in,
-                    T::ONE,
-                    delta.as_ptr(),
-                    1,
-                    n_out as isize,
-                    input.as_ptr(),
-                    n_in as isize,
-                    1,
-                    T::ZERO,
-                    grad[wo..].as_mut_ptr(),
-                    n_in as isize,
-                    1,
-                );
-            }
+            let w_grad = &mut grad[wo..wo + n_out * n_in];
+            let shape = Shape::overwrite(n_out, batch, n_in);
+            gemm::product(shape, Operand::transposed(delta, n_out), Operand::rows(input, n_in), w_grad, panel);
             let db = &mut grad[bo..bo + n_out];
             db.iter_mut().for_each(|g| *g = T::ZERO);
             for row in delta.chunks_exact(n_out) {
@@ -224,24 +203,9 @@ impl<T: Real> Mlp<T> {
                 // d input = delta W  (batch x n_in), then through the nonlinearity of layer l-1.
                 delta_prev.clear();
                 delta_prev.resize(batch * n_in, T::ZERO);
-                unsafe {
-                    T::gemm(
-                        batch,
-                        n_out,
-                        n_in,
-                        T::ONE,
-                        delta.as_ptr(),
-                        n_out as isize,
-                        1,
-                        self.params[wo..].as_ptr(),
-                        n_in as isize,
-                        1,
-                        T::ZERO,
-                        delta_prev.as_mut_ptr(),
-                        n_in as isize,
-                        1,
-                    );
-                }
+                let w = &self.params[wo..wo + n_out * n_in];
+                let shape = Shape::overwrite(batch, n_out, n_in);
+                gemm::product(shape, Operand::rows(delta, n_out), Operand::rows(w, n_in), delta_prev, panel);
                 activation_backward(self.activation, delta_prev, &outs[l - 1]);
                 std::mem::swap(delta, delta_prev);
             }
@@ -250,18 +214,14 @@ impl<T: Real> Mlp<T> {
 }
 
 /// Forward passes on fewer rows than this (the rollout's one state per environment) are faster
-/// through a [`PackedMlp`] than through matrixmultiply, which packs the weights again on every call
-/// (measured at Dog and MyoLeg size: 1.6x faster at 12 rows of 101-512-512-80; the two are even at
-/// 24-28 rows).
-pub const FEW_ROWS: usize = 20;
-
-/// matrixmultiply's depth block (`S_KC`, `D_KC`): it sums a product in blocks of this many terms.
-const GEMM_DEPTH_BLOCK: usize = 256;
+/// through a [`PackedMlp`] than through [`gemm::product`], which packs the weights again on every
+/// call (measured at Dog and MyoLeg size: one Dog state 1.9 vs 6.7 us; the two are even at 12-16
+/// rows of either size).
+pub const FEW_ROWS: usize = 16;
 
 /// A snapshot of an [`Mlp`] with every weight matrix packed once into panels of
 /// [`COLUMN_BLOCK`] output columns (`[in, COLUMN_BLOCK]` each, contiguous, the last one padded with
-/// zero columns), for forward passes on a few rows without matrixmultiply's packing of the weights
-/// on every call. It does not follow later changes of the network's parameters.
+/// zero columns), for forward passes on a few rows without packing the weights on every call. It does not follow later changes of the network's parameters.
 ///
 /// The result has the bits of [`Mlp::forward`] on the same rows (a test compares them), so a state
 /// gets the same outputs in the rollout as later in a minibatch: each element is a chain of
@@ -360,8 +320,8 @@ fn add_rows_times_with<T: Real>(
         let r1 = (r0 + ROW_BLOCK).min(rows);
         let (x, out) = (&x[r0 * n_in..r1 * n_in], &mut out[r0 * n_out..r1 * n_out]);
         for (p, panel) in panels.chunks_exact(n_in * COLUMN_BLOCK).enumerate() {
-            for k0 in (0..n_in).step_by(GEMM_DEPTH_BLOCK) {
-                let at = Block { x, n_in, panel, depth: k0..(k0 + GEMM_DEPTH_BLOCK).min(n_in) };
+            for k0 in (0..n_in).step_by(gemm::DEPTH_BLOCK) {
+                let at = Block { x, n_in, panel, depth: k0..(k0 + gemm::DEPTH_BLOCK).min(n_in) };
                 let columns = p * COLUMN_BLOCK..((p + 1) * COLUMN_BLOCK).min(n_out);
                 match r1 - r0 {
                     4 => add_sums(at.sums::<4>(multiply_add), out, n_out, columns),

@@ -47,17 +47,21 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
         rsc: isize,
         csc: isize,
     );
+    /// [`crate::gemm::product`] by this type's own kernel, where it has one and the CPU runs it
+    /// (f32 with AVX-512F); false when the product is left to [`Real::gemm`].
+    const PANEL_PRODUCT: crate::gemm::PanelKernel<Self>;
     fn safetensors_dtype() -> safetensors::Dtype;
     fn to_le_bytes_vec(xs: &[Self]) -> Vec<u8>;
     fn from_le_bytes_slice(b: &[u8]) -> Vec<Self>;
 }
 
 macro_rules! impl_real {
-    ($t:ty, $name:literal, $gemm:path, $dtype:expr, $n:literal, $tanh:path, $fast:literal) => {
+    ($t:ty, $name:literal, $gemm:path, $panel:expr, $dtype:expr, $n:literal, $tanh:path, $fast:literal) => {
         impl Real for $t {
             const NAME: &'static str = $name;
             const FAST_MATH: bool = $fast;
             const ZERO: Self = 0.0;
+            const PANEL_PRODUCT: crate::gemm::PanelKernel<Self> = $panel;
             const ONE: Self = 1.0;
             #[inline]
             fn from_f64(x: f64) -> Self {
@@ -127,5 +131,14 @@ macro_rules! impl_real {
     };
 }
 
-impl_real!(f32, "f32", matrixmultiply::sgemm, safetensors::Dtype::F32, 4, crate::fastmath::tanh_f32, true);
-impl_real!(f64, "f64", matrixmultiply::dgemm, safetensors::Dtype::F64, 8, f64::tanh, false);
+impl_real!(
+    f32,
+    "f32",
+    matrixmultiply::sgemm,
+    crate::gemm::panel_product_f32,
+    safetensors::Dtype::F32,
+    4,
+    crate::fastmath::tanh_f32,
+    true
+);
+impl_real!(f64, "f64", matrixmultiply::dgemm, |_, _, _, _, _| false, safetensors::Dtype::F64, 8, f64::tanh, false);

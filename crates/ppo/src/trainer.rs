@@ -209,7 +209,7 @@ impl<T: Real> Trainer<T> {
         let mut term_obs = vec![0.0; od];
         let gsde = self.policy.head.gsde;
         let mut phi = Vec::new();
-        // The parameters stay fixed through the rollout: one transposed snapshot serves every step.
+        // The parameters stay fixed through the rollout: one packed snapshot serves every step.
         let nets = (n_envs < FEW_ROWS).then(|| self.policy.rollout_nets());
         for t in 0..steps {
             self.policy.forward_normalized_with(
