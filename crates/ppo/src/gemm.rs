@@ -12,9 +12,10 @@
 //! call, the weights of a forward pass through a transposing gather. Here `A` is read in place
 //! (one broadcast per element) and only `B` is copied, one block of [`PANEL`] columns at a time,
 //! into a buffer the caller keeps; the register tile is [`TILE_ROWS`] rows by [`PANEL`] columns.
-//! Measured on the update's shapes (BENCHMARKS.md): forward products 1.2-1.8x, input gradients
-//! 1.1-1.4x, weight gradients even (both run at the FMA peak there). Elsewhere (f64, CPUs without
-//! AVX-512F, operands whose `B` has no unit stride) the product is matrixmultiply's.
+//! Measured on the update's shapes (`cargo bench -p bench --bench products`, BENCHMARKS.md):
+//! forward products 1.2-1.8x as fast, weight and input gradients 1.0-1.3x (the large weight
+//! gradients run at the FMA peak either way). Elsewhere (f64, CPUs without AVX-512F, operands
+//! whose `B` has no unit stride) the product is matrixmultiply's.
 
 use crate::real::Real;
 
@@ -69,27 +70,42 @@ pub enum Write {
 /// # Panics
 /// When an operand's strides reach outside its data or `c` has fewer than `m * n` values.
 pub fn product<T: Real>(shape: Shape, a: Operand<'_, T>, b: Operand<'_, T>, c: &mut [T], panel: &mut Vec<T>) {
+    check(shape, a, b, c);
     let Shape { m, k, n, .. } = shape;
-    assert!(a.covers(m, k), "product: A does not hold an {m} x {k} matrix with its strides");
-    assert!(b.covers(k, n), "product: B does not hold a {k} x {n} matrix with its strides");
-    assert!(c.len() >= m * n, "product: C has {} values, expected at least {m} x {n}", c.len());
     if m == 0 || n == 0 {
         return;
     }
     let c = &mut c[..m * n];
     if k == 0 || !(T::PANEL_PRODUCT)(shape, a, b, c, panel) {
-        by_matrixmultiply(shape, a, b, c);
+        unchecked_matrixmultiply(shape, a, b, c);
     }
 }
 
-/// [`product`] by matrixmultiply (the operands checked by the caller).
-fn by_matrixmultiply<T: Real>(shape: Shape, a: Operand<'_, T>, b: Operand<'_, T>, c: &mut [T]) {
+/// [`product`] always by matrixmultiply: the reference the kernel is tested and measured against.
+///
+/// # Panics
+/// As [`product`].
+pub fn product_by_matrixmultiply<T: Real>(shape: Shape, a: Operand<'_, T>, b: Operand<'_, T>, c: &mut [T]) {
+    check(shape, a, b, c);
+    if shape.m > 0 && shape.n > 0 {
+        unchecked_matrixmultiply(shape, a, b, c);
+    }
+}
+
+fn check<T>(Shape { m, k, n, .. }: Shape, a: Operand<'_, T>, b: Operand<'_, T>, c: &[T]) {
+    assert!(a.covers(m, k), "product: A does not hold an {m} x {k} matrix with its strides");
+    assert!(b.covers(k, n), "product: B does not hold a {k} x {n} matrix with its strides");
+    assert!(c.len() >= m * n, "product: C has {} values, expected at least {m} x {n}", c.len());
+}
+
+/// matrixmultiply's product on operands [`check`]ed by the caller.
+fn unchecked_matrixmultiply<T: Real>(shape: Shape, a: Operand<'_, T>, b: Operand<'_, T>, c: &mut [T]) {
     let Shape { m, k, n, write } = shape;
     let beta = match write {
         Write::Overwrite => T::ZERO,
         Write::Add => T::ONE,
     };
-    // SAFETY: `product` checked that every element the strides reach lies inside its slice.
+    // SAFETY: `check` found every element the strides reach inside its slice.
     unsafe {
         T::gemm(
             m,
@@ -398,7 +414,7 @@ mod tests {
                 let b = if b_t { Operand::transposed(&b_data, k) } else { Operand::rows(&b_data, n) };
                 let shape = Shape { m, k, n, write };
                 let mut expected = c0.clone();
-                by_matrixmultiply(shape, a, b, &mut expected);
+                product_by_matrixmultiply(shape, a, b, &mut expected);
                 let mut got = c0.clone();
                 if panel_product_f32(shape, a, b, &mut got, &mut panel) {
                     kernel_calls += 1;
