@@ -152,7 +152,8 @@ impl Shape {
 }
 
 /// [`Real::PANEL_PRODUCT`] for f32: the AVX-512F kernel when the CPU has it and `B` has a unit
-/// stride; false otherwise. The operands have been checked by [`product`] (`k > 0`, `m, n > 0`).
+/// stride; false otherwise (and for empty products). Checks its operands as [`product`] does, so
+/// it is safe to call on its own.
 pub(crate) fn panel_product_f32(
     shape: Shape,
     a: Operand<'_, f32>,
@@ -160,6 +161,10 @@ pub(crate) fn panel_product_f32(
     c: &mut [f32],
     panel: &mut Vec<f32>,
 ) -> bool {
+    check(shape, a, b, c);
+    if shape.m == 0 || shape.k == 0 || shape.n == 0 {
+        return false;
+    }
     #[cfg(target_arch = "x86_64")]
     {
         if (b.row_stride == 1 || b.col_stride == 1)
@@ -168,9 +173,9 @@ pub(crate) fn panel_product_f32(
         {
             panel.clear();
             panel.resize(DEPTH_BLOCK * PANEL, 0.0);
-            // SAFETY: the CPU has AVX-512F and AVX2 (checked above); `product` checked that the
-            // strides of A and B stay inside their slices and that C holds m x n values; the
-            // panel holds DEPTH_BLOCK x PANEL values.
+            // SAFETY: the CPU has AVX-512F and AVX2 (checked above); `check` found the strides of A
+            // and B inside their slices and m x n values in C; the panel holds DEPTH_BLOCK x PANEL
+            // values.
             unsafe { avx512::product(shape, a, b, c, panel) };
             return true;
         }
@@ -191,7 +196,7 @@ mod avx512 {
     }
 
     /// # Safety
-    /// AVX-512F and AVX2 are available; the operands are as [`super::product`] checked them;
+    /// AVX-512F and AVX2 are available; the operands passed [`super::check`], none is empty;
     /// `panel` holds `DEPTH_BLOCK * PANEL` values.
     #[target_feature(enable = "avx512f,avx2")]
     pub(super) unsafe fn product(
