@@ -171,8 +171,11 @@ pub(crate) fn panel_product_f32(
             && std::arch::is_x86_feature_detected!("avx512f")
             && std::arch::is_x86_feature_detected!("avx2")
         {
-            panel.clear();
-            panel.resize(DEPTH_BLOCK * PANEL, 0.0);
+            // Packing writes every value of a panel before the kernel reads it, so the buffer is
+            // only grown, never cleared, between calls.
+            if panel.len() < DEPTH_BLOCK * PANEL {
+                panel.resize(DEPTH_BLOCK * PANEL, 0.0);
+            }
             // SAFETY: the CPU has AVX-512F and AVX2 (checked above); `check` found the strides of A
             // and B inside their slices and m x n values in C; the panel holds DEPTH_BLOCK x PANEL
             // values.
