@@ -215,8 +215,9 @@ impl<T: Real> Mlp<T> {
 
 /// Forward passes on fewer rows than this (the rollout's one state per environment) are faster
 /// through a [`PackedMlp`] than through [`gemm::product`], which packs the weights again on every
-/// call (measured at Dog and MyoLeg size: one Dog state 1.9 vs 6.7 us; the two are even at 12-16
-/// rows of either size).
+/// call (`cargo bench -p bench --bench rollout_forward`: one Dog state 1.4 vs 5.3 us, 12 MyoLeg
+/// states 87 vs 146 us with the AVX-512 kernel, which stays ahead to 48 rows; the AVX2 loops
+/// and `gemm::product` were even at 12-16 rows, so the bound stays where both paths agree).
 pub const FEW_ROWS: usize = 16;
 
 /// A snapshot of an [`Mlp`] with every weight matrix packed once into panels of
@@ -285,6 +286,9 @@ impl<T: Real> PackedMlp<T> {
 /// `out += x W` for the rows of `x` (`rows x n_in`), `W` packed as in [`PackedMlp`], `out`
 /// (`rows x n_out`) rounded as described there.
 fn add_rows_times<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
+    if (T::PACKED_ROWS)(x, n_in, panels, out) {
+        return;
+    }
     #[cfg(target_arch = "x86_64")]
     {
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
@@ -299,6 +303,117 @@ fn add_rows_times<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
 #[target_feature(enable = "avx2,fma")]
 unsafe fn add_rows_times_fma<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
     add_rows_times_with(x, n_in, panels, out, |a, b, c| a.mul_add(b, c))
+}
+
+/// A type's own kernel for [`add_rows_times`]: does it and returns true, or returns false and
+/// leaves it to the portable loops.
+pub type PackedRowsKernel<T> = fn(&[T], usize, &[T], &mut [T]) -> bool;
+
+/// [`Real::PACKED_ROWS`] for f32: the AVX-512F kernel when the CPU has it, false otherwise. Checks
+/// the slices' lengths itself, so it is safe to call on its own.
+pub(crate) fn packed_rows_f32(x: &[f32], n_in: usize, panels: &[f32], out: &mut [f32]) -> bool {
+    let rows = x.len().checked_div(n_in).unwrap_or(0);
+    if rows == 0
+        || x.len() != rows * n_in
+        || !out.len().is_multiple_of(rows)
+        || !panels.len().is_multiple_of(n_in * COLUMN_BLOCK)
+    {
+        return false;
+    }
+    let n_out = out.len() / rows;
+    if panels.len() / (n_in * COLUMN_BLOCK) != n_out.div_ceil(COLUMN_BLOCK) {
+        return false;
+    }
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F (checked above); `x` holds `rows x n_in` values, `out`
+            // `rows x n_out`, and `panels` one `n_in x COLUMN_BLOCK` panel per started block of
+            // COLUMN_BLOCK output columns (checked above).
+            unsafe { packed_avx512::add_rows_times(x, n_in, panels, out, rows, n_out) };
+            return true;
+        }
+    }
+    false
+}
+
+/// The packed layer product with AVX-512F: one 16-lane register holds a panel's row, so twelve
+/// rows fit side by side in registers and each weight is loaded once per twelve rows. Each
+/// element is the chain of [`add_rows_times_with`] (fused multiply-adds in input order from zero
+/// per depth block, the block's sum then added to the output), so the bits are the same.
+#[cfg(target_arch = "x86_64")]
+mod packed_avx512 {
+    use super::COLUMN_BLOCK;
+    use crate::gemm::DEPTH_BLOCK;
+    use std::arch::x86_64::*;
+
+    const ROWS: usize = 12;
+
+    /// # Safety
+    /// AVX-512F; `x` is `rows x n_in`, `out` `rows x n_out`, `panels` holds
+    /// `n_out.div_ceil(COLUMN_BLOCK)` panels of `n_in x COLUMN_BLOCK`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn add_rows_times(
+        x: &[f32],
+        n_in: usize,
+        panels: &[f32],
+        out: &mut [f32],
+        rows: usize,
+        n_out: usize,
+    ) {
+        for r0 in (0..rows).step_by(ROWS) {
+            let (x, out) = (x[r0 * n_in..].as_ptr(), out[r0 * n_out..].as_mut_ptr());
+            // SAFETY (all arms): rows r0.. of x and out exist, as many as the arm takes.
+            unsafe {
+                match (rows - r0).min(ROWS) {
+                    12 => block::<12>(x, n_in, panels, out, n_out),
+                    11 => block::<11>(x, n_in, panels, out, n_out),
+                    10 => block::<10>(x, n_in, panels, out, n_out),
+                    9 => block::<9>(x, n_in, panels, out, n_out),
+                    8 => block::<8>(x, n_in, panels, out, n_out),
+                    7 => block::<7>(x, n_in, panels, out, n_out),
+                    6 => block::<6>(x, n_in, panels, out, n_out),
+                    5 => block::<5>(x, n_in, panels, out, n_out),
+                    4 => block::<4>(x, n_in, panels, out, n_out),
+                    3 => block::<3>(x, n_in, panels, out, n_out),
+                    2 => block::<2>(x, n_in, panels, out, n_out),
+                    _ => block::<1>(x, n_in, panels, out, n_out),
+                }
+            }
+        }
+    }
+
+    /// `R` rows from `x` (`R x n_in`) into `out` (`R x n_out`).
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    unsafe fn block<const R: usize>(x: *const f32, n_in: usize, panels: &[f32], out: *mut f32, n_out: usize) {
+        for (p, panel) in panels.chunks_exact(n_in * COLUMN_BLOCK).enumerate() {
+            let valid = (n_out - p * COLUMN_BLOCK).min(COLUMN_BLOCK);
+            let mask = ((1u32 << valid) - 1) as __mmask16;
+            let panel = panel.as_ptr();
+            for k0 in (0..n_in).step_by(DEPTH_BLOCK) {
+                let k1 = (k0 + DEPTH_BLOCK).min(n_in);
+                let mut acc = [_mm512_setzero_ps(); R];
+                for k in k0..k1 {
+                    // SAFETY: k < n_in, so the panel row and every row's element k exist.
+                    unsafe {
+                        let w = _mm512_loadu_ps(panel.add(k * COLUMN_BLOCK));
+                        for (r, a) in acc.iter_mut().enumerate() {
+                            *a = _mm512_fmadd_ps(_mm512_set1_ps(*x.add(r * n_in + k)), w, *a);
+                        }
+                    }
+                }
+                for (r, a) in acc.iter().enumerate() {
+                    // SAFETY: the `valid` lanes from column p * COLUMN_BLOCK are inside row r.
+                    unsafe {
+                        let o = out.add(r * n_out + p * COLUMN_BLOCK);
+                        let sum = _mm512_add_ps(*a, _mm512_maskz_loadu_ps(mask, o));
+                        _mm512_mask_storeu_ps(o, mask, sum);
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// Blocking rows and columns only decides which chains run side by side; every output element is
@@ -566,6 +681,14 @@ mod tests {
             check::<f32>(sizes);
             check::<f64>(sizes);
         }
+        // On a CPU with AVX-512F the f32 rows above went through its kernel, not the loops.
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            let (x, panels, mut out) = (vec![1.0f32; 3], vec![0.5f32; 3 * COLUMN_BLOCK], vec![0.0f32; 2]);
+            assert!(super::packed_rows_f32(&x, 3, &panels, &mut out), "the AVX-512 kernel must take f32 rows");
+            assert_eq!(out, [1.5, 1.5]);
+        }
+        assert!(!super::packed_rows_f32(&[1.0; 4], 3, &[0.0; 3 * COLUMN_BLOCK], &mut [0.0; 1]), "rows must be whole");
     }
 
     #[test]

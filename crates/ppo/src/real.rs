@@ -50,18 +50,22 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
     /// [`crate::gemm::product`] by this type's own kernel, where it has one and the CPU runs it
     /// (f32 with AVX-512F); false when the product is left to [`Real::gemm`].
     const PANEL_PRODUCT: crate::gemm::PanelKernel<Self>;
+    /// [`crate::mlp::PackedMlp`]'s layer product by this type's own kernel, where it has one and
+    /// the CPU runs it (f32 with AVX-512F); false when the portable loops do it.
+    const PACKED_ROWS: crate::mlp::PackedRowsKernel<Self>;
     fn safetensors_dtype() -> safetensors::Dtype;
     fn to_le_bytes_vec(xs: &[Self]) -> Vec<u8>;
     fn from_le_bytes_slice(b: &[u8]) -> Vec<Self>;
 }
 
 macro_rules! impl_real {
-    ($t:ty, $name:literal, $gemm:path, $panel:expr, $dtype:expr, $n:literal, $tanh:path, $fast:literal) => {
+    ($t:ty, $name:literal, $gemm:path, $panel:expr, $packed:expr, $dtype:expr, $n:literal, $tanh:path, $fast:literal) => {
         impl Real for $t {
             const NAME: &'static str = $name;
             const FAST_MATH: bool = $fast;
             const ZERO: Self = 0.0;
             const PANEL_PRODUCT: crate::gemm::PanelKernel<Self> = $panel;
+            const PACKED_ROWS: crate::mlp::PackedRowsKernel<Self> = $packed;
             const ONE: Self = 1.0;
             #[inline]
             fn from_f64(x: f64) -> Self {
@@ -136,9 +140,20 @@ impl_real!(
     "f32",
     matrixmultiply::sgemm,
     crate::gemm::panel_product_f32,
+    crate::mlp::packed_rows_f32,
     safetensors::Dtype::F32,
     4,
     crate::fastmath::tanh_f32,
     true
 );
-impl_real!(f64, "f64", matrixmultiply::dgemm, |_, _, _, _, _| false, safetensors::Dtype::F64, 8, f64::tanh, false);
+impl_real!(
+    f64,
+    "f64",
+    matrixmultiply::dgemm,
+    |_, _, _, _, _| false,
+    |_, _, _, _| false,
+    safetensors::Dtype::F64,
+    8,
+    f64::tanh,
+    false
+);
