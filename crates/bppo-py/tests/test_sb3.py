@@ -1,5 +1,8 @@
 """SB3 trains on bppo/DogStand-v0, and diagnose reads its Gaussian through the adapter."""
 
+import pathlib
+import tempfile
+
 import gymnasium as gym
 import numpy as np
 import torch
@@ -13,11 +16,18 @@ from bppo.adapters import sb3_policy
 torch.set_num_threads(1)
 
 
+def sb3_folders():
+    """The log folders SB3 opened in the system temporary directory."""
+    return set(pathlib.Path(tempfile.gettempdir()).glob("SB3-*"))
+
+
 def test_sb3_ppo_trains_on_dog_stand_and_diagnose_prints_its_cells(tmp_path, capsys):
     env = gym.make("bppo/DogStand-v0")
     model = PPO("MlpPolicy", env, n_steps=512, batch_size=128, n_epochs=2, seed=0, device="cpu")
+    before = sb3_folders()
     model.learn(2048)
     assert model.num_timesteps == 2048
+    assert sb3_folders() == before, "learn must log into the test's own directory (conftest)"
     model.save(tmp_path / "dog.zip")
     loaded = PPO.load(tmp_path / "dog.zip", device="cpu")
 
