@@ -6,8 +6,7 @@
 //! Per network size (a Dog minibatch: 64 rows of 223-64-64-38; a MyoLeg one: 128 rows of
 //! 101-512-512-80, and each critic's last layer to one value), every layer's forward product
 //! (`X W^T` added to the bias), weight gradient (`delta^T X`) and input gradient (`delta W`).
-use std::time::Instant;
-
+use bench::alternation::fastest_per_call;
 use ppo::gemm::{Operand, Shape, product, product_by_matrixmultiply};
 
 #[derive(Clone, Copy)]
@@ -21,14 +20,6 @@ fn values(n: usize, seed: u32) -> Vec<f32> {
     (0..n)
         .map(|i| ((i as u32).wrapping_mul(2_654_435_761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5)
         .collect()
-}
-
-fn time(reps: usize, mut f: impl FnMut()) -> f64 {
-    let t = Instant::now();
-    for _ in 0..reps {
-        f();
-    }
-    t.elapsed().as_secs_f64() / reps as f64
 }
 
 fn case(kind: Kind, rows: usize, n_in: usize, n_out: usize) {
@@ -45,11 +36,12 @@ fn case(kind: Kind, rows: usize, n_in: usize, n_out: usize) {
     let (m, k, n) = (shape.m, shape.k, shape.n);
     let (mut c_ours, mut c_mm, mut panel) = (vec![0.0f32; m * n], vec![0.0f32; m * n], Vec::new());
     let reps = (50_000_000 / (m * k * n)).max(1);
-    let (mut ours, mut mm) = (f64::MAX, f64::MAX);
-    for _ in 0..15 {
-        ours = ours.min(time(reps, || product(shape, a, b, &mut c_ours, &mut panel)));
-        mm = mm.min(time(reps, || product_by_matrixmultiply(shape, a, b, &mut c_mm)));
-    }
+    let (ours, mm) = fastest_per_call(
+        15,
+        reps,
+        || product(shape, a, b, &mut c_ours, &mut panel),
+        || product_by_matrixmultiply(shape, a, b, &mut c_mm),
+    );
     let name = match kind {
         Kind::Forward => "forward",
         Kind::WeightGradient => "weight gradient",

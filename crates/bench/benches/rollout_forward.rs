@@ -6,19 +6,10 @@
 //! Sizes: Dog (223-64-64-38 actor, one state per step with one environment) and MyoLeg
 //! (101-512-512-80 actor and 101-512-512-1 critic, twelve states per step; the actor also at 16
 //! and 48 states), f32. Both paths must give the same bits, which each case checks.
-use std::time::Instant;
-
+use bench::alternation::fastest_per_call;
 use ppo::mlp::{Activation, Mlp, MlpTape, PackedMlp};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-fn time(reps: usize, mut f: impl FnMut()) -> f64 {
-    let t = Instant::now();
-    for _ in 0..reps {
-        f();
-    }
-    t.elapsed().as_secs_f64() / reps as f64
-}
 
 fn case(name: &str, sizes: &[usize], rows: usize, activation: Activation) {
     let mut net = Mlp::<f32>::new(sizes, activation);
@@ -28,11 +19,12 @@ fn case(name: &str, sizes: &[usize], rows: usize, activation: Activation) {
     let (mut tape_packed, mut tape_mlp) = (MlpTape::default(), MlpTape::default());
     let madds: usize = sizes.windows(2).map(|w| w[0] * w[1]).sum::<usize>() * rows;
     let reps = (200_000_000 / madds).max(1);
-    let (mut p, mut m) = (f64::MAX, f64::MAX);
-    for _ in 0..15 {
-        p = p.min(time(reps, || packed.forward(&x, rows, &mut tape_packed)));
-        m = m.min(time(reps, || net.forward(&x, rows, &mut tape_mlp)));
-    }
+    let (p, m) = fastest_per_call(
+        15,
+        reps,
+        || packed.forward(&x, rows, &mut tape_packed),
+        || net.forward(&x, rows, &mut tape_mlp),
+    );
     assert_eq!(tape_packed.output(), tape_mlp.output(), "the two paths must give the same bits");
     println!(
         "{name:<14} {rows:3} rows {sizes:?}   Mlp::forward {:8.1} us   PackedMlp {:8.1} us   {:.2}x   ({:.1} GFLOP/s packed)",

@@ -21,11 +21,3 @@ def run_json(bppo_bin, *args):
 
     out = subprocess.run([str(bppo_bin), *map(str, args)], check=True, capture_output=True, text=True)
     return json.loads(out.stdout)
-
-
-@pytest.fixture(autouse=True)
-def sb3_logs_in_tmp_path(tmp_path, monkeypatch):
-    """SB3's ``learn`` opens a log folder on every call: ``$SB3_LOGDIR``, else a new ``SB3-<date>``
-    folder in the system temporary directory, which it leaves behind. Each test's go to its own
-    temporary directory instead."""
-    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3-logs"))

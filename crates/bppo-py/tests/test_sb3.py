@@ -5,6 +5,7 @@ import tempfile
 
 import gymnasium as gym
 import numpy as np
+import pytest
 import torch
 from stable_baselines3 import PPO
 from stable_baselines3.common.env_util import make_vec_env
@@ -14,6 +15,14 @@ import bppo
 from bppo.adapters import sb3_policy
 
 torch.set_num_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def sb3_logs_in_tmp_path(tmp_path, monkeypatch):
+    """SB3's ``learn`` opens a log folder on every call: ``$SB3_LOGDIR``, else a new ``SB3-<date>``
+    folder in the system temporary directory, which it leaves behind. Here each test's logs go to
+    its own temporary directory instead."""
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3-logs"))
 
 
 def sb3_folders():
@@ -27,7 +36,7 @@ def test_sb3_ppo_trains_on_dog_stand_and_diagnose_prints_its_cells(tmp_path, cap
     before = sb3_folders()
     model.learn(2048)
     assert model.num_timesteps == 2048
-    assert sb3_folders() == before, "learn must log into the test's own directory (conftest)"
+    assert sb3_folders() == before, "learn must log into the test's own directory (the fixture above)"
     model.save(tmp_path / "dog.zip")
     loaded = PPO.load(tmp_path / "dog.zip", device="cpu")
 

@@ -188,12 +188,12 @@ pub(crate) fn panel_product_f32(
 }
 
 #[cfg(target_arch = "x86_64")]
-mod avx512 {
+pub(crate) mod avx512 {
     use super::{DEPTH_BLOCK, Operand, PANEL, Shape, TILE_ROWS, Write};
     use std::arch::x86_64::*;
 
     /// Lanes `from..from + 16` of a panel with `cols` valid columns.
-    fn lanes(cols: usize, from: usize) -> __mmask16 {
+    pub(crate) fn lanes(cols: usize, from: usize) -> __mmask16 {
         let valid = cols.saturating_sub(from).min(16);
         ((1u32 << valid) - 1) as __mmask16
     }

@@ -345,9 +345,12 @@ pub(crate) fn packed_rows_f32(x: &[f32], n_in: usize, panels: &[f32], out: &mut 
 mod packed_avx512 {
     use super::COLUMN_BLOCK;
     use crate::gemm::DEPTH_BLOCK;
+    use crate::gemm::avx512::lanes;
     use std::arch::x86_64::*;
 
     const ROWS: usize = 12;
+    // One register of 16 f32 lanes holds a panel's row (and `lanes` masks 16).
+    const _: () = assert!(COLUMN_BLOCK == 16);
 
     /// # Safety
     /// AVX-512F; `x` is `rows x n_in`, `out` `rows x n_out`, `panels` holds
@@ -388,8 +391,7 @@ mod packed_avx512 {
     #[target_feature(enable = "avx512f")]
     unsafe fn block<const R: usize>(x: *const f32, n_in: usize, panels: &[f32], out: *mut f32, n_out: usize) {
         for (p, panel) in panels.chunks_exact(n_in * COLUMN_BLOCK).enumerate() {
-            let valid = (n_out - p * COLUMN_BLOCK).min(COLUMN_BLOCK);
-            let mask = ((1u32 << valid) - 1) as __mmask16;
+            let mask = lanes(n_out, p * COLUMN_BLOCK);
             let panel = panel.as_ptr();
             for k0 in (0..n_in).step_by(DEPTH_BLOCK) {
                 let k1 = (k0 + DEPTH_BLOCK).min(n_in);
@@ -404,7 +406,7 @@ mod packed_avx512 {
                     }
                 }
                 for (r, a) in acc.iter().enumerate() {
-                    // SAFETY: the `valid` lanes from column p * COLUMN_BLOCK are inside row r.
+                    // SAFETY: the masked lanes from column p * COLUMN_BLOCK are inside row r.
                     unsafe {
                         let o = out.add(r * n_out + p * COLUMN_BLOCK);
                         let sum = _mm512_add_ps(*a, _mm512_maskz_loadu_ps(mask, o));
