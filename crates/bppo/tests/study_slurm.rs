@@ -2,11 +2,11 @@
 //! this test through `tools/slurm-single-node.sh` (which installs the packages when missing). A tiny
 //! study goes from `sbatch` submission (training array, dependent analysis array, report job) to
 //! its report, then a study of a `gym:` task (Pendulum, one Python worker per environment, started
-//! by the Slurm job) does the same. A third study trains longer than its one-minute time limit
-//! allows: Slurm signals the training task before the limit, the run stops with its resume state
-//! written, the task requeues itself and resumes, the analyses wait for the last attempt, and the
-//! checkpoints and results equal those of the same study run locally without interruption. If Slurm
-//! cannot be started the test fails; it never skips.
+//! by the Slurm job) does the same. A third study's training task is sent, mid-run, the signal its
+//! `--signal` directive asks Slurm to send before the time limit: the run stops with its resume
+//! state written, the task requeues itself and resumes, the analyses wait for the last attempt, and
+//! the checkpoints and results equal those of the same study run locally without interruption. If
+//! Slurm cannot be started the test fails; it never skips.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -125,8 +125,10 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     let ha = md.lines().find(|l| l.starts_with("| H(a) |")).unwrap();
     assert!(!ha.contains("missing"), "{ha}");
 
-    // Longer than the time limit: about 37 s of training under a one-minute limit whose stop
-    // signal comes 45 s early (Slurm delivers it up to a minute early; measured 9 to 27 s in).
+    // Stopped mid-run by the signal `--signal=B:USR1@45` asks for. The test sends it itself, to the
+    // batch shell as Slurm does, once the first checkpoint is written: when Slurm delivers it
+    // depends on its periodic time-limit check (measured 9 to 27 s into a one-minute limit), so a
+    // run short enough for a test could finish first and leave nothing tested.
     let long_spec = tmp.path().join("tiny-long.toml");
     std::fs::write(&long_spec, LONG_SPEC).unwrap();
     let reference = tmp.path().join("long-local");
@@ -145,13 +147,49 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
         "slurm",
         "--dir",
         long_dir.to_str().unwrap(),
-        "--sbatch=--time=1",
+        "--sbatch=--time=10",
         "--stop-grace",
         "45",
     ]);
     assert!(out.status.success(), "submission failed: {}", String::from_utf8_lossy(&out.stderr));
+    let said = String::from_utf8_lossy(&out.stdout).to_string();
+    let train_job = said
+        .strip_prefix("submitted: train ")
+        .and_then(|rest| rest.split_whitespace().next())
+        .unwrap_or_else(|| panic!("no training job id in: {said}"))
+        .to_string();
     let script = std::fs::read_to_string(long_dir.join("slurm/train.sbatch")).unwrap();
-    assert!(script.contains("#SBATCH --signal=B:USR1@45") && script.contains("#SBATCH --requeue"), "{script}");
+    assert!(
+        script.contains("#SBATCH --signal=B:USR1@45")
+            && script.contains("#SBATCH --requeue")
+            && script.contains("#SBATCH --time=10"),
+        "{script}"
+    );
+    let checkpoints = long_dir.join("runs/latent-s0/checkpoints");
+    let first_checkpoint_written = || {
+        std::fs::read_dir(&checkpoints).is_ok_and(|entries| {
+            entries.filter_map(Result::ok).any(|e| e.path().extension().is_some_and(|x| x == "safetensors"))
+        })
+    };
+    let t0 = Instant::now();
+    while !first_checkpoint_written() {
+        assert!(
+            t0.elapsed() < Duration::from_secs(600),
+            "no checkpoint of the time-limited study after 10 minutes; logs in {}",
+            long_dir.join("logs").display()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let signalled = Command::new("scancel")
+        .args(["--batch", "--signal=USR1", &train_job])
+        .env("SLURM_CONF", &conf)
+        .output()
+        .expect("running scancel");
+    assert!(
+        signalled.status.success(),
+        "scancel --batch --signal=USR1 {train_job}: {}",
+        String::from_utf8_lossy(&signalled.stderr)
+    );
     let t0 = Instant::now();
     while !long_dir.join("manifest.json").exists() {
         assert!(
