@@ -18,8 +18,10 @@
 pub mod model;
 pub mod reference;
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::f64::consts::PI;
+use std::path::PathBuf;
+use std::sync::{Mutex, OnceLock};
 
 use crate::error::{Result, TaskError};
 use envs::{Env, EnvSpec, StepOutcome};
@@ -91,6 +93,25 @@ pub enum MuscleDynamics {
     Filter,
     Override,
     SymmetricTau,
+}
+
+impl MuscleDynamics {
+    /// The muscle time constants the variant's model has (`override` acts on the data each step).
+    pub fn time_constants(self) -> MuscleTimeConstants {
+        match self {
+            Self::Filter | Self::Override => MuscleTimeConstants::Native,
+            Self::SymmetricTau => MuscleTimeConstants::Symmetric,
+        }
+    }
+}
+
+/// The muscles' activation and deactivation time constants in the compiled model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum MuscleTimeConstants {
+    /// MyoSuite's: 10 ms activation, 40 ms deactivation.
+    Native,
+    /// Both [`SYMMETRIC_TAU`].
+    Symmetric,
 }
 
 /// Where episodes start.
@@ -253,9 +274,27 @@ pub(crate) fn impose_joint_couplings(model: &MjModel, qpos: &mut [f64]) {
     }
 }
 
-/// The model of one task variant: myosuite's spec plus 14 motors, compiled, terrain hidden, and
-/// the muscle time constants of the variant.
-pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Result<MjModel> {
+/// The compiled model of a task variant, built on first use and shared, read-only, by every
+/// instance in the process (as dog-stand's is): twelve instances would otherwise compile twelve
+/// times and hold twelve copies of a model of about 27 MB (mostly meshes). The key is every
+/// argument of [`build_task_model`].
+pub fn shared_task_model(assets: &MyoSuiteAssets, tau: MuscleTimeConstants) -> Result<&'static MjModel> {
+    type Key = (PathBuf, PathBuf, MuscleTimeConstants);
+    static MODELS: OnceLock<Mutex<HashMap<Key, &'static MjModel>>> = OnceLock::new();
+    let key = (assets.myo_sim_models.clone(), assets.myosuite_assets.clone(), tau);
+    // Held while compiling: a second caller wants the same model and waits for it.
+    let mut models = MODELS.get_or_init(Mutex::default).lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+    if let Some(&model) = models.get(&key) {
+        return Ok(model);
+    }
+    let model: &'static MjModel = Box::leak(Box::new(build_task_model(assets, tau)?));
+    models.insert(key, model);
+    Ok(model)
+}
+
+/// The model of one task variant: myosuite's spec plus 14 motors, compiled, terrain hidden, with
+/// the variant's muscle time constants.
+pub fn build_task_model(assets: &MyoSuiteAssets, tau: MuscleTimeConstants) -> Result<MjModel> {
     let mut spec = assets.myosuite_spec()?;
     for joint in TRACKED_JOINTS {
         let act = spec.add_actuator().with_trntype(MjtTrn::mjTRN_JOINT);
@@ -266,7 +305,7 @@ pub fn build_task_model(assets: &MyoSuiteAssets, options: &MyoLegOptions) -> Res
         act.set_ctrllimited(MjtLimited::mjLIMITED_TRUE);
         *act.ctrlrange_mut() = [-1.0, 1.0];
     }
-    if options.muscle_dynamics == MuscleDynamics::SymmetricTau {
+    if tau == MuscleTimeConstants::Symmetric {
         for act in spec.actuator_iter_mut() {
             if act.dyntype() == MjtDyn::mjDYN_MUSCLE {
                 let prm = act.dynprm_mut();
@@ -305,7 +344,7 @@ fn check_model(model: &MjModel) -> Result<()> {
 pub struct MyoLegWalk {
     spec: EnvSpec,
     options: MyoLegOptions,
-    data: MjData<Box<MjModel>>,
+    data: MjData<&'static MjModel>,
     reference: ReferenceGait,
     tracked_qpos: [usize; 14],
     tracked_dof: [usize; 14],
@@ -347,7 +386,7 @@ impl MyoLegWalk {
     }
 
     pub fn with_assets(assets: &MyoSuiteAssets, options: MyoLegOptions) -> Result<Self> {
-        let model = build_task_model(assets, &options)?;
+        let model = shared_task_model(assets, options.muscle_dynamics.time_constants())?;
         let id = |t: MjtObjBase, n: &str| {
             model.name_to_id(t, n).ok_or_else(|| TaskError::Model(format!("MyoLeg model has no {n}")))
         };
@@ -366,7 +405,7 @@ impl MyoLegWalk {
         let collision_geoms: Vec<usize> = (0..model.ffi().ngeom as usize)
             .filter(|&g| model.geom_contype()[g] != 0 && model.geom_bodyid()[g] != 0)
             .collect();
-        let reference = ReferenceGait::load(&assets.gait_cycle_csv(), &model, &tracked_qpos, options.cycle_period)?;
+        let reference = ReferenceGait::load(&assets.gait_cycle_csv(), model, &tracked_qpos, options.cycle_period)?;
         let action_dim = options.action_dim();
         let (lo, hi) = match options.actuation {
             Actuation::Muscle => (0.0, 1.0),
@@ -381,7 +420,7 @@ impl MyoLegWalk {
             control_dt: TIMESTEP * FRAME_SKIP as f64,
             max_episode_steps: MAX_EPISODE_STEPS,
         };
-        let data = MjData::new(Box::new(model));
+        let data = MjData::new(model);
         Ok(Self {
             spec,
             options,
@@ -408,7 +447,7 @@ impl MyoLegWalk {
     }
 
     /// Read access to the simulation state (tests, replay).
-    pub fn data(&self) -> &MjData<Box<MjModel>> {
+    pub fn data(&self) -> &MjData<&'static MjModel> {
         &self.data
     }
 

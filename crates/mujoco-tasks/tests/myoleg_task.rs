@@ -177,6 +177,33 @@ fn symmetric_tau_sets_deactivation_equal_to_activation() {
 }
 
 #[test]
+fn instances_of_a_variant_share_one_compiled_model_and_nothing_else() {
+    let (a, b) = (env("muscle", "filter"), env("motor", "override"));
+    // Actuation and the activation override act on the data, not the model: one copy serves both.
+    assert!(std::ptr::eq(a.model(), b.model()));
+    assert!(!std::ptr::eq(a.model(), env("muscle", "symmetric-tau").model()));
+    // An instance stepped alone and one stepped in turn with another on the same model agree bit for bit.
+    let mut rng = ChaCha8Rng::seed_from_u64(7);
+    let actions: Vec<Vec<f64>> = (0..40).map(|_| random_action(&a, &mut rng)).collect();
+    let run = |interleave: bool| -> Vec<u64> {
+        let (mut e, mut other) = (env("muscle", "filter"), env("muscle", "filter"));
+        let (mut obs, mut other_obs) = (vec![0.0; OBS_DIM], vec![0.0; OBS_DIM]);
+        e.reset(5, &mut obs);
+        other.reset(6, &mut other_obs);
+        let mut bits = Vec::new();
+        for (t, action) in actions.iter().enumerate() {
+            if interleave {
+                other.step(&actions[actions.len() - 1 - t], &mut other_obs);
+            }
+            e.step(action, &mut obs);
+            bits.extend(obs.iter().map(|x| x.to_bits()));
+        }
+        bits
+    };
+    assert_eq!(run(false), run(true));
+}
+
+#[test]
 fn override_sets_activation_to_the_command_after_one_step() {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut over = env("muscle", "override");
