@@ -2,7 +2,7 @@
 """MyoLeg training throughput, bppo's `sb3-myoleg` preset against Stable-Baselines3's PPO with the same
 hyperparameters on the same task, measured side by side in one invocation:
 
-  .venv/bin/python tools/myoleg_vs_sb3.py [--rollouts 2] [--bppo target/release/bppo]
+  .venv/bin/python tools/myoleg_vs_sb3.py [--rollouts 2] [--rounds 1] [--bppo target/release/bppo]
 
 bppo: `bppo bench train --preset sb3-myoleg --condition none --steps R*24576 --json` (12 envs,
 2048-step rollouts per env, 512-512 ReLU actor and critic, 10 epochs of 128-sample minibatches;
@@ -16,6 +16,10 @@ Two timings per side: training alone (SB3: `learn(R*24576)`, rollouts and update
 SubprocVecEnv and the model are built; bppo: its training run less its setup, the building of the
 trainer and its environments) and with the setup (SB3: from before the SubprocVecEnv is built;
 bppo: the whole training run). Prints all four and both ratios.
+
+On a shared host one pair's ratio moves by +-15% with the neighbours' load, so `--rounds N` runs N
+pairs back to back, the order alternating (bppo first in odd rounds, SB3 first in even ones), and
+ends with the median ratio over the rounds and its range.
 """
 
 import argparse
@@ -71,29 +75,66 @@ def sb3(rollouts: int) -> tuple[float, float]:
     return steps / (t1 - t0), steps / (t1 - t_setup)
 
 
-def main():
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--rollouts", type=int, default=2)
-    ap.add_argument("--bppo", default=str(ROOT / "target" / "release" / "bppo"), help="the bppo binary to measure")
-    a = ap.parse_args()
-    os.environ.setdefault("MUJOCO_GL", "disable")
-    steps = a.rollouts * 12 * 2048
+def positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a whole number of at least 1")
+    return value
+
+
+def bppo(binary: str, steps: int) -> dict:
     out = subprocess.run(
-        [a.bppo, "bench", "train", "--preset", "sb3-myoleg", "--condition", "none", "--steps", str(steps), "--json",
+        [binary, "bench", "train", "--preset", "sb3-myoleg", "--condition", "none", "--steps", str(steps), "--json",
          "--ceiling-steps", "200"],
         check=True, capture_output=True, text=True,
     )
-    ours = json.loads(out.stdout.strip().splitlines()[-1])
-    bppo_rate, bppo_with_setup = ours["after_setup_steps_per_s"], ours["train_steps_per_s"]
-    sb3_rate, sb3_with_setup = sb3(a.rollouts)
-    print(json.dumps({
-        "steps": steps,
-        "bppo_steps_per_s": bppo_rate, "sb3_steps_per_s": sb3_rate, "ratio": bppo_rate / sb3_rate,
-        "bppo_setup_s": ours["setup_s"],
-        "bppo_with_setup_steps_per_s": bppo_with_setup, "sb3_with_setup_steps_per_s": sb3_with_setup,
-        "ratio_with_setup": bppo_with_setup / sb3_with_setup,
-    }))
-    print(f"MyoLeg training, {steps} steps: bppo {bppo_rate:.1f} steps/s, SB3 {sb3_rate:.1f} steps/s, ratio {bppo_rate / sb3_rate:.2f}x")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def median(values: list[float]) -> float:
+    v = sorted(values)
+    n = len(v)
+    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--rollouts", type=positive, default=2, help="rollouts of 24576 steps each side trains")
+    ap.add_argument("--rounds", type=positive, default=1, help="pairs to run, alternating which side goes first")
+    ap.add_argument("--bppo", default=str(ROOT / "target" / "release" / "bppo"), help="the bppo binary to measure")
+    a = ap.parse_args()
+    if not os.access(a.bppo, os.X_OK):
+        ap.error(f"--bppo {a.bppo!r}: expected an executable bppo binary (build it with `cargo build --release`)")
+    os.environ.setdefault("MUJOCO_GL", "disable")
+    steps = a.rollouts * 12 * 2048
+    ratios, ratios_with_setup = [], []
+    for round_ in range(1, a.rounds + 1):
+        if round_ % 2:
+            ours = bppo(a.bppo, steps)
+            sb3_rate, sb3_with_setup = sb3(a.rollouts)
+        else:
+            sb3_rate, sb3_with_setup = sb3(a.rollouts)
+            ours = bppo(a.bppo, steps)
+        bppo_rate, bppo_with_setup = ours["after_setup_steps_per_s"], ours["train_steps_per_s"]
+        ratios.append(bppo_rate / sb3_rate)
+        ratios_with_setup.append(bppo_with_setup / sb3_with_setup)
+        print(json.dumps({
+            "round": round_, "steps": steps,
+            "bppo_steps_per_s": bppo_rate, "sb3_steps_per_s": sb3_rate, "ratio": ratios[-1],
+            "bppo_setup_s": ours["setup_s"],
+            "bppo_with_setup_steps_per_s": bppo_with_setup, "sb3_with_setup_steps_per_s": sb3_with_setup,
+            "ratio_with_setup": ratios_with_setup[-1],
+        }), flush=True)
+        print(f"MyoLeg training, {steps} steps, round {round_}: bppo {bppo_rate:.1f} steps/s, "
+              f"SB3 {sb3_rate:.1f} steps/s, ratio {ratios[-1]:.2f}x", flush=True)
+    if a.rounds > 1:
+        print(json.dumps({"rounds": a.rounds, "median_ratio": median(ratios), "min_ratio": min(ratios),
+                          "max_ratio": max(ratios), "median_ratio_with_setup": median(ratios_with_setup)}))
+        print(f"median over {a.rounds} rounds: {median(ratios):.2f}x (range {min(ratios):.2f}x-{max(ratios):.2f}x); "
+              f"with the setup {median(ratios_with_setup):.2f}x")
 
 
 if __name__ == "__main__":
