@@ -154,7 +154,8 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     assert!(out.status.success(), "submission failed: {}", String::from_utf8_lossy(&out.stderr));
     let said = String::from_utf8_lossy(&out.stdout).to_string();
     let train_job = said
-        .strip_prefix("submitted: train ")
+        .lines()
+        .find_map(|line| line.strip_prefix("submitted: train "))
         .and_then(|rest| rest.split_whitespace().next())
         .unwrap_or_else(|| panic!("no training job id in: {said}"))
         .to_string();
