@@ -26,6 +26,7 @@ import argparse
 import json
 import os
 import pathlib
+import statistics
 import subprocess
 import time
 
@@ -94,12 +95,6 @@ def bppo(binary: str, steps: int) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def median(values: list[float]) -> float:
-    v = sorted(values)
-    n = len(v)
-    return v[n // 2] if n % 2 else 0.5 * (v[n // 2 - 1] + v[n // 2])
-
-
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--rollouts", type=positive, default=2, help="rollouts of 24576 steps each side trains")
@@ -131,10 +126,10 @@ def main():
         print(f"MyoLeg training, {steps} steps, round {round_}: bppo {bppo_rate:.1f} steps/s, "
               f"SB3 {sb3_rate:.1f} steps/s, ratio {ratios[-1]:.2f}x", flush=True)
     if a.rounds > 1:
-        print(json.dumps({"rounds": a.rounds, "median_ratio": median(ratios), "min_ratio": min(ratios),
-                          "max_ratio": max(ratios), "median_ratio_with_setup": median(ratios_with_setup)}))
-        print(f"median over {a.rounds} rounds: {median(ratios):.2f}x (range {min(ratios):.2f}x-{max(ratios):.2f}x); "
-              f"with the setup {median(ratios_with_setup):.2f}x")
+        print(json.dumps({"rounds": a.rounds, "median_ratio": statistics.median(ratios), "min_ratio": min(ratios),
+                          "max_ratio": max(ratios), "median_ratio_with_setup": statistics.median(ratios_with_setup)}))
+        print(f"median over {a.rounds} rounds: {statistics.median(ratios):.2f}x (range {min(ratios):.2f}x-{max(ratios):.2f}x); "
+              f"with the setup {statistics.median(ratios_with_setup):.2f}x")
 
 
 if __name__ == "__main__":

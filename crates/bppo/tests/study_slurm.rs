@@ -56,6 +56,16 @@ fn start_slurm() -> PathBuf {
     PathBuf::from(String::from_utf8_lossy(&out.stdout).trim().to_string())
 }
 
+/// Polls `done` every `every` until it holds; fails after `limit` with `what` (which names where
+/// the logs are).
+fn wait_until(limit: Duration, every: Duration, what: &str, mut done: impl FnMut() -> bool) {
+    let t0 = Instant::now();
+    while !done() {
+        assert!(t0.elapsed() < limit, "{what} after {} s", limit.as_secs());
+        std::thread::sleep(every);
+    }
+}
+
 #[test]
 fn slurm_executor_runs_a_study_from_submission_to_report() {
     let conf = start_slurm();
@@ -72,15 +82,8 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     assert!(said.contains("submitted: train "), "{said}");
     // manifest.json is the report job's last write.
     let manifest = dir.join("manifest.json");
-    let t0 = Instant::now();
-    while !manifest.exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "no report after 10 minutes; logs in {}",
-            dir.join("logs").display()
-        );
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    let what = format!("no report; logs in {}", dir.join("logs").display());
+    wait_until(Duration::from_secs(600), Duration::from_millis(500), &what, || manifest.exists());
     // The report job runs last (afterany on the analysis array): by now every job is done.
     let st = run(&["study", "status", dir.to_str().unwrap()]);
     let text = String::from_utf8_lossy(&st.stdout).to_string();
@@ -111,15 +114,8 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
     let out =
         run(&["study", "run", gym_spec.to_str().unwrap(), "--executor", "slurm", "--dir", gym_dir.to_str().unwrap()]);
     assert!(out.status.success(), "submission failed: {}", String::from_utf8_lossy(&out.stderr));
-    let t0 = Instant::now();
-    while !gym_dir.join("manifest.json").exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "no report of the gym: study after 10 minutes; logs in {}",
-            gym_dir.join("logs").display()
-        );
-        std::thread::sleep(Duration::from_millis(500));
-    }
+    let what = format!("no report of the gym: study; logs in {}", gym_dir.join("logs").display());
+    wait_until(Duration::from_secs(600), Duration::from_millis(500), &what, || gym_dir.join("manifest.json").exists());
     let md = std::fs::read_to_string(gym_dir.join("report/report.md")).unwrap();
     assert!(md.contains("gym:Pendulum-v1"), "{md}");
     let ha = md.lines().find(|l| l.starts_with("| H(a) |")).unwrap();
@@ -172,15 +168,8 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
             entries.filter_map(Result::ok).any(|e| e.path().extension().is_some_and(|x| x == "safetensors"))
         })
     };
-    let t0 = Instant::now();
-    while !first_checkpoint_written() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(600),
-            "no checkpoint of the time-limited study after 10 minutes; logs in {}",
-            long_dir.join("logs").display()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    let what = format!("no checkpoint of the time-limited study; logs in {}", long_dir.join("logs").display());
+    wait_until(Duration::from_secs(600), Duration::from_millis(100), &what, first_checkpoint_written);
     let signalled = Command::new("scancel")
         .args(["--batch", "--signal=USR1", &train_job])
         .env("SLURM_CONF", &conf)
@@ -191,15 +180,8 @@ fn slurm_executor_runs_a_study_from_submission_to_report() {
         "scancel --batch --signal=USR1 {train_job}: {}",
         String::from_utf8_lossy(&signalled.stderr)
     );
-    let t0 = Instant::now();
-    while !long_dir.join("manifest.json").exists() {
-        assert!(
-            t0.elapsed() < Duration::from_secs(900),
-            "no report of the time-limited study after 15 minutes; logs in {}",
-            long_dir.join("logs").display()
-        );
-        std::thread::sleep(Duration::from_millis(1000));
-    }
+    let what = format!("no report of the time-limited study; logs in {}", long_dir.join("logs").display());
+    wait_until(Duration::from_secs(900), Duration::from_secs(1), &what, || long_dir.join("manifest.json").exists());
     let train_log: String = std::fs::read_dir(long_dir.join("logs"))
         .unwrap()
         .map(|e| e.unwrap().path())
