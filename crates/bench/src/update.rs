@@ -74,10 +74,16 @@ pub struct UpdateTiming {
     pub minibatches: usize,
     pub minibatch_size: usize,
     pub condition: String,
-    /// Seconds per update phase (one rollout), every repeat.
+    /// Seconds per update phase (one rollout), every repeat, without the random draws made ahead.
     pub seconds: Vec<f64>,
     pub median_seconds: f64,
     pub ms_per_minibatch: f64,
+    /// Epochs of permutations and normals drawn before each update phase, as training draws them
+    /// during the rollout when there is a second update thread (`ppo::draws`); the update phase
+    /// draws the rest itself, inside `seconds`.
+    pub epochs_drawn_ahead: usize,
+    /// Median seconds of those draws made ahead (outside `seconds`; in training, beside the rollout).
+    pub median_ahead_seconds: f64,
 }
 
 geometry::named_enum! {
@@ -140,15 +146,16 @@ fn run<T: Real>(size: UpdateSize, cfg: TrainConfig, dims: StandInDims, repeats: 
     let factory = StandInFactory { obs_dim: dims.obs_dim, action_dim: dims.action_dim, unit_box: dims.unit_box };
     let mut t = Trainer::<T>::new(cfg.clone(), &factory)?;
     t.run_iteration()?; // fills the rollout (and warms caches)
-    let mut seconds = Vec::new();
+    let (mut seconds, mut ahead_seconds, mut epochs_drawn_ahead) = (Vec::new(), Vec::new(), 0);
     for _ in 0..repeats.max(1) {
+        let ahead = Instant::now();
+        epochs_drawn_ahead = t.draw_update_ahead();
+        ahead_seconds.push(ahead.elapsed().as_secs_f64());
         let start = Instant::now();
         t.update_only(cfg.learning_rate)?;
         seconds.push(start.elapsed().as_secs_f64());
     }
-    let mut sorted = seconds.clone();
-    sorted.sort_by(|a, b| a.partial_cmp(b).unwrap());
-    let median = sorted[sorted.len() / 2];
+    let median = median_of(&seconds);
     let minibatches = cfg.update_epochs * cfg.batch_size() / cfg.minibatch_size;
     Ok(UpdateTiming {
         size,
@@ -160,5 +167,13 @@ fn run<T: Real>(size: UpdateSize, cfg: TrainConfig, dims: StandInDims, repeats: 
         seconds,
         median_seconds: median,
         ms_per_minibatch: 1e3 * median / minibatches as f64,
+        epochs_drawn_ahead,
+        median_ahead_seconds: median_of(&ahead_seconds),
     })
+}
+
+fn median_of(xs: &[f64]) -> f64 {
+    let mut sorted = xs.to_vec();
+    sorted.sort_by(f64::total_cmp);
+    sorted[sorted.len() / 2]
 }

@@ -38,6 +38,7 @@
 pub mod adam;
 pub mod checkpoint;
 pub mod config;
+pub mod draws;
 pub mod error;
 pub mod gsde;
 

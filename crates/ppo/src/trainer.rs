@@ -19,15 +19,14 @@ use envs::{EnvFactory, EnvSpec, VecEnv};
 use geometry::cells::PolicyBatch;
 use geometry::margin::RangeMargin;
 use rand::SeedableRng;
-use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, StandardNormal};
 
 use crate::adam::Adam;
 use crate::checkpoint::{
     AdamMeta, CODE_REVISION, CheckpointFile, CheckpointKind, CheckpointMeta, EnvMeta, FORMAT, RngState, TensorSet,
 };
 use crate::config::{TrainConfig, Truncation};
+use crate::draws::{AHEAD_BYTES, DrawShape, UpdateDraws};
 use crate::head::ClipCounts;
 use crate::loss::{LossSettings, LossStats, RolloutRows};
 use crate::metrics::IterationMetrics;
@@ -80,6 +79,8 @@ pub struct Trainer<T: Real> {
     ws: PolicyWorkspace<T>,
     /// gSDE's exploration matrix of each environment (redrawn at every rollout's start).
     gsde_noise: Vec<Vec<f64>>,
+    /// The update phase's permutations and normals (see [`crate::draws`]).
+    draws: UpdateDraws,
 }
 
 impl<T: Real> Trainer<T> {
@@ -130,6 +131,7 @@ impl<T: Real> Trainer<T> {
             step_ws: StepWorkspace::default(),
             ws: PolicyWorkspace::default(),
             gsde_noise: Vec::new(),
+            draws: UpdateDraws::default(),
         })
     }
 
@@ -164,7 +166,10 @@ impl<T: Real> Trainer<T> {
             self.cfg.learning_rate
         };
 
-        let rollout = self.collect_rollout()?;
+        let rollout = match self.epochs_to_draw_ahead() {
+            0 => self.collect_rollout()?,
+            epochs => self.collect_rollout_drawing_ahead(epochs)?,
+        };
         self.global_step += batch as u64;
         let mut last_values = Vec::new();
         let mut out = Vec::new();
@@ -192,6 +197,58 @@ impl<T: Real> Trainer<T> {
         self.iteration += 1;
         m.sps = batch as f64 / start.elapsed().as_secs_f64();
         Ok(m)
+    }
+
+    fn draw_shape(&self) -> DrawShape {
+        DrawShape {
+            batch: self.cfg.batch_size(),
+            noise_per_state: self.settings.objective.entropy_noise_per_state(self.spec.action_dim),
+        }
+    }
+
+    /// How many epochs of the next update's random draws to make while the rollout runs: none
+    /// with one update thread (no core to spare) or nothing worth drawing (no entropy estimator:
+    /// a permutation is microseconds), else as many as fit in [`AHEAD_BYTES`].
+    fn epochs_to_draw_ahead(&self) -> usize {
+        let shape = self.draw_shape();
+        if !self.threads.is_parallel() || shape.noise_per_state == 0 {
+            return 0;
+        }
+        shape.epochs_within(self.cfg.update_epochs, AHEAD_BYTES)
+    }
+
+    /// [`Trainer::collect_rollout`] while a second thread draws the first `epochs` epochs of the
+    /// next update's permutations and normals, which would otherwise be drawn one minibatch at a
+    /// time on the update's critical path (about a seventh of a Dog-size update on two threads). A
+    /// single environment's rollout leaves that core idle. Should the thread not start, the update
+    /// draws them itself.
+    fn collect_rollout_drawing_ahead(&mut self, epochs: usize) -> Result<RolloutStats> {
+        let shape = self.draw_shape();
+        let mut rng = self.rng_update.clone();
+        let mut draws = std::mem::take(&mut self.draws);
+        let (rollout, drawn) = std::thread::scope(|s| {
+            let drawer = std::thread::Builder::new().name("bppo-draws".into()).spawn_scoped(s, move || {
+                draws.draw_ahead(&mut rng, shape, epochs);
+                (rng, draws)
+            });
+            let rollout = self.collect_rollout();
+            (rollout, drawer.map(|h| h.join()))
+        });
+        match drawn {
+            Ok(Ok((rng, draws))) => (self.rng_update, self.draws) = (rng, draws),
+            Ok(Err(panic)) => std::panic::resume_unwind(panic),
+            Err(_) => {}
+        }
+        rollout
+    }
+
+    /// Draws the next update's random numbers now, as [`Trainer::run_iteration`] does while the
+    /// rollout runs (benchmarks: the update phase as it runs in training). Returns the epochs drawn.
+    pub fn draw_update_ahead(&mut self) -> usize {
+        let epochs = self.epochs_to_draw_ahead();
+        let shape = self.draw_shape();
+        self.draws.draw_ahead(&mut self.rng_update, shape, epochs);
+        epochs
     }
 
     /// Steps every environment `num_steps` times with actions sampled from the policy, filling the
@@ -355,17 +412,16 @@ impl<T: Real> Trainer<T> {
         let cfg = &self.cfg;
         let (od, ad) = (self.spec.obs_dim, self.spec.action_dim);
         let n = cfg.minibatch_size;
-        let noise = self.settings.objective.entropy_noise_per_state(ad);
-        let mut idx: Vec<usize> = (0..cfg.batch_size()).collect();
+        let shape = self.draw_shape();
+        let noise = shape.noise_per_state;
         let mut sum = LossStats::default();
         let mut grad_norm_sum = 0.0;
         let mut n_mb = 0;
         let mut mb_obs: Vec<T> = Vec::with_capacity(n * od);
         let (mut s, mut lp, mut adv, mut ret, mut val) = (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
-        let mut eps = Vec::new();
-        for _ in 0..cfg.update_epochs {
-            idx.shuffle(&mut self.rng_update);
-            for chunk in idx.chunks(n) {
+        for epoch in 0..cfg.update_epochs {
+            let draws = self.draws.epoch(epoch, &mut self.rng_update, shape);
+            for (j, chunk) in draws.order.chunks(n).enumerate() {
                 // Gather the minibatch.
                 mb_obs.clear();
                 s.clear();
@@ -382,11 +438,6 @@ impl<T: Real> Trainer<T> {
                     ret.push(r.returns[k]);
                     val.push(r.values[k]);
                 }
-                // The entropy estimator's normals are drawn per minibatch, after the permutation.
-                eps.clear();
-                for _ in 0..chunk.len() * noise {
-                    eps.push(StandardNormal.sample(&mut self.rng_update));
-                }
                 let mb = MinibatchInput {
                     n: chunk.len(),
                     obs: &mb_obs,
@@ -396,7 +447,7 @@ impl<T: Real> Trainer<T> {
                         advantages: &adv,
                         returns: &ret,
                         old_values: &val,
-                        entropy_eps: &eps,
+                        entropy_eps: draws.minibatch_eps(j * n, chunk.len(), noise),
                     },
                 };
                 let report = minibatch_step(
@@ -423,6 +474,7 @@ impl<T: Real> Trainer<T> {
                 n_mb += 1;
             }
         }
+        self.draws.finish();
         Ok((sum, grad_norm_sum, n_mb))
     }
 

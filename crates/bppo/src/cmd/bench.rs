@@ -96,8 +96,8 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
     let condition = a.condition;
     if !a.json {
         println!(
-            "{:<7} {:<4} {:>7} {:>12} {:>10} {:>14}",
-            "size", "prec", "threads", "minibatches", "median_s", "ms/minibatch"
+            "{:<7} {:<4} {:>7} {:>12} {:>10} {:>14} {:>20}",
+            "size", "prec", "threads", "minibatches", "median_s", "ms/minibatch", "drawn ahead (ms)"
         );
     }
     for size in sizes {
@@ -109,20 +109,24 @@ fn update(a: UpdateArgs) -> anyhow::Result<ExitCode> {
                     println!("{}", serde_json::to_string(&t)?);
                 } else {
                     println!(
-                        "{:<7} {:<4} {:>7} {:>8} x{:<3} {:>10.4} {:>14.3}",
+                        "{:<7} {:<4} {:>7} {:>8} x{:<3} {:>10.4} {:>14.3} {:>20}",
                         t.size.name(),
                         t.precision,
                         t.update_threads,
                         t.minibatches,
                         t.minibatch_size,
                         t.median_seconds,
-                        t.ms_per_minibatch
+                        t.ms_per_minibatch,
+                        format!("{} epochs, {:.1}", t.epochs_drawn_ahead, 1e3 * t.median_ahead_seconds)
                     );
                 }
             }
         }
     }
     if !a.json {
+        println!(
+            "median_s leaves out the draws made ahead: in training they are made during the rollout, on the second update thread's core."
+        );
         println!(
             "PyTorch is not installed here; reference numbers for CleanRL (0.7-0.8 s Dog-size) and SB3 (1.1-1.3 s MyoLeg-size) are in BENCHMARKS.md."
         );
