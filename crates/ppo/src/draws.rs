@@ -12,7 +12,7 @@ use rand_distr::{Distribution, StandardNormal};
 
 /// The most memory the draws made ahead may take; the epochs beyond it are drawn in the update.
 /// (Dog-Stand's `cleanrl-dog` needs 12.6 MB for all ten epochs; MyoLeg's executed-entropy runs,
-/// 31 MB an epoch, draw in the update.)
+/// 32 MB an epoch, draw in the update.)
 pub const AHEAD_BYTES: usize = 16 << 20;
 
 /// How much is drawn per epoch.
