@@ -237,6 +237,7 @@ impl<T: Real> Trainer<T> {
         match drawn {
             Ok(Ok((rng, draws))) => (self.rng_update, self.draws) = (rng, draws),
             Ok(Err(panic)) => std::panic::resume_unwind(panic),
+            // The thread did not start: nothing was drawn and the stream is as it was.
             Err(_) => {}
         }
         rollout
