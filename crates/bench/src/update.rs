@@ -18,6 +18,8 @@ use ppo::objective::Condition;
 use ppo::real::Real;
 use ppo::trainer::Trainer;
 
+use crate::tasks::median;
+
 /// A task with given dimensions and random observations (the update does not care about dynamics).
 struct StandIn {
     spec: EnvSpec,
@@ -155,7 +157,7 @@ fn run<T: Real>(size: UpdateSize, cfg: TrainConfig, dims: StandInDims, repeats: 
         t.update_only(cfg.learning_rate)?;
         seconds.push(start.elapsed().as_secs_f64());
     }
-    let median = median_of(&seconds);
+    let median_seconds = median(seconds.clone());
     let minibatches = cfg.update_epochs * cfg.batch_size() / cfg.minibatch_size;
     Ok(UpdateTiming {
         size,
@@ -165,15 +167,9 @@ fn run<T: Real>(size: UpdateSize, cfg: TrainConfig, dims: StandInDims, repeats: 
         minibatch_size: cfg.minibatch_size,
         condition: cfg.condition.name().to_string(),
         seconds,
-        median_seconds: median,
-        ms_per_minibatch: 1e3 * median / minibatches as f64,
+        median_seconds,
+        ms_per_minibatch: 1e3 * median_seconds / minibatches as f64,
         epochs_drawn_ahead,
-        median_ahead_seconds: median_of(&ahead_seconds),
+        median_ahead_seconds: median(ahead_seconds),
     })
-}
-
-fn median_of(xs: &[f64]) -> f64 {
-    let mut sorted = xs.to_vec();
-    sorted.sort_by(f64::total_cmp);
-    sorted[sorted.len() / 2]
 }
