@@ -95,7 +95,13 @@ pub fn product_by_matrixmultiply<T: Real>(shape: Shape, a: Operand<'_, T>, b: Op
 fn check<T>(Shape { m, k, n, .. }: Shape, a: Operand<'_, T>, b: Operand<'_, T>, c: &[T]) {
     assert!(a.covers(m, k), "product: A does not hold an {m} x {k} matrix with its strides");
     assert!(b.covers(k, n), "product: B does not hold a {k} x {n} matrix with its strides");
-    assert!(c.len() >= m * n, "product: C has {} values, expected at least {m} x {n}", c.len());
+    // Checked: a wrapped `m * n` would let a short `c` pass and the kernels write past its end.
+    let cells = m.checked_mul(n);
+    assert!(
+        cells.is_some_and(|cells| c.len() >= cells),
+        "product: C has {} values, expected at least {m} x {n}",
+        c.len()
+    );
 }
 
 /// matrixmultiply's product on operands [`check`]ed by the caller.
@@ -254,7 +260,9 @@ pub(crate) mod avx512 {
                 for kk in 0..depth {
                     let row = b.add(kk * op.row_stride);
                     _mm512_storeu_ps(panel.add(kk * PANEL), _mm512_maskz_loadu_ps(masks[0], row));
-                    _mm512_storeu_ps(panel.add(kk * PANEL + 16), _mm512_maskz_loadu_ps(masks[1], row.add(16)));
+                    // `wrapping_add`: with 16 or fewer columns `row + 16` lies past B's end, which
+                    // `add` may not form; the all-zero mask then reads nothing through it.
+                    _mm512_storeu_ps(panel.add(kk * PANEL + 16), _mm512_maskz_loadu_ps(masks[1], row.wrapping_add(16)));
                 }
                 return;
             }
@@ -441,6 +449,27 @@ mod tests {
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx2") {
             assert_eq!(kernel_calls, shapes.len() * 4, "the AVX-512 kernel must have run every product");
+        }
+    }
+
+    /// `m * n` wraps to 0 here: unchecked, the empty `C` passed and both products wrote past it.
+    #[test]
+    fn a_product_whose_size_wraps_is_refused() {
+        let (a, b) = ([1.0f32; 1], [1.0f32; 2]);
+        let m = usize::MAX / 2 + 1;
+        // A row stride of 0 makes every row of A the same value, so A "covers" m rows.
+        let a = Operand { data: &a, row_stride: 0, col_stride: 1 };
+        let b = Operand::rows(&b, 2);
+        for by_matrixmultiply in [false, true] {
+            let r = std::panic::catch_unwind(|| {
+                let mut c: [f32; 0] = [];
+                if by_matrixmultiply {
+                    product_by_matrixmultiply(Shape::overwrite(m, 1, 2), a, b, &mut c);
+                } else {
+                    product(Shape::overwrite(m, 1, 2), a, b, &mut c, &mut Vec::new());
+                }
+            });
+            assert!(r.is_err(), "a {m} x 2 C in 0 values must be refused (by matrixmultiply: {by_matrixmultiply})");
         }
     }
 

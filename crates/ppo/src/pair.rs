@@ -36,9 +36,12 @@ struct Shared {
     job: std::sync::Mutex<Option<Job>>,
 }
 
+/// One job slot, so one join at a time: `in_join` (a `Cell`, which also makes the type `!Sync`, so
+/// no two threads can join through one worker) refuses a join started from inside another.
 pub struct PairWorker {
     shared: Arc<Shared>,
     handle: Option<JoinHandle<()>>,
+    in_join: std::cell::Cell<bool>,
 }
 
 impl PairWorker {
@@ -50,7 +53,7 @@ impl PairWorker {
         });
         let s = Arc::clone(&shared);
         let handle = std::thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
-        Ok(Self { shared, handle: Some(handle) })
+        Ok(Self { shared, handle: Some(handle), in_join: std::cell::Cell::new(false) })
     }
 
     /// Runs `a` here and `b` on the helper thread; returns when both have finished. A panic in
@@ -66,6 +69,16 @@ impl PairWorker {
     }
 
     fn join_resting<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B, rest_after: bool) {
+        // A second post would overwrite the job the helper may be running and be answered by its
+        // DONE: refused before anything is posted.
+        assert!(!self.in_join.replace(true), "PairWorker::join called from inside a join on the same worker");
+        struct Leave<'a>(&'a std::cell::Cell<bool>);
+        impl Drop for Leave<'_> {
+            fn drop(&mut self) {
+                self.0.set(false);
+            }
+        }
+        let _leave = Leave(&self.in_join);
         self.shared.rest_after.store(rest_after, Ordering::Relaxed);
         let mut b = Some(b);
         let mut call_b = move || {
@@ -161,6 +174,26 @@ impl Drop for PairWorker {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Before the guard, the inner join's post replaced the outer's job: one of the two `b`s never
+    /// ran and the outer join waited forever (the watchdog below turns that into a failure).
+    #[test]
+    fn a_join_inside_a_join_is_refused_not_lost() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let w = PairWorker::new().unwrap();
+            let nested = catch_unwind(AssertUnwindSafe(|| {
+                w.join(|| w.join(|| (), || ()), || std::thread::sleep(Duration::from_millis(20)))
+            }));
+            let mut after = 0;
+            w.join(|| (), || after = 1);
+            let _ = tx.send((nested.is_err(), after));
+        });
+        let (refused, after) =
+            rx.recv_timeout(Duration::from_secs(30)).expect("a nested join deadlocked instead of being refused");
+        assert!(refused, "a join started inside a join must panic");
+        assert_eq!(after, 1, "the worker takes jobs again after the refusal");
+    }
 
     #[test]
     fn runs_both_halves_on_two_threads_and_reraises_panics() {
