@@ -1,5 +1,5 @@
 //! `gym:ENV_ID` tasks end to end: the bridge's numbers equal Gymnasium's own, training, evaluation
-//! and the margins audit run on Pendulum and Hopper, a Python exception is a one-line error, and a
+//! and the margins audit run on Pendulum, Hopper and a dm_control task through Shimmy, a Python exception is a one-line error, and a
 //! killed worker ends the run with its checkpoints intact so that `--resume` finishes it
 //! bit-identically.
 
@@ -9,7 +9,7 @@ use std::process::{Command, Output};
 const BIN: &str = env!("CARGO_BIN_EXE_bppo");
 
 fn python() -> PathBuf {
-    gym_bridge::project_python()
+    gym_bridge::python::interpreter()
 }
 
 fn bppo(args: &[&str], pythonpath: Option<&Path>) -> Output {
@@ -123,9 +123,13 @@ np.save("{d}/obs.npy", np.asarray(rows, np.float64)); np.save("{d}/reward.npy", 
 }
 
 #[test]
-fn training_evaluation_and_margins_run_on_pendulum_and_hopper() {
+fn training_evaluation_and_margins_run_on_pendulum_hopper_and_dm_control_through_shimmy() {
     let dir = tempfile::tempdir().unwrap();
-    for (task, head) in [("gym:Pendulum-v1", "tanh"), ("gym:Hopper-v5", "clip")] {
+    // dm_control through Shimmy refuses reset seeds of 2^32 and above: bppo's 64-bit episode seeds
+    // reach it folded (`gym_bridge::gym_seed`).
+    for (task, head) in
+        [("gym:Pendulum-v1", "tanh"), ("gym:Hopper-v5", "clip"), ("gym:dm_control/cartpole-swingup-v0", "tanh")]
+    {
         let run = dir.path().join(task.replace([':', '/'], "-"));
         let r = run.to_str().unwrap();
         ok(&bppo(

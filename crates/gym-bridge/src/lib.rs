@@ -9,8 +9,9 @@
 //! - Observations are the environment's own, flattened with `FlattenObservation` when the space is
 //!   a `Dict`, as float64. Actions are executed actions inside the environment's `Box` bounds, cast
 //!   to its action dtype; the policy head maps onto those bounds (and refuses infinite ones).
-//! - `reset(seed)` calls `env.reset(seed=seed)`: the episode seeds of `docs/seeds.md` reach the
-//!   environment unchanged. [`GymEnv::seeds_honoured`] says whether two resets with one seed gave the
+//! - `reset(seed)` calls `env.reset(seed=gym_seed(seed))`: the 64-bit episode seed of
+//!   `docs/seeds.md` folded into [0, 2^32), the range every Gymnasium environment accepts
+//!   (dm_control's through Shimmy refuses larger ones). [`GymEnv::seeds_honoured`] says whether two resets with one seed gave the
 //!   same observation (an environment that ignores seeds cannot be evaluated paired).
 //! - `terminated` and `truncated` are Gymnasium's (the time limit is the environment's
 //!   `TimeLimit`); a Python exception or a dead worker is an [`EnvError`], one line with the
@@ -18,7 +19,7 @@
 
 use std::collections::{BTreeMap, VecDeque};
 use std::io::{BufRead, BufReader, Read, Write};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
 use std::sync::{Arc, Mutex};
 
@@ -26,6 +27,8 @@ use envs::{Env, EnvError, EnvSpec, StepOutcome};
 
 /// The prefix of bridged task names.
 pub const PREFIX: &str = "gym:";
+
+pub mod python;
 
 const WORKER: &str = include_str!("worker.py");
 
@@ -56,12 +59,11 @@ impl From<GymError> for EnvError {
     }
 }
 
-/// The project's Python interpreter: `BPPO_PYTHON` if set, else `.venv/bin/python` of the checkout
-/// this crate was built in (what `cargo xtask setup` creates).
-pub fn project_python() -> PathBuf {
-    std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"))
+/// The seed a Gymnasium environment's `reset` gets for a bppo episode seed: its two 32-bit halves
+/// XORed. Episode seeds are SplitMix64 outputs, so the fold keeps them uniform; it is a pure
+/// function of the episode seed, so resets stay paired across conditions.
+pub fn gym_seed(episode_seed: u64) -> u64 {
+    (episode_seed ^ (episode_seed >> 32)) & 0xffff_ffff
 }
 
 /// `gymnasium.make` keyword arguments from task options (see the module docs).
@@ -109,7 +111,7 @@ pub struct GymEnv {
 impl GymEnv {
     /// Starts a worker for `id` with `gymnasium.make` keyword arguments from `options`.
     pub fn new(id: &str, options: &BTreeMap<String, String>) -> Result<GymEnv, GymError> {
-        let python = project_python();
+        let python = python::interpreter();
         let kwargs = serde_json::Value::Object(make_kwargs(options)).to_string();
         let mut child = Command::new(&python)
             .args(["-u", "-c", WORKER, id, &kwargs])
@@ -226,7 +228,7 @@ impl GymEnv {
     fn reset_raw(&mut self, seed: u64, obs: &mut [f64]) -> Result<(), GymError> {
         self.buf.clear();
         self.buf.push(b'R');
-        self.buf.extend_from_slice(&seed.to_le_bytes());
+        self.buf.extend_from_slice(&gym_seed(seed).to_le_bytes());
         self.call("reset", 8 * obs.len())?;
         for (o, c) in obs.iter_mut().zip(self.buf.chunks_exact(8)) {
             *o = f64::from_le_bytes(c.try_into().expect("8 bytes"));
@@ -279,7 +281,7 @@ impl Drop for GymEnv {
 pub fn mujoco_ids() -> Vec<String> {
     let code = "import gymnasium as g; print('\\n'.join(sorted(i for i, s in g.registry.items() \
                 if 'gymnasium.envs.mujoco' in str(s.entry_point))))";
-    match Command::new(project_python()).args(["-c", code]).stderr(Stdio::null()).output() {
+    match Command::new(python::interpreter()).args(["-c", code]).stderr(Stdio::null()).output() {
         Ok(out) if out.status.success() => String::from_utf8_lossy(&out.stdout).lines().map(String::from).collect(),
         _ => Vec::new(),
     }
