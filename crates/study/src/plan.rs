@@ -92,7 +92,8 @@ impl Plan {
                     };
                     per_run(JobKind::Eval, spec.analyses.eval);
                     per_run(JobKind::Margins, spec.analyses.margins);
-                    let grad_seed = spec.analyses.gradient_seeds.as_ref().is_none_or(|s| s.contains(&seed));
+                    let grad_seed = spec.analyses.gradient_seeds.as_ref().is_none_or(|s| s.contains(&seed))
+                        && spec.analyses.gradient_at.as_ref().is_none_or(|s| s.contains(&step));
                     // The audit decomposes a Gaussian mean and log sigma (the rule it applies itself).
                     let audited = c.head.has_latent_gaussian()
                         && spec.analyses.gradient_conditions.as_ref().is_none_or(|l| l.contains(&c.label));

@@ -20,6 +20,7 @@ pub const BUILTIN: &[(&str, &str)] = &[
     ("dims-controlled", include_str!("builtin/dims-controlled.toml")),
     ("ent-sweep", include_str!("builtin/ent-sweep.toml")),
     ("dispersion", include_str!("builtin/dispersion.toml")),
+    ("myoleg-10m", include_str!("builtin/myoleg-10m.toml")),
 ];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -109,6 +110,10 @@ pub struct Analyses {
     /// Gaussian mean and log sigma, the heads the audit decomposes).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub gradient_conditions: Option<Vec<String>>,
+    /// Checkpoints that get the gradient audit (default: every checkpoint in `evaluate_at`); each
+    /// must be evaluated.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gradient_at: Option<Vec<u64>>,
 }
 
 fn default_episodes() -> u32 {
@@ -132,6 +137,7 @@ impl Default for Analyses {
             gradient_buffers: 0,
             gradient_seeds: None,
             gradient_conditions: None,
+            gradient_at: None,
         }
     }
 }
@@ -265,6 +271,15 @@ impl StudySpec {
                     return Err(StudyError::Spec(format!(
                         "gradient seed {s} is not one of the study seeds {:?}",
                         self.seeds
+                    )));
+                }
+            }
+        }
+        if let Some(steps) = &self.analyses.gradient_at {
+            for s in steps {
+                if !self.resolved_conditions().iter().any(|c| c.evaluate_at.contains(s)) {
+                    return Err(StudyError::Spec(format!(
+                        "gradient_at step {s} is not an evaluate_at step of any condition"
                     )));
                 }
             }
