@@ -8,8 +8,15 @@ cmd=${1:?start|stop}; dir=${2:?state directory}
 mkdir -p "$dir"; dir=$(cd "$dir" && pwd)
 fail() { echo "slurm-single-node: $*" >&2; exit 1; }
 if [ "$cmd" = stop ]; then
-  for p in slurmd slurmctld; do [ -f "$dir/$p.pid" ] && kill "$(cat "$dir/$p.pid")" 2>/dev/null || true; done
-  [ -f "$dir/munged.pid" ] && kill "$(cat "$dir/munged.pid")" 2>/dev/null || true
+  # TERM, then up to 10 s for each daemon to exit, then KILL: nothing outlives the test.
+  pids=()
+  for p in slurmd slurmctld munged; do
+    if [ -f "$dir/$p.pid" ]; then pid=$(cat "$dir/$p.pid"); kill "$pid" 2>/dev/null && pids+=("$pid"); rm -f "$dir/$p.pid"; fi
+  done
+  for pid in "${pids[@]}"; do
+    for _ in $(seq 100); do kill -0 "$pid" 2>/dev/null || break; sleep 0.1; done
+    kill -9 "$pid" 2>/dev/null || true
+  done
   exit 0
 fi
 if ! command -v sbatch >/dev/null || ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then

@@ -7,7 +7,12 @@
 //! - `test [ARGS...]`: `setup`, then `cargo test --workspace [ARGS...]` (without `--workspace`
 //!   when ARGS name a package with `-p`) with the environment the
 //!   Python parity tests need (`BPPO_PYTHON`, `MUJOCO_GL=disable`), then the Python package's
-//!   pytest suite (`crates/bppo-py/tests`, against the CLI the same run built).
+//!   pytest suite (`crates/bppo-py/tests`, against the CLI the same run built), then `wheel` and
+//!   `tools/installed_check.py`: the wheel in a fresh venv, every entry point run with the
+//!   checkout out of reach.
+//! - `wheel`: the wheel users install, `dist/bppo-VERSION-cp310-abi3-manylinux_2_28_x86_64.whl`
+//!   (maturin linking with zig against glibc 2.28, checked by auditwheel with libmujoco excluded:
+//!   it comes from the `mujoco` wheel at run time), and the sdist `dist/bppo-VERSION.tar.gz`.
 //! - `lock`: re-resolves `python/requirements.in` in a scratch venv and rewrites
 //!   `python/requirements.lock` (a maintainer's command; commit the result).
 //!
@@ -27,6 +32,11 @@ const STAMP: &str = ".venv/.bppo-installed.lock";
 /// The libraries the Python package's adapters are tested against (PyTorch, SB3), installed by `test`.
 const ML_LOCK: &str = "python/requirements-ml.lock";
 const ML_STAMP: &str = ".venv/.bppo-ml-installed.lock";
+/// zig, auditwheel and patchelf, installed by `wheel`.
+const WHEEL_LOCK: &str = "python/requirements-wheel.lock";
+const WHEEL_STAMP: &str = ".venv/.bppo-wheel-installed.lock";
+/// The platform tag of the wheel: glibc 2.28, the floor of the pinned mujoco wheel.
+const MANYLINUX: &str = "manylinux_2_28";
 
 type Result<T> = std::result::Result<T, String>;
 
@@ -45,9 +55,14 @@ fn main() -> ExitCode {
             test(&root, &env, &rest)
         }),
         Some("lock") => lock(&root).map(|_| ExitCode::SUCCESS),
+        Some("wheel") => setup(&root).and_then(|env| wheel(&root, &env)).map(|built| {
+            println!("{}", built.wheel.display());
+            println!("{}", built.sdist.display());
+            ExitCode::SUCCESS
+        }),
         Some("quickstart") => setup(&root).and_then(|env| quickstart(&root, &env, &rest)),
         other => Err(format!(
-            "unknown xtask command {:?}; expected one of: setup, test [CARGO TEST ARGS...], quickstart [STUDY RUN ARGS...], lock",
+            "unknown xtask command {:?}; expected one of: setup, test [CARGO TEST ARGS...], quickstart [STUDY RUN ARGS...], wheel, lock",
             other.unwrap_or("")
         )),
     };
@@ -244,6 +259,96 @@ fn install_python_package(root: &Path, venv: &Path) -> Result<()> {
     Ok(())
 }
 
+/// What `wheel` wrote.
+pub struct Built {
+    pub wheel: PathBuf,
+    pub sdist: PathBuf,
+}
+
+/// Builds the manylinux wheel and the sdist into `dist/`.
+fn wheel(root: &Path, env: &PythonEnv) -> Result<Built> {
+    pip_install_lock(root, &env.python, WHEEL_LOCK, WHEEL_STAMP, "zig, auditwheel, patchelf for the wheel")?;
+    let bin = root.join(".venv/bin");
+    let version = env!("CARGO_PKG_VERSION");
+    let dist = root.join("dist");
+    let staging = root.join("target/wheel-staging");
+    for dir in [&dist, &staging] {
+        fs::create_dir_all(dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    }
+    let tag = format!("cp310-abi3-{MANYLINUX}_x86_64");
+    let wheel_name = format!("bppo-{version}-{tag}.whl");
+    for stale in [staging.join(&wheel_name), dist.join(&wheel_name)] {
+        if stale.exists() {
+            fs::remove_file(&stale).map_err(|e| format!("cannot remove the previous {}: {e}", stale.display()))?;
+        }
+    }
+    let started = std::time::Instant::now();
+    eprintln!("xtask: maturin build --release --zig --compatibility {MANYLINUX} (crates/bppo-py)");
+    let status = Command::new(bin.join("maturin"))
+        .current_dir(root)
+        .args(["build", "--release", "--zig", "--compatibility", MANYLINUX, "--auditwheel", "warn", "--strip"])
+        .args(["-m", "crates/bppo-py/Cargo.toml", "-i"])
+        .arg(&env.python)
+        .arg("--out")
+        .arg(&staging)
+        // `python -m ziglang` is found through the venv's interpreter.
+        .env("PATH", prepend_path(&bin))
+        // Empty flags replace `.cargo/config.toml`'s rpaths into the checkout (`.mujoco/lib`), which
+        // an installed wheel must not carry; the extension's own `$ORIGIN/../mujoco` comes from
+        // its build script.
+        .env("CARGO_ENCODED_RUSTFLAGS", "")
+        // A separate target directory: the zig-linked build shares nothing with the dev builds
+        // and must not leave their artefacts with another libc's symbols.
+        .env("CARGO_TARGET_DIR", root.join("target/wheel"))
+        .status()
+        .map_err(|e| format!("cannot run maturin: {e}"))?;
+    if !status.success() {
+        return Err(format!("`maturin build --zig` failed ({status})"));
+    }
+    let built = staging.join(&wheel_name);
+    if !built.is_file() {
+        return Err(format!("maturin did not write {}", built.display()));
+    }
+    // The compliance check of the standard tool: libmujoco is the one library allowed outside the
+    // manylinux policy (the `mujoco` requirement provides it); anything else fails here.
+    eprintln!("xtask: auditwheel repair --exclude libmujoco.so.3.17.0 --plat {MANYLINUX}_x86_64");
+    let status = Command::new(bin.join("auditwheel"))
+        .args(["repair", "--exclude", LIBMUJOCO, "--plat", &format!("{MANYLINUX}_x86_64"), "-w"])
+        .arg(&dist)
+        .arg(&built)
+        .env("PATH", prepend_path(&bin))
+        .status()
+        .map_err(|e| format!("cannot run auditwheel: {e}"))?;
+    let wheel = dist.join(&wheel_name);
+    if !status.success() || !wheel.is_file() {
+        return Err(format!("auditwheel refused {} ({status})", built.display()));
+    }
+    let shown = Command::new(bin.join("auditwheel"))
+        .arg("show")
+        .arg(&wheel)
+        .output()
+        .map_err(|e| format!("cannot run auditwheel show: {e}"))?;
+    let shown = String::from_utf8_lossy(&shown.stdout).split_whitespace().collect::<Vec<_>>().join(" ");
+    if !shown.contains(&format!("{MANYLINUX}_x86_64")) {
+        return Err(format!("auditwheel show does not place {} on {MANYLINUX}: {shown}", wheel.display()));
+    }
+    eprintln!("xtask: auditwheel show: {shown}");
+    let size = fs::metadata(&wheel).map(|m| m.len()).unwrap_or(0);
+    eprintln!("xtask: {} ({:.1} MB) in {:.0} s", wheel.display(), size as f64 / 1e6, started.elapsed().as_secs_f64());
+    eprintln!("xtask: maturin sdist (crates/bppo-py)");
+    let status = Command::new(bin.join("maturin"))
+        .current_dir(root)
+        .args(["sdist", "-m", "crates/bppo-py/Cargo.toml", "--out"])
+        .arg(&dist)
+        .status()
+        .map_err(|e| format!("cannot run maturin sdist: {e}"))?;
+    let sdist = dist.join(format!("bppo-{version}.tar.gz"));
+    if !status.success() || !sdist.is_file() {
+        return Err(format!("`maturin sdist` failed ({status})"));
+    }
+    Ok(Built { wheel, sdist })
+}
+
 fn prepend_path(dir: &Path) -> OsString {
     let mut paths = vec![dir.to_path_buf()];
     if let Some(p) = std::env::var_os("PATH") {
@@ -277,8 +382,15 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
         .env("MUJOCO_GL", "disable")
         .status()
         .map_err(|e| format!("cannot run cargo test: {e}"))?;
+    // Every daemon a test starts is stopped by the test, also when it fails (the Slurm test's
+    // guard); anything still running from its private cluster is a failure of the suite.
+    let left_running = daemons_left(root);
+    if let Some(left) = &left_running {
+        eprintln!("xtask: daemons the tests started are still running:\n{left}");
+    }
+    let status_ok = status.success() && left_running.is_none();
     if narrowed {
-        return Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) });
+        return Ok(if status_ok { ExitCode::SUCCESS } else { ExitCode::from(1) });
     }
     eprintln!("xtask: pytest crates/bppo-py/tests (the Python package)");
     let py_status = Command::new(&env.python)
@@ -288,7 +400,30 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
         .env("MUJOCO_GL", "disable")
         .status()
         .map_err(|e| format!("cannot run pytest: {e}"))?;
-    Ok(if status.success() && py_status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    // The wheel as a user installs it: built, installed into a fresh venv outside the checkout with
+    // the project's locks, and every entry point run with the checkout out of reach.
+    let built = wheel(root, env)?;
+    eprintln!("xtask: tools/installed_check.py (the wheel in a fresh venv, the checkout out of reach)");
+    let installed = Command::new(find_python3()?)
+        .current_dir(root)
+        .arg("tools/installed_check.py")
+        .arg("--wheel")
+        .arg(&built.wheel)
+        .arg("--sdist")
+        .arg(&built.sdist)
+        .args(["--constraint", LOCK, "--constraint", ML_LOCK, "--checkout", "."])
+        .status()
+        .map_err(|e| format!("cannot run tools/installed_check.py: {e}"))?;
+    Ok(if status_ok && py_status.success() && installed.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}
+
+/// Processes of the Slurm test's private cluster (their command lines name its state directory,
+/// `target/tmp/slurm`), as `pgrep -a` lists them; `None` when there are none.
+fn daemons_left(root: &Path) -> Option<String> {
+    let state = root.join("target/tmp/slurm");
+    let out = Command::new("pgrep").arg("-af").arg(state.as_os_str()).output().ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    (!text.is_empty()).then_some(text)
 }
 
 /// The whole suite starts with the checks reviewers expect: `cargo fmt --check` and clippy with

@@ -174,10 +174,13 @@ fn bench_vec(steps: usize, actions: &[f64], num_envs: usize, threads: usize) -> 
     })
 }
 
+/// The Python sides of the baselines, embedded so that an installed `bppo` runs them too.
+const DM_CONTROL_DUMP: &str = include_str!("../python/dm_control_dump.py");
+const SB3_VEC_BENCH: &str = include_str!("../python/sb3_vec_bench.py");
+
 fn bench_dm_control(python: &Path, steps: usize) -> anyhow::Result<Timing> {
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/dm_control_dump.py");
     let out = std::process::Command::new(python)
-        .arg(&script)
+        .args(["-c", DM_CONTROL_DUMP])
         .args(["bench", "--steps", &steps.to_string()])
         .env("MUJOCO_GL", "disable")
         // One thread, like the Rust variants (and like the paper's pinned CleanRL peers).
@@ -389,7 +392,7 @@ pub fn myoleg_task_and_raw_steps_per_second(
 /// Control steps/s of a `gym:` task through bppo's vector environment (one worker process per
 /// instance, stepped from `N` threads) for N = 1 and N = the cores this process may use, next to
 /// SB3's `DummyVecEnv` (N = 1) and `SubprocVecEnv` (N > 1) on the same environment, measured in
-/// the same run by `tools/sb3_vec_bench.py`.
+/// the same run by `python/sb3_vec_bench.py` (embedded).
 pub fn run_gym(task: &str, settings: &BenchSettings) -> anyhow::Result<String> {
     use std::fmt::Write as _;
 
@@ -420,17 +423,16 @@ pub fn run_gym(task: &str, settings: &BenchSettings) -> anyhow::Result<String> {
     }
     let mut baseline: Option<serde_json::Value> = None;
     if let Some(python) = &settings.python {
-        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/sb3_vec_bench.py");
         let list = counts.iter().map(|n| n.to_string()).collect::<Vec<_>>().join(",");
         let out = std::process::Command::new(python)
-            .arg(&script)
+            .args(["-c", SB3_VEC_BENCH])
             .arg(&task[gym_bridge::PREFIX.len()..])
             .args(["--steps", &settings.steps.to_string(), "--repeats", &settings.repeats.to_string()])
             .args(["--num-envs", &list])
             .output()
-            .with_context(|| format!("running {}", script.display()))?;
+            .with_context(|| format!("running the SB3 baseline with {}", python.display()))?;
         if !out.status.success() {
-            bail!("{} failed: {}", script.display(), String::from_utf8_lossy(&out.stderr).trim());
+            bail!("the SB3 baseline failed: {}", String::from_utf8_lossy(&out.stderr).trim());
         }
         baseline = Some(serde_json::from_slice(&out.stdout).context("parsing the SB3 baseline's JSON")?);
     }

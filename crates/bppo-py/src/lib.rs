@@ -569,8 +569,36 @@ fn task_names() -> Vec<&'static str> {
     mujoco_tasks::task_list().iter().map(|t| t.name).collect()
 }
 
+/// Records the interpreter that imported bppo and where it found dm_control, myosuite and myo_sim
+/// (`None`: not installed), so the native tasks read their models from that environment.
+#[pyfunction]
+fn register_host(python: std::path::PathBuf, packages: BTreeMap<String, Option<std::path::PathBuf>>) {
+    gym_bridge::python::register_host(python, packages);
+}
+
+/// The `bppo` command line (the same code as the native executable): `argv[0]` is the program
+/// name; `launcher` is the command a study's jobs run (`[python, "-m", "bppo"]`). Returns the
+/// exit status. The GIL is released while it runs.
+#[pyfunction]
+fn cli_main(py: Python<'_>, argv: Vec<std::ffi::OsString>, launcher: Vec<std::ffi::OsString>) -> PyResult<u8> {
+    let mut launcher = launcher.into_iter();
+    let program =
+        launcher.next().ok_or_else(|| PyValueError::new_err("launcher is empty; expected [program, args...]"))?;
+    let command = study::BppoCommand { program: program.into(), leading_args: launcher.collect() };
+    Ok(py.detach(|| {
+        let code = bppo_cli::run(argv, command).0;
+        use std::io::Write;
+        // The native executable's runtime flushes stdout at exit; inside Python nothing else will.
+        let _ = std::io::stdout().flush();
+        code
+    }))
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    m.add_function(wrap_pyfunction!(register_host, m)?)?;
+    m.add("PYTHON_PACKAGES", gym_bridge::python::KNOWN_PACKAGES.to_vec())?;
+    m.add_function(wrap_pyfunction!(cli_main, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_report, m)?)?;
     m.add_function(wrap_pyfunction!(entropy, m)?)?;
     m.add_function(wrap_pyfunction!(matched_lambdas, m)?)?;

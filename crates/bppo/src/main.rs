@@ -1,103 +1,10 @@
-//! `bppo`: the command line over the workspace crates.
-//!
-//! Each subcommand lives in its own module under `cmd/`; this file only parses and dispatches.
-//! Exit status: 0 success, 1 a check or regression that ran and failed, 2 bad input (a one-line
-//! error naming the offending value; never a panic).
+//! The native `bppo` executable: the command line of [`bppo_cli`].
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
-
-mod cmd;
-
-#[derive(Parser)]
-#[command(name = "bppo", version, about = "Bounded-action PPO and policy-geometry diagnostics")]
-struct Cli {
-    #[command(subcommand)]
-    command: Command,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Four-cell geometry (P11, P10, P01, P00) of Gaussian policy means and log-stds.
-    Geometry(cmd::geometry::GeometryArgs),
-    /// Latent and executed entropy, by quadrature and by the antithetic estimator.
-    Entropy(cmd::geometry::EntropyArgs),
-    /// The canonical evaluator: stochastic and deterministic episodes of one frozen checkpoint.
-    Eval(cmd::eval::EvalArgs),
-    /// The paper's audits: margins, common-states, gradients.
-    Audit(cmd::eval::AuditArgs),
-    /// Studies: specs, local and Slurm executors, status, manifest and report.
-    Study(cmd::study::StudyArgs),
-    /// Tasks: list, info, replay (dm_control parity), bench.
-    Env(cmd::env::EnvArgs),
-    /// Train PPO (entropy conditions latent/none/executed/tanh2-penalty/l2-penalty; heads tanh/clip/beta).
-    Train(cmd::train::TrainArgs),
-    /// Performance measurements (PPO update phase, ...).
-    Bench(cmd::bench::BenchArgs),
-    /// The paper's diagnostic of a saved Stable-Baselines3 model (runs the bppo Python package).
-    Diagnose(cmd::diagnose::DiagnoseArgs),
-}
-
 fn main() -> ExitCode {
-    let cli = match Cli::try_parse() {
-        Ok(cli) => cli,
-        Err(e) if !e.use_stderr() => {
-            // Help and version go to stdout with exit 0.
-            let _ = e.print();
-            return ExitCode::SUCCESS;
-        }
-        Err(e) => {
-            // Usage errors: one line (clap's message and, for an enum, its possible values), exit 2.
-            eprintln!("{}", one_line(&e.render().to_string()));
-            return ExitCode::from(2);
-        }
-    };
-    // A training run (alone or as a study job) stops after its current iteration on SIGTERM or
-    // SIGUSR1, with its resume state written: what a scheduler sends before a time limit.
-    if matches!(&cli.command, Command::Train(_)) || matches!(&cli.command, Command::Study(a) if a.is_run_job()) {
-        for signal in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGUSR1] {
-            // SAFETY: the handler is one atomic store, which is async-signal-safe.
-            if let Err(e) = unsafe { signal_hook::low_level::register(signal, ppo::run_dir::request_stop) } {
-                eprintln!("error: cannot install the stop handler for signal {signal}: {e}");
-                return ExitCode::from(1);
-            }
-        }
-    }
-    let result = match cli.command {
-        Command::Geometry(args) => cmd::geometry::run_geometry(args),
-        Command::Entropy(args) => cmd::geometry::run_entropy(args),
-        Command::Study(args) => cmd::study::run_study(args),
-        Command::Eval(args) => cmd::eval::run_eval(args),
-        Command::Audit(args) => cmd::eval::run_audit(args),
-        Command::Env(args) => cmd::env::run_env(args),
-        Command::Train(args) => cmd::train::run_train(args),
-        Command::Bench(args) => cmd::bench::run_bench(args),
-        Command::Diagnose(args) => cmd::diagnose::run_diagnose(args),
-    };
-    match result {
-        Ok(code) => code,
-        Err(e) => {
-            eprintln!("error: {e:#}");
-            let interrupted = matches!(e.downcast_ref::<ppo::PpoError>(), Some(ppo::PpoError::Interrupted { .. }))
-                || matches!(e.downcast_ref::<study::StudyError>(), Some(study::StudyError::Interrupted(_)));
-            ExitCode::from(if interrupted { ppo::run_dir::INTERRUPTED_EXIT } else { 2 })
-        }
-    }
-}
-
-/// clap's multi-line usage error as one line: the message and any `[possible values: ...]`, without
-/// the usage block and the help tip.
-fn one_line(rendered: &str) -> String {
-    let mut parts = Vec::new();
-    for line in rendered.lines().map(str::trim) {
-        if line.is_empty() || line.starts_with("Usage:") || line.starts_with("For more information") {
-            if line.starts_with("Usage:") {
-                break;
-            }
-            continue;
-        }
-        parts.push(line);
-    }
-    parts.join(" ")
+    let argv: Vec<_> = std::env::args_os().collect();
+    // A study's jobs run this same executable; argv[0] is the fallback where the OS cannot say.
+    let exe = std::env::current_exe().unwrap_or_else(|_| argv.first().cloned().unwrap_or_default().into());
+    ExitCode::from(bppo_cli::run(argv, study::BppoCommand::executable(exe)).0)
 }

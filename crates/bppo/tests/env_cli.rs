@@ -32,7 +32,7 @@ fn replay_from_a_dm_control_state_reproduces_dm_control() {
     let dir = tempfile::tempdir().unwrap();
     let reference = dir.path().join("dm_control");
     let status = Command::new(python())
-        .arg(repo_root().join("tools/dm_control_dump.py"))
+        .arg(repo_root().join("crates/bench/python/dm_control_dump.py"))
         .args(["trajectory", "--seed", "5", "--steps", "300", "--action-seed", "11", "--out"])
         .arg(&reference)
         .env("MUJOCO_GL", "disable")
@@ -145,4 +145,23 @@ fn env_list_names_every_task() {
     assert!(r.status.success());
     let text = String::from_utf8_lossy(&r.stdout);
     assert!(text.contains("dog-stand") && text.contains("bounded-reach"), "{text}");
+}
+
+/// A task whose model package is missing from the Python environment is one line naming the
+/// wheel's extra that installs it.
+#[test]
+fn a_missing_task_package_names_the_extra_to_install() {
+    let empty = tempfile::tempdir().unwrap();
+    for (task, extra) in [("dog-stand", "bppo[dog]"), ("myoleg-walk", "bppo[myoleg]")] {
+        let r = Command::new(env!("CARGO_BIN_EXE_bppo"))
+            .args(["env", "info", "--task", task])
+            .env("BPPO_SITE_PACKAGES", empty.path())
+            .env("BPPO_MODEL_CACHE", "")
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{task}: {stderr}");
+        assert_eq!(stderr.trim().lines().count(), 1, "{task}: one line: {stderr}");
+        assert!(stderr.contains(&format!("pip install \"{extra}\"")), "{task}: {stderr}");
+    }
 }

@@ -40,20 +40,36 @@ fn repo_root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
 }
 
-fn start_slurm() -> PathBuf {
+/// A private single-node Slurm, stopped (slurmctld, slurmd, munged) when dropped: also when the
+/// test fails, because a panic unwinds through the guard.
+struct Slurm {
+    state: PathBuf,
+    conf: PathBuf,
+}
+
+impl Drop for Slurm {
+    fn drop(&mut self) {
+        let _ = Command::new(repo_root().join("tools/slurm-single-node.sh")).arg("stop").arg(&self.state).status();
+    }
+}
+
+fn start_slurm() -> Slurm {
     let state = Path::new(env!("CARGO_TARGET_TMPDIR")).join("slurm");
     let out = Command::new(repo_root().join("tools/slurm-single-node.sh"))
         .arg("start")
         .arg(&state)
         .output()
         .expect("running tools/slurm-single-node.sh");
+    // Whatever did start is stopped even when the start failed half way.
+    let conf = PathBuf::from(String::from_utf8_lossy(&out.stdout).trim().to_string());
+    let slurm = Slurm { state, conf };
     assert!(
         out.status.success(),
         "could not start a single-node Slurm: {}{}",
         String::from_utf8_lossy(&out.stdout),
         String::from_utf8_lossy(&out.stderr)
     );
-    PathBuf::from(String::from_utf8_lossy(&out.stdout).trim().to_string())
+    slurm
 }
 
 /// Polls `done` every `every` until it holds; fails after `limit` with `what` (which names where
@@ -68,7 +84,8 @@ fn wait_until(limit: Duration, every: Duration, what: &str, mut done: impl FnMut
 
 #[test]
 fn slurm_executor_runs_a_study_from_submission_to_report() {
-    let conf = start_slurm();
+    let slurm = start_slurm();
+    let conf = slurm.conf.clone();
     let tmp = tempfile::tempdir().unwrap();
     let spec = tmp.path().join("tiny.toml");
     std::fs::write(&spec, SPEC).unwrap();

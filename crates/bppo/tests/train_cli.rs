@@ -257,3 +257,24 @@ fn bench_update_refuses_a_third_thread() {
     let e = run_err(&["bench", "update", "--threads", "3"]);
     assert!(e.contains("'3'") && e.contains("--threads") && e.contains("1..=2"), "{e}");
 }
+
+/// The documented flags work in any order: after task options, `--quiet` and `--out DIR` are
+/// read as flags (they used to be taken for a task option and its value).
+#[test]
+fn flags_after_task_options_are_read_as_flags() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("run");
+    let o = Command::new(BIN)
+        .args(["train", "--task", "bounded-reach", "--action-dim", "3", "--steps", "2048", "--out"])
+        .arg(&out)
+        .arg("--quiet")
+        .args(["--set", "num_steps=256"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let config = std::fs::read_to_string(out.join("config.toml")).unwrap();
+    assert!(config.contains("action-dim = \"3\""), "the task option reached the task: {config}");
+    assert!(config.contains("num_steps = 256"), "--set after a task option applies: {config}");
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(stderr.contains("iter "), "--quiet prints one summary line per iteration: {stderr}");
+}

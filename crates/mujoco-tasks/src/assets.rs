@@ -1,52 +1,38 @@
-//! Where the model files come from: the installed `dm_control` / `myosuite` wheels in the project's
-//! Python environment (never files committed to this repository).
-//!
-//! Search order for the `site-packages` directory:
-//! 1. `BPPO_SITE_PACKAGES` (a `site-packages` directory), if set;
-//! 2. `.venv/lib/python3*/site-packages` under the checkout this crate was built in (what
-//!    `cargo xtask setup` creates);
-//! 3. the same under the current directory.
+//! Where the model files come from: the installed `dm_control` / `myosuite` wheels of the Python
+//! environment bppo runs with (`gym_bridge::python`: `BPPO_SITE_PACKAGES`, the interpreter that
+//! imported bppo, the checkout's `.venv`, `python3`), never files committed to this repository
+//! and never a path of the machine bppo was built on.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 
 use crate::error::{Result, TaskError};
 
-/// The `site-packages` directory of the project's Python environment.
-pub fn site_packages() -> Result<PathBuf> {
-    if let Some(dir) = std::env::var_os("BPPO_SITE_PACKAGES") {
-        let dir = PathBuf::from(dir);
-        if !dir.is_dir() {
-            return Err(TaskError::Assets(format!("BPPO_SITE_PACKAGES={} is not a directory", dir.display())));
-        }
-        return Ok(dir);
+/// The `pip install` extra of the bppo wheel that brings a package.
+fn extra_for(package: &str) -> &'static str {
+    match package {
+        "dm_control" => "dog",
+        _ => "myoleg",
     }
-    let built_in = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let mut tried = Vec::new();
-    for root in [built_in, std::env::current_dir().unwrap_or_default()] {
-        let lib = root.join(".venv/lib");
-        tried.push(lib.display().to_string());
-        if let Ok(entries) = std::fs::read_dir(&lib) {
-            let mut found: Vec<PathBuf> =
-                entries.flatten().map(|e| e.path().join("site-packages")).filter(|p| p.is_dir()).collect();
-            found.sort();
-            if let Some(dir) = found.pop() {
-                return Ok(dir);
-            }
-        }
-    }
-    Err(TaskError::Assets(format!(
-        "no Python environment found (looked in {}); run `cargo xtask setup` or set BPPO_SITE_PACKAGES",
-        tried.join(", ")
-    )))
+}
+
+/// The directory of an installed package, or one line naming the extra that installs it.
+pub fn package_dir(package: &str) -> Result<PathBuf> {
+    gym_bridge::python::package_dir(package).map_err(|e| {
+        TaskError::Assets(format!(
+            "{e}; install it with `pip install \"bppo[{}]\"` (in a checkout: `cargo xtask setup`)",
+            extra_for(package)
+        ))
+    })
 }
 
 /// A file inside an installed package, e.g. `package_file("dm_control", "suite/dog.xml")`.
 pub fn package_file(package: &str, relative: &str) -> Result<PathBuf> {
-    let path = site_packages()?.join(package).join(relative);
+    let path = package_dir(package)?.join(relative);
     if !path.is_file() {
         return Err(TaskError::Assets(format!(
-            "{} not found (is {package} installed in the project's .venv? run `cargo xtask setup`)",
-            path.display()
+            "{} not found: the installed {package} lacks it (bppo needs the version of `pip install \"bppo[{}]\"`)",
+            path.display(),
+            extra_for(package)
         )));
     }
     path.canonicalize().map_err(|e| TaskError::io(&path, e))

@@ -27,6 +27,7 @@ use serde::{Deserialize, Serialize};
 use artifacts::DirLock;
 
 use crate::fsutil::{atomic_write, files_below, sha256_file};
+use crate::launcher::BppoCommand;
 use crate::plan::{Job, JobKind, Plan};
 use crate::spec::StudySpec;
 
@@ -206,13 +207,13 @@ impl StudyDir {
     }
 
     /// Runs one job to completion and writes its done record. Used by both executors.
-    pub fn run_job(&self, job: &Job, bppo: &Path) -> Result<()> {
+    pub fn run_job(&self, job: &Job, bppo: &BppoCommand) -> Result<()> {
         self.run_job_on(job, bppo, None)
     }
 
     /// [`Self::run_job`] with the job's `auto` thread counts limited to `cores` (`BPPO_CORES`), so
     /// that concurrent jobs share the machine instead of each taking all of it.
-    fn run_job_on(&self, job: &Job, bppo: &Path, cores: Option<usize>) -> Result<()> {
+    fn run_job_on(&self, job: &Job, bppo: &BppoCommand, cores: Option<usize>) -> Result<()> {
         let out = self.root.join(&job.output);
         let resume = job.kind == JobKind::Train && out.join("config.toml").exists();
         let args = self.plan.command(&self.spec, job, &self.root, resume);
@@ -232,7 +233,7 @@ impl StudyDir {
             .map_err(StudyError::io(format!("creating the log directory of {}", log_path.display())))?;
         let log =
             File::create(&log_path).map_err(|e| StudyError::Dir(format!("creating {}: {e}", log_path.display())))?;
-        let mut cmd = Command::new(bppo);
+        let mut cmd = bppo.command();
         cmd.args(&args)
             .stdin(Stdio::null())
             .stdout(log.try_clone().map_err(StudyError::io(format!("opening {}", log_path.display())))?)
@@ -241,9 +242,7 @@ impl StudyDir {
             cmd.env(ppo::config::CORES_ENV, c.to_string());
         }
         die_with_parent(&mut cmd);
-        let status = cmd
-            .status()
-            .map_err(|e| StudyError::Dir(format!("starting {} for job {}: {e}", bppo.display(), job.id)))?;
+        let status = cmd.status().map_err(|e| StudyError::Dir(format!("starting {bppo} for job {}: {e}", job.id)))?;
         if status.code() == Some(ppo::run_dir::INTERRUPTED_EXIT as i32) {
             return Err(StudyError::Interrupted(format!(
                 "job {} stopped on request with its resume state written; it continues when run again (see {})",
@@ -283,7 +282,7 @@ impl StudyDir {
 
     /// Runs every unfinished job with at most `jobs` at a time, in dependency order. Jobs whose
     /// dependencies failed are skipped and reported; finished jobs are never rerun.
-    pub fn run_local(&self, bppo: &Path, jobs: usize, mut progress: impl FnMut(&str)) -> Result<()> {
+    pub fn run_local(&self, bppo: &BppoCommand, jobs: usize, mut progress: impl FnMut(&str)) -> Result<()> {
         let jobs = jobs.max(1);
         self.remove_stale_temporaries()?;
         self.wait_for_orphaned_jobs(std::time::Duration::from_secs(30))?;

@@ -5,6 +5,7 @@
 pub mod error;
 pub mod exec;
 pub mod fsutil;
+pub mod launcher;
 pub mod manifest;
 pub mod plan;
 pub mod report;
@@ -14,4 +15,5 @@ pub mod status;
 
 pub use error::{Result, StudyError};
 pub use exec::StudyDir;
+pub use launcher::BppoCommand;
 pub use spec::StudySpec;

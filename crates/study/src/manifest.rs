@@ -2,7 +2,6 @@
 //! and SHA-256 of every checkpoint it used; the resolved training configurations; system versions.
 
 use std::collections::BTreeMap;
-use std::path::Path;
 
 use crate::error::Result;
 use serde_json::{Value, json};
@@ -51,15 +50,19 @@ fn cpu() -> Value {
     })
 }
 
-/// The pinned Python environment: the committed lock file of the workspace that built this binary,
-/// plus `pip freeze` of its virtual environment when present.
+/// The Python environment: `pip freeze` of the interpreter bppo works with
+/// (`gym_bridge::python`), plus the committed lock file when this bppo runs from a checkout.
 fn python_env() -> Value {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let lock = std::fs::read_dir(root.join("python")).ok().and_then(|rd| {
-        rd.filter_map(|e| e.ok()).map(|e| e.path()).find(|p| p.extension().is_some_and(|x| x == "lock" || x == "txt"))
+    let root = gym_bridge::python::checkout_of_executable();
+    let lock = root.and_then(|root| {
+        std::fs::read_dir(root.join("python")).ok().and_then(|rd| {
+            rd.filter_map(|e| e.ok())
+                .map(|e| e.path())
+                .find(|p| p.file_name().is_some_and(|n| n == "requirements.lock"))
+        })
     });
     let lock_text = lock.as_ref().and_then(|p| std::fs::read_to_string(p).ok());
-    let py = root.join(".venv/bin/python");
+    let py = gym_bridge::python::interpreter();
     let freeze = std::process::Command::new(&py)
         .args(["-m", "pip", "freeze", "--local"])
         .output()

@@ -19,6 +19,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::exec::{JobState, StudyDir};
 use crate::fsutil::atomic_write;
+use crate::launcher::BppoCommand;
 use crate::plan::JobKind;
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -117,7 +118,7 @@ fn script(dir: &StudyDir, name: &str, body: &str, array: Option<usize>, opts: &S
 }
 
 /// Submits every unfinished job. Returns the submission (also stored in `slurm/submission.json`).
-pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submission> {
+pub fn submit(dir: &StudyDir, bppo: &BppoCommand, opts: &SlurmOptions) -> Result<Submission> {
     let states = dir.states()?;
     if let Some((id, JobState::Corrupt(bad))) = states.iter().find(|(_, s)| matches!(s, JobState::Corrupt(_))) {
         return Err(StudyError::Slurm(format!(
@@ -148,7 +149,7 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
     std::fs::create_dir_all(dir.root.join("logs"))
         .map_err(StudyError::io(format!("creating {}", dir.root.join("logs").display())))?;
     let root = dir.root.canonicalize().map_err(StudyError::io(format!("resolving {}", dir.root.display())))?;
-    let exe = bppo.canonicalize().unwrap_or_else(|_| bppo.to_path_buf());
+    let exe = bppo.shell_words();
     let mut sub = Submission::default();
     let write_list = |name: &str, ids: &[String]| -> Result<PathBuf> {
         let p = sdir.join(format!("{name}.list"));
@@ -160,7 +161,7 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         let list = write_list("train", &train)?;
         let run_job = format!(
             "{} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"",
-            exe.display(),
+            exe,
             root.display(),
             list.display()
         );
@@ -184,7 +185,7 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         let list = write_list(&name, ids)?;
         let body = format!(
             "exec {} study run-job {} --list {} --index \"$SLURM_ARRAY_TASK_ID\"",
-            exe.display(),
+            exe,
             root.display(),
             list.display()
         );
@@ -194,7 +195,7 @@ pub fn submit(dir: &StudyDir, bppo: &Path, opts: &SlurmOptions) -> Result<Submis
         sub.analysis.push(id.clone());
         last = Some(id);
     }
-    let body = format!("exec {} study report {}", exe.display(), root.display());
+    let body = format!("exec {} study report {}", exe, root.display());
     let path = sdir.join("report.sbatch");
     atomic_write(&path, script(dir, "report", &body, None, opts).as_bytes())?;
     let dep = last.map(|t| format!("afterany:{t}"));
@@ -240,7 +241,7 @@ pub fn scheduler_status(dir: &StudyDir) -> Result<Option<String>> {
 }
 
 /// Runs the `index`-th job of a list file (one job id per line); the array-task entry point.
-pub fn run_listed(dir: &StudyDir, list: &Path, index: usize, bppo: &Path) -> Result<()> {
+pub fn run_listed(dir: &StudyDir, list: &Path, index: usize, bppo: &BppoCommand) -> Result<()> {
     let text = std::fs::read_to_string(list).map_err(StudyError::io(format!("reading job list {}", list.display())))?;
     let ids: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
     let id = ids.get(index).ok_or_else(|| {

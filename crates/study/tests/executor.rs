@@ -100,7 +100,7 @@ fn write_fake_results(dir: &std::path::Path) {
     std::fs::write(dir.join("margins.json"), margins).unwrap();
 }
 
-fn setup() -> (tempfile::TempDir, PathBuf, PathBuf) {
+fn setup() -> (tempfile::TempDir, study::BppoCommand, PathBuf) {
     let tmp = tempfile::tempdir().unwrap();
     write_fake_results(tmp.path());
     // SAFETY: the tests of this file hold `ENV` while they run (see above).
@@ -109,7 +109,7 @@ fn setup() -> (tempfile::TempDir, PathBuf, PathBuf) {
     std::fs::write(&fake, FAKE).unwrap();
     std::fs::set_permissions(&fake, std::fs::Permissions::from_mode(0o755)).unwrap();
     let log = tmp.path().join("calls.log");
-    (tmp, fake, log)
+    (tmp, study::BppoCommand::executable(fake), log)
 }
 
 fn calls(log: &Path) -> Vec<String> {

@@ -31,6 +31,27 @@ from . import envs as _envs
 
 __version__ = _native.__version__
 
+
+def _register_host() -> None:
+    """Tells the Rust side which interpreter this is and where it finds the task packages
+    (``importlib.util.find_spec`` locates a package without importing it)."""
+    import importlib.util
+    import sys
+
+    found = {}
+    for name in _native.PYTHON_PACKAGES:
+        try:
+            spec = importlib.util.find_spec(name)
+        except (ImportError, ValueError):
+            spec = None
+        locations = list(spec.submodule_search_locations or []) if spec is not None else []
+        found[name] = locations[0] if locations else None
+    if sys.executable:
+        _native.register_host(sys.executable, found)
+
+
+_register_host()
+
 _envs.register_all()
 
 __all__ = [

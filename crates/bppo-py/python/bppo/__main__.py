@@ -1,112 +1,16 @@
-"""``python -m bppo diagnose MODEL.zip --env ID``: the paper's diagnostic of a saved SB3 model.
+"""``python -m bppo ARGS``: the bppo command line, the same as the installed ``bppo`` command.
 
-Prints the four cells, the margin sweep, the mean statistics and the reading of P10 against P01;
-``--json FILE`` also writes them (the geometry object is the same JSON as ``bppo geometry``).
-Exit status: 0 done, 2 bad input (one line on stderr naming the value).
+``python -m bppo diagnose ...`` runs the diagnostic in this interpreter (``bppo diagnose`` calls
+exactly that); every other subcommand runs the Rust command line through the extension.
 """
 
-from __future__ import annotations
-
-import argparse
-import json
-import os
 import sys
 
-
-def _parse(argv):
-    p = argparse.ArgumentParser(prog="bppo diagnose", description=__doc__.splitlines()[0])
-    sub = p.add_subparsers(dest="command", required=True)
-    d = sub.add_parser("diagnose", help="diagnose a saved Stable-Baselines3 model")
-    d.add_argument("model", help="an SB3 model zip (PPO, A2C with a Gaussian policy)")
-    d.add_argument("--env", required=True, help="a Gymnasium id, e.g. bppo/DogStand-v0 or dm_control/dog-stand-v0")
-    d.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE", help="keyword for gymnasium.make")
-    d.add_argument("--vecnormalize", help="the VecNormalize pickle the model was trained with")
-    d.add_argument("--episodes", type=int, default=30)
-    d.add_argument("--seed", type=int, default=0)
-    d.add_argument("--max-steps", type=int, default=None, help="cut episodes at this length")
-    d.add_argument("--json", dest="json_out", help="write the result as JSON to this file (must not exist)")
-    return p.parse_args(argv)
-
-
-def _kwargs(pairs):
-    out = {}
-    for pair in pairs:
-        key, sep, value = pair.partition("=")
-        if not sep or not key:
-            raise ValueError(f"--env-kwarg {pair!r}: expected KEY=VALUE")
-        out[key] = value
-    return out
-
-
-def diagnose_main(args) -> int:
-    import gymnasium as gym
-
-    import bppo
-    from bppo.adapters import sb3_policy
-
-    if not os.path.isfile(args.model):
-        raise ValueError(f"model {args.model!r}: no such file")
-    if args.json_out and os.path.exists(args.json_out):
-        raise ValueError(f"--json {args.json_out!r} exists; choose a new file")
-    from stable_baselines3 import A2C, PPO
-
-    model = None
-    for cls in (PPO, A2C):
-        try:
-            model = cls.load(args.model, device="cpu")
-            break
-        except Exception:  # noqa: BLE001  (the other algorithm's loader is tried next)
-            continue
-    if model is None:
-        raise ValueError(f"model {args.model!r}: not a loadable SB3 PPO or A2C zip")
-    if args.env.split(":")[-1].startswith("dm_control/"):
-        import shimmy
-
-        gym.register_envs(shimmy)
-    env = gym.make(args.env, **_kwargs(args.env_kwarg))
-    if isinstance(env.observation_space, gym.spaces.Dict):
-        env = gym.wrappers.FlattenObservation(env)
-    vec_norm = None
-    if args.vecnormalize:
-        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
-
-        vec_norm = VecNormalize.load(args.vecnormalize, DummyVecEnv([lambda: env]))
-        vec_norm.training = False
-    result = bppo.diagnose(
-        sb3_policy(model, vec_normalize=vec_norm), env, episodes=args.episodes, seed=args.seed, max_steps=args.max_steps
-    )
-    print(result)
-    if args.json_out:
-        out = {
-            "schema": "bppo.diagnose/1",
-            "model": os.path.abspath(args.model),
-            "env": args.env,
-            "head": result.head,
-            "box": list(result.box),
-            "episodes": result.episodes,
-            "eval_seed": result.eval_seed,
-            "states": result.states,
-            "stochastic_returns": result.stochastic_returns.tolist(),
-            "deterministic_returns": result.deterministic_returns.tolist(),
-            "realized_near_bound": result.realized_near_bound,
-            "geometry": result.geometry.raw,
-            "reading": result.reading(),
-        }
-        tmp = args.json_out + ".tmp"
-        with open(tmp, "x") as f:
-            json.dump(out, f, indent=1)
-        os.replace(tmp, args.json_out)
-    return 0
-
-
-def main(argv=None) -> int:
-    args = _parse(sys.argv[1:] if argv is None else argv)
-    try:
-        return diagnose_main(args)
-    except ValueError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-
-
 if __name__ == "__main__":
-    sys.exit(main())
+    if sys.argv[1:2] == ["diagnose"]:
+        from bppo._diagnose_cli import main as _diagnose
+
+        sys.exit(_diagnose())
+    from bppo._cli import main as _cli
+
+    _cli()

@@ -7,6 +7,10 @@ import numpy as np
 import numpy.typing as npt
 
 __version__: str
+PYTHON_PACKAGES: list[str]
+
+def register_host(python: str, packages: dict[str, Optional[str]]) -> None: ...
+def cli_main(argv: list[str], launcher: list[str]) -> int: ...
 
 def geometry_report(
     mu: npt.NDArray[np.float64],

@@ -1,7 +1,7 @@
 //! `bppo bench ...`: performance measurements (results go to BENCHMARKS.md; never thresholds in
 //! tests). Other families add their own subcommand variant here.
 
-use std::process::ExitCode;
+use crate::ExitCode;
 use std::sync::Arc;
 use std::time::Instant;
 

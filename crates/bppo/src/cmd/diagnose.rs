@@ -3,7 +3,9 @@
 //! interpreter; arguments and exit status pass through (`--help` lists them).
 
 use std::ffi::OsString;
-use std::process::{Command, ExitCode};
+use std::process::Command;
+
+use crate::ExitCode;
 
 use anyhow::{Result, bail};
 use clap::Args;
@@ -16,10 +18,11 @@ pub struct DiagnoseArgs {
 }
 
 pub fn run_diagnose(a: DiagnoseArgs) -> Result<ExitCode> {
-    let python = gym_bridge::project_python();
-    if !python.is_file() {
+    let python = gym_bridge::python::interpreter();
+    // A bare name (`python3`) is looked up on PATH by the spawn below.
+    if python.components().count() > 1 && !python.is_file() {
         bail!(
-            "{} not found: bppo diagnose runs the bppo Python package (run `cargo xtask setup`, or set BPPO_PYTHON)",
+            "{} not found: bppo diagnose runs the bppo Python package (install the wheel with `pip install \"bppo[sb3]\"`, or set BPPO_PYTHON)",
             python.display()
         );
     }

@@ -5,8 +5,8 @@
 //! know (e.g. `bppo env info --task myoleg-walk --actuation motor`). [`task_spec`] is the shared
 //! parser for other subcommands that take a task.
 
+use crate::ExitCode;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
@@ -38,7 +38,8 @@ struct InfoArgs {
     /// Task name (see `bppo env list`).
     #[arg(long)]
     task: String,
-    /// Task options: `--KEY VALUE` pairs passed to the task.
+    /// Task options: `--KEY VALUE` pairs passed to the task, after this command's own flags or mixed
+    /// with them (a name that is one of this command's flags is read as that flag).
     #[arg(trailing_var_arg = true, allow_hyphen_values = true, value_name = "--KEY VALUE")]
     options: Vec<String>,
 }
@@ -73,7 +74,8 @@ struct BenchArgs {
     /// Measurements per variant (the median is reported).
     #[arg(long, default_value_t = 3)]
     repeats: usize,
-    /// Python interpreter with dm_control (default: BPPO_PYTHON, then .venv/bin/python).
+    /// Python interpreter with dm_control (default: the one bppo works with: BPPO_PYTHON, the
+    /// interpreter that installed this bppo, the checkout's .venv, python3).
     #[arg(long)]
     python: Option<PathBuf>,
     /// Skip the dm_control measurement.
@@ -96,7 +98,7 @@ pub fn run_env(args: EnvArgs) -> anyhow::Result<ExitCode> {
             if ids.is_empty() {
                 println!(
                     "               (no Gymnasium MuJoCo ids found in {})",
-                    gym_bridge::project_python().display()
+                    gym_bridge::python::interpreter().display()
                 );
             } else {
                 println!("               Gymnasium MuJoCo ids present: {}", ids.join(", "));
@@ -421,7 +423,7 @@ fn bench(a: BenchArgs) -> anyhow::Result<ExitCode> {
     let settings = bench::tasks::BenchSettings {
         steps: a.steps,
         repeats: a.repeats,
-        python: if a.no_python { None } else { Some(a.python.unwrap_or_else(gym_bridge::project_python)) },
+        python: if a.no_python { None } else { Some(a.python.unwrap_or_else(gym_bridge::python::interpreter)) },
     };
     print!("{}", bench::tasks::run_task(&a.task, &settings)?);
     Ok(ExitCode::SUCCESS)

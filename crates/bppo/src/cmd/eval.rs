@@ -3,8 +3,8 @@
 //! and, with `--json OUT`, writes the result atomically; an existing OUT is never overwritten unless
 //! `--force` is given.
 
+use crate::ExitCode;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};

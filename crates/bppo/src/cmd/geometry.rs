@@ -4,8 +4,8 @@
 //! or [N, d]. All probabilities are fractions in [0, 1]. Bad input is an `Err` (exit 2);
 //! `entropy check` returns exit 1 when a criterion fails.
 
+use crate::ExitCode;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, Subcommand};

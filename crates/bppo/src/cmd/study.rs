@@ -1,9 +1,9 @@
 //! `bppo study run|status|report|run-job`: whole studies from a spec.
 
+use crate::ExitCode;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::{Args, Subcommand, ValueEnum};
 use ppo::config::Threads;
 use study::StudyDir;
@@ -25,8 +25,9 @@ enum Executor {
 enum StudyCommand {
     /// Runs (or resumes) a study: training, evaluations, audits, then the report.
     Run {
-        /// A study spec TOML file, or the name of a built-in spec (quick, paper-dog, paper-myoleg, dims,
-        /// dims-controlled, dispersion, ent-sweep; an unknown name is answered with the list).
+        /// A study spec TOML file, or the name of a built-in spec (quick, paper-dog, paper-myoleg,
+        /// myoleg-10m, dims, dims-controlled, dispersion, ent-sweep; an unknown name is answered
+        /// with the list).
         spec: String,
         /// Run the same plan at this fraction of its step budgets and evaluation episodes (whole
         /// rollouts, at least one; at least 2 episodes), in studies/<name>-scaled.
@@ -70,8 +71,8 @@ enum StudyCommand {
     },
 }
 
-fn bppo_exe() -> Result<PathBuf> {
-    std::env::current_exe().context("locating the bppo executable")
+fn bppo_exe() -> Result<study::BppoCommand> {
+    Ok(crate::launcher().clone())
 }
 
 impl StudyArgs {

@@ -6,8 +6,8 @@
 //! `--action-dim 8`). The resolved configuration is written to `OUT/config.toml`;
 //! `--resume OUT` continues a run from `OUT/resume.safetensors` with exactly that configuration.
 
+use crate::ExitCode;
 use std::path::PathBuf;
-use std::process::ExitCode;
 
 use anyhow::{Context, bail};
 use clap::Args;
@@ -58,7 +58,8 @@ pub struct TrainArgs {
     /// No progress bar; one summary line per iteration on stderr instead.
     #[arg(long)]
     quiet: bool,
-    /// Task options: `--KEY VALUE` pairs passed to the task.
+    /// Task options: `--KEY VALUE` pairs passed to the task, after this command's own flags or mixed
+    /// with them (a name that is one of this command's flags is read as that flag).
     #[arg(trailing_var_arg = true, allow_hyphen_values = true, value_name = "--KEY VALUE")]
     options: Vec<String>,
 }

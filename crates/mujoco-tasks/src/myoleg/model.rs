@@ -31,22 +31,19 @@ pub struct MyoSuiteAssets {
 }
 
 impl MyoSuiteAssets {
-    /// Finds `myosuite` and `myo_sim` in the project's Python environment
-    /// ([`crate::assets::site_packages`]).
+    /// Finds `myosuite` and `myo_sim` in the Python environment ([`crate::assets::package_dir`]).
     pub fn locate() -> Result<Self> {
-        let site = crate::assets::site_packages()?;
-        Self::from_site_packages(&site)
+        let myo_sim_models = crate::assets::package_dir("myo_sim")?.join("models");
+        let myosuite_assets = crate::assets::package_dir("myosuite")?.join("envs").join("myo").join("assets");
+        Self::from_dirs(myo_sim_models, myosuite_assets)
     }
 
-    pub fn from_site_packages(site: &Path) -> Result<Self> {
-        let myo_sim_models = site.join("myo_sim").join("models");
-        let myosuite_assets = site.join("myosuite").join("envs").join("myo").join("assets");
+    fn from_dirs(myo_sim_models: PathBuf, myosuite_assets: PathBuf) -> Result<Self> {
         for p in [&myo_sim_models, &myosuite_assets] {
             if !p.is_dir() {
                 return Err(TaskError::Assets(format!(
-                    "{} does not exist; myosuite==3.0.0 (with myo-sim 0.2.3) must be installed in {} (run `cargo xtask setup`)",
-                    p.display(),
-                    site.display()
+                    "{} does not exist; bppo needs myosuite==3.0.0 with myo-sim 0.2.3 (`pip install \"bppo[myoleg]\"`)",
+                    p.display()
                 )));
             }
         }

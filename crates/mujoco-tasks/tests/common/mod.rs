@@ -27,9 +27,9 @@ pub fn python() -> PathBuf {
     python
 }
 
-/// Runs `tools/dm_control_dump.py ARGS...`, panicking with its stderr on failure.
+/// Runs `crates/bench/python/dm_control_dump.py ARGS...`, panicking with its stderr on failure.
 pub fn dm_control_dump(args: &[&str]) {
-    let script = repo_root().join("tools/dm_control_dump.py");
+    let script = repo_root().join("crates/bench/python/dm_control_dump.py");
     let out = Command::new(python())
         .arg(&script)
         .args(args)

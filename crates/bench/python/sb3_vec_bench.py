@@ -2,7 +2,7 @@
 """Steps/s of a Gymnasium environment through SB3's vector environments, the baseline of
 `bppo env bench --task gym:ID` (which runs this with the project's interpreter).
 
-  .venv/bin/python tools/sb3_vec_bench.py ENV_ID --steps 3000 --num-envs 1,2 --repeats 3
+  .venv/bin/python crates/bench/python/sb3_vec_bench.py ENV_ID --steps 3000 --num-envs 1,2 --repeats 3
 
 Prints one JSON object {"dummy_1": steps/s, "subproc_N": steps/s, ...}: uniform random actions in
 the action box (numpy default_rng(0)), auto-reset by SB3, the median of --repeats measurements.

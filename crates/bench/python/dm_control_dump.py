@@ -4,7 +4,7 @@
 Runs the task the way the paper's external replication does: `gymnasium.make("dm_control/dog-stand-v0")`
 (Shimmy's DmControlCompatibilityV0 over `dm_control.suite.load("dog", "stand")`) wrapped in
 Gymnasium's `FlattenObservation`. Writes plain .npy files (float64) so the Rust side reads them with
-ndarray-npy. Run with the project's venv: `.venv/bin/python tools/dm_control_dump.py ...`.
+ndarray-npy. Run with the project's venv: `.venv/bin/python crates/bench/python/dm_control_dump.py ...` (`bppo env bench` runs the copy embedded in the binary).
 
   trajectory --seed S --steps T --action-seed A --out DIR
       reset(seed=S), then T uniform(-1, 1) actions from numpy's default_rng(A). Writes
