@@ -156,6 +156,48 @@ fn entropy(
     json.map_err(PyValueError::new_err)
 }
 
+/// The appendix's antithetic estimator of H(a) (`eq:hamean`) per state on given noise: `mu` [N, d],
+/// `log_std` [d] or [N, d], `noise` [N, M, d] standard normals (the K = 2M samples are
+/// `mu +- sigma e`). Returns (values [N], dH/dmu [N, d], dH/dlog sigma [N, d]).
+#[pyfunction]
+fn executed_entropy_estimate<'py>(
+    py: Python<'py>,
+    mu: &Bound<'py, PyAny>,
+    log_std: &Bound<'py, PyAny>,
+    noise: &Bound<'py, PyAny>,
+    map: &str,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let map: SquashMap = parse_enum("map", map)?;
+    let (mu_ro, mu_shape) = f64_array("mu", mu)?;
+    let (ls_ro, ls_shape) = f64_array("log_std", log_std)?;
+    let (eps_ro, eps_shape) = f64_array("noise", noise)?;
+    let (n, d) = policy_shapes(&mu_shape, &ls_shape)?;
+    if eps_shape.len() != 3 || eps_shape[0] != n || eps_shape[2] != d || eps_shape[1] == 0 {
+        return Err(PyValueError::new_err(format!(
+            "noise: shape {}, expected [N, M, d] = [{n}, M >= 1, {d}] (M = K/2 antithetic pairs)",
+            shape_str(&eps_shape)
+        )));
+    }
+    let m = eps_shape[1];
+    let (mu_flat, ls_flat, eps_flat) = (flat(&mu_ro), flat(&ls_ro), flat(&eps_ro));
+    let shared = ls_shape.len() == 1;
+    let mut values = vec![0.0; n];
+    let (mut grad_mu, mut grad_ls) = (vec![0.0; n * d], vec![0.0; n * d]);
+    for s in 0..n {
+        let ls = if shared { &ls_flat[..] } else { &ls_flat[s * d..(s + 1) * d] };
+        values[s] = geometry::entropy::antithetic_executed_entropy_into(
+            map,
+            &mu_flat[s * d..(s + 1) * d],
+            ls,
+            &eps_flat[s * m * d..(s + 1) * m * d],
+            &mut grad_mu[s * d..(s + 1) * d],
+            &mut grad_ls[s * d..(s + 1) * d],
+        );
+    }
+    let to2 = |v: Vec<f64>| PyArray1::from_vec(py, v).reshape([n, d]);
+    Ok((PyArray1::from_vec(py, values), to2(grad_mu)?, to2(grad_ls)?))
+}
+
 /// The mean-penalty coefficients lambda matched to `c_ent` at `margin`: the
 /// penalty's mean force equals H(a)'s (`eq:hamean`) at the margin's latent threshold (`eq:ustar`).
 /// Returns (tanh2, l2).
@@ -602,6 +644,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(geometry_report, m)?)?;
     m.add_function(wrap_pyfunction!(entropy, m)?)?;
     m.add_function(wrap_pyfunction!(matched_lambdas, m)?)?;
+    m.add_function(wrap_pyfunction!(executed_entropy_estimate, m)?)?;
     m.add_function(wrap_pyfunction!(temporal_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(task_names, m)?)?;
     m.add_function(wrap_pyfunction!(reset_seed, m)?)?;

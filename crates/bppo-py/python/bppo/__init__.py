@@ -22,11 +22,13 @@ from ._geometry import (
     GeometryReport,
     TemporalMetrics,
     entropy,
+    executed_entropy_estimate,
     four_cells,
     matched_lambdas,
     temporal_metrics,
 )
 from ._diagnose import Diagnosis, diagnose
+from . import adapters  # noqa: F401  (bppo.adapters.sb3_policy after a plain `import bppo`)
 from . import envs as _envs
 
 __version__ = _native.__version__
@@ -64,6 +66,7 @@ __all__ = [
     "TemporalMetrics",
     "diagnose",
     "entropy",
+    "executed_entropy_estimate",
     "four_cells",
     "matched_lambdas",
     "temporal_metrics",

@@ -197,6 +197,14 @@ def entropy(mu, log_std, map: str = "tanh11", samples: int = 4, seed: int = 0) -
     )
 
 
+def executed_entropy_estimate(mu, log_std, noise, map: str = "tanh11"):
+    """The antithetic estimator of H(a) (``eq:hamean``) per state on given noise, in Rust:
+    ``mu`` [N, d], ``log_std`` [d] or [N, d], ``noise`` [N, K/2, d] standard normals. Returns
+    ``(values [N], grad_mu [N, d], grad_log_std [N, d])``, the gradients of H(a) itself."""
+    _check_map("map", map, _SQUASH_MAPS)
+    return _native.executed_entropy_estimate(as_f64("mu", mu), as_f64("log_std", log_std), as_f64("noise", noise), map)
+
+
 def matched_lambdas(c_ent: float, margin: float = 0.05) -> dict:
     """The mean-penalty coefficients matched to ``c_ent`` at ``margin``: ``{"tanh2": ..., "l2": ...}``
     (their mean force equals H(a)'s, ``eq:hamean``, at the margin's latent threshold ``eq:ustar``; 0.0105263158 and 0.0012226438 for c_ent = 1e-3 at the 5% margin)."""

@@ -44,7 +44,10 @@ def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
             log_std = torch.log(dist.stddev).detach().double().cpu().numpy()
         return mu, log_std
 
-    head = "tanh" if getattr(policy, "squash_output", False) else "clip"
+    from bppo.sb3 import BoundedActorCriticPolicy
+
+    # bppo.sb3's policy acts in the latent space and its environment executes the tanh map.
+    head = "tanh" if isinstance(policy, BoundedActorCriticPolicy) or getattr(policy, "squash_output", False) else "clip"
     transform = None
     if vec_normalize is not None:
         if not vec_normalize.norm_obs:
