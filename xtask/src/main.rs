@@ -447,7 +447,7 @@ fn lint(root: &Path, cargo: &std::ffi::OsStr) -> Result<()> {
 }
 
 /// The README's main job: a release build, then the `quick` study (resumed if interrupted), ending
-/// with the path of its report on stdout.
+/// with the report's headline table and reading, and its path, on stdout.
 fn quickstart(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
     let status = Command::new(&cargo)
@@ -468,7 +468,31 @@ fn quickstart(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCod
         .env("MUJOCO_GL", "disable")
         .status()
         .map_err(|e| format!("cannot run {}: {e}", bppo.display()))?;
-    Ok(if status.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    if !status.success() {
+        return Ok(ExitCode::from(1));
+    }
+    let report = root.join("studies/quick/report/report.md");
+    let text = fs::read_to_string(&report).map_err(|e| format!("cannot read {}: {e}", report.display()))?;
+    print!("{}", headline(&text));
+    println!("report: {}", report.with_file_name("index.html").display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The report's title, its reading (the paragraphs before the first table) and its first table
+/// with its heading.
+fn headline(report_md: &str) -> String {
+    let mut out = String::new();
+    let mut in_table = false;
+    for line in report_md.lines() {
+        let table_line = line.starts_with('|');
+        if in_table && !table_line {
+            break;
+        }
+        in_table |= table_line;
+        out.push_str(line);
+        out.push('\n');
+    }
+    out
 }
 
 /// Re-resolves `python/requirements.in` in a scratch venv and writes the frozen set to the lock.
@@ -578,6 +602,16 @@ fn run_quiet(cmd: &mut Command) -> std::result::Result<(), String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_headline_is_the_reading_and_the_first_table() {
+        let md =
+            "# Study `quick`\n\nValues are means.\n\n## Main\n\n| a | b |\n|---|---|\n| 1 | 2 |\n\n## Next\n\n| c |\n";
+        assert_eq!(
+            super::headline(md),
+            "# Study `quick`\n\nValues are means.\n\n## Main\n\n| a | b |\n|---|---|\n| 1 | 2 |\n"
+        );
+    }
 
     #[test]
     fn relative_to_walks_up_from_the_link_directory() {

@@ -18,9 +18,9 @@ pub enum EnvError {
     /// An environment snapshot that does not replay onto this vector.
     #[error("environment snapshot{0}")]
     Snapshot(String),
-    /// The private thread pool of a vector environment could not start.
+    /// The threads of a vector environment could not start.
     #[error("starting the environment threads: {0}")]
-    ThreadPool(#[from] rayon::ThreadPoolBuildError),
+    Threads(String),
     /// An error of a task implemented in another crate (MuJoCo tasks, bridges).
     #[error(transparent)]
     Task(Box<dyn std::error::Error + Send + Sync>),

@@ -19,6 +19,7 @@ use std::collections::BTreeMap;
 use serde::{Deserialize, Serialize};
 
 pub mod bounded_reach;
+pub mod crew;
 pub mod error;
 pub mod vec_env;
 

@@ -1,4 +1,5 @@
-//! A vector of `N` task instances stepped in lock-step, optionally on a thread pool.
+//! A vector of `N` task instances stepped in lock-step, on `T` threads, the caller among them
+//! ([`crate::crew::Crew`]): thread `t` steps instances `t * N / T .. (t + 1) * N / T`.
 //!
 //! **Auto-reset, same step.** When instance `i` ends an episode (`terminated` or `truncated`), the
 //! observation it ended in is copied to [`VecStep::terminal_obs`] row `i`, the instance is reset at
@@ -20,6 +21,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::crew::Crew;
 use crate::error::{EnvError, Result};
 use crate::{Env, EnvFactory, EnvSpec, StepOutcome, TaskSpec};
 
@@ -143,12 +145,13 @@ pub struct VecEnv {
     spec: EnvSpec,
     base_seed: u64,
     obs: Vec<f64>,
-    pool: Option<rayon::ThreadPool>,
+    crew: Crew,
 }
 
 impl VecEnv {
     /// Builds `num_envs` instances of `task` and resets each to episode 0. `threads <= 1` steps them
-    /// serially on the calling thread; otherwise a private pool of `threads` threads is used.
+    /// serially on the calling thread; otherwise on `threads` threads in all, the caller included
+    /// (never more than one per instance).
     pub fn new(
         factory: &dyn EnvFactory,
         task: &TaskSpec,
@@ -179,7 +182,7 @@ impl VecEnv {
                 )));
             }
         }
-        let pool = if threads > 1 { Some(rayon::ThreadPoolBuilder::new().num_threads(threads).build()?) } else { None };
+        let crew = Crew::new(threads.clamp(1, envs.len())).map_err(|e| EnvError::Threads(e.to_string()))?;
         let slots = envs
             .into_iter()
             .map(|env| Slot {
@@ -194,7 +197,7 @@ impl VecEnv {
                 finished: None,
             })
             .collect();
-        let mut v = Self { obs: vec![0.0; 0], slots, spec, base_seed, pool };
+        let mut v = Self { obs: vec![0.0; 0], slots, spec, base_seed, crew };
         for (i, s) in v.slots.iter_mut().enumerate() {
             s.reset(i, base_seed)?;
         }
@@ -233,24 +236,33 @@ impl VecEnv {
         let (n, a_dim, o_dim) = (self.slots.len(), self.spec.action_dim, self.spec.obs_dim);
         assert_eq!(actions.len(), n * a_dim, "actions must be num_envs * action_dim");
         let base_seed = self.base_seed;
-        let results: Vec<Result<()>> = match &self.pool {
-            None => self
-                .slots
+        let threads = self.crew.threads();
+        let results: Vec<Result<()>> = if threads == 1 {
+            self.slots
                 .iter_mut()
                 .enumerate()
                 .map(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]))
-                .collect(),
-            Some(pool) => {
-                use rayon::prelude::*;
-                let slots = &mut self.slots;
-                pool.install(|| {
-                    slots
-                        .par_iter_mut()
-                        .enumerate()
-                        .map(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]))
-                        .collect()
-                })
+                .collect()
+        } else {
+            // Thread t's contiguous share of the instances, each share behind its own (never
+            // contended) lock so that the shared task can hand out disjoint mutable slices.
+            let mut shares = Vec::with_capacity(threads);
+            let mut rest = &mut self.slots[..];
+            for t in 0..threads {
+                let (start, end) = (t * n / threads, (t + 1) * n / threads);
+                let (share, tail) = rest.split_at_mut(end - start);
+                rest = tail;
+                shares.push(std::sync::Mutex::new((start, share, Vec::new())));
             }
+            self.crew.run(&|t| {
+                let mut guard = shares[t].lock().unwrap_or_else(|e| e.into_inner());
+                let (start, share, results) = &mut *guard;
+                for (j, s) in share.iter_mut().enumerate() {
+                    let i = *start + j;
+                    results.push(s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]));
+                }
+            });
+            shares.into_iter().flat_map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).2).collect()
         };
         results.into_iter().collect::<Result<()>>()?;
         out.reward.clear();

@@ -4,8 +4,8 @@
 //! Why not `rayon::ThreadPool::join`: a join from outside the pool hands both closures to pool
 //! threads that fall asleep during the serial parts of a minibatch (the loss), and whichever wakes
 //! first often runs both halves; on a 2-core machine a fifth to a third of the joins of
-//! a MyoLeg-size update ran serially. Here the caller always runs `a` and the helper, which spins for
-//! a short while between jobs before parking, always runs `b`. Which thread runs a closure has no
+//! a MyoLeg-size update ran serially. Here the caller always runs `a` and the helper always runs
+//! `b`; either, waiting for the other, spins for [`SPIN`] at most and then parks. Which thread runs a closure has no
 //! effect on its arithmetic, so results are the same as with one thread.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
@@ -20,9 +20,10 @@ const DONE: u8 = 2;
 const PANICKED: u8 = 3;
 const EXIT: u8 = 4;
 
-/// How long the helper busy-waits for the next job before parking: longer than the serial gaps
-/// between the joins of one minibatch, short enough not to burn a core between updates.
-const SPIN: Duration = Duration::from_millis(2);
+/// How long a waiting thread (the helper between jobs, the caller for the helper's half) spins
+/// before it parks: longer than the serial gaps between the joins of one minibatch, and short
+/// enough that on a host whose cores other jobs share a waiting thread costs its own share only.
+const SPIN: Duration = Duration::from_micros(50);
 
 /// The type-erased job: a pointer to the caller's closure, valid until the caller sees `DONE`.
 struct Job(*mut (dyn FnMut() + Send + 'static));
@@ -34,6 +35,8 @@ struct Shared {
     /// Whether the helper parks as soon as its job is done instead of spinning for the next one.
     rest_after: AtomicBool,
     job: std::sync::Mutex<Option<Job>>,
+    /// The thread waiting for the current job, unparked by the helper when it is done.
+    caller: std::sync::Mutex<Option<std::thread::Thread>>,
 }
 
 /// One job slot, so one join at a time: `in_join` (a `Cell`, which also makes the type `!Sync`, so
@@ -50,6 +53,7 @@ impl PairWorker {
             state: AtomicU8::new(IDLE),
             rest_after: AtomicBool::new(false),
             job: std::sync::Mutex::new(None),
+            caller: std::sync::Mutex::new(None),
         });
         let s = Arc::clone(&shared);
         let handle = std::thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
@@ -91,6 +95,7 @@ impl PairWorker {
         // finished with the closure (state DONE/PANICKED) before `call_b` goes out of scope, also
         // when `a` panics.
         let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(ptr) };
+        *self.shared.caller.lock().unwrap() = Some(std::thread::current());
         *self.shared.job.lock().unwrap() = Some(Job(ptr));
         self.shared.state.store(POSTED, Ordering::Release);
         if let Some(h) = &self.handle {
@@ -123,7 +128,9 @@ impl PairWorker {
                     if start.elapsed() < SPIN {
                         std::hint::spin_loop();
                     } else {
-                        std::thread::yield_now();
+                        // The helper unparks this thread once the job is done; a token left by an
+                        // earlier join only makes one more pass of this loop.
+                        std::thread::park();
                     }
                 }
             }
@@ -158,6 +165,9 @@ fn helper_loop(s: &Shared) {
             None => true,
         };
         s.state.store(if ok { DONE } else { PANICKED }, Ordering::Release);
+        if let Some(caller) = s.caller.lock().unwrap().as_ref() {
+            caller.unpark();
+        }
     }
 }
 
