@@ -293,10 +293,11 @@ fn wheel(root: &Path, env: &PythonEnv) -> Result<Built> {
         .arg(&staging)
         // `python -m ziglang` is found through the venv's interpreter.
         .env("PATH", prepend_path(&bin))
-        // Empty flags replace `.cargo/config.toml`'s rpaths into the checkout (`.mujoco/lib`), which
-        // an installed wheel must not carry; the extension's own `$ORIGIN/../mujoco` comes from
-        // its build script.
-        .env("CARGO_ENCODED_RUSTFLAGS", "")
+        // These flags replace `.cargo/config.toml`'s rpaths into the checkout (`.mujoco/lib`),
+        // which an installed wheel must not carry (the extension's own `$ORIGIN/../mujoco` comes
+        // from its build script), and keep the build machine's paths out of the binary's debug
+        // and panic locations.
+        .env("CARGO_ENCODED_RUSTFLAGS", remapped_paths(root))
         // A separate target directory: the zig-linked build shares nothing with the dev builds
         // and must not leave their artefacts with another libc's symbols.
         .env("CARGO_TARGET_DIR", root.join("target/wheel"))
@@ -347,6 +348,18 @@ fn wheel(root: &Path, env: &PythonEnv) -> Result<Built> {
         return Err(format!("`maturin sdist` failed ({status})"));
     }
     Ok(Built { wheel, sdist })
+}
+
+/// `--remap-path-prefix` for the checkout and cargo's home, as `CARGO_ENCODED_RUSTFLAGS`.
+fn remapped_paths(root: &Path) -> OsString {
+    let mut flags = vec![format!("--remap-path-prefix={}=bppo", root.display())];
+    let cargo_home = std::env::var_os("CARGO_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo")));
+    if let Some(home) = cargo_home {
+        flags.push(format!("--remap-path-prefix={}=cargo", home.display()));
+    }
+    flags.join("\u{1f}").into()
 }
 
 fn prepend_path(dir: &Path) -> OsString {
