@@ -86,14 +86,46 @@ class Diagnosis:
 
 
 def _box(env) -> tuple:
+    """The action box per dimension, ``(lo [d], hi [d])``, finite."""
     space = env.action_space
-    lo, hi = np.asarray(space.low, np.float64), np.asarray(space.high, np.float64)
+    lo, hi = np.asarray(space.low, np.float64).ravel(), np.asarray(space.high, np.float64).ravel()
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         bad = int(np.argmax(~(np.isfinite(lo) & np.isfinite(hi))))
         raise ValueError(f"env: action bound of dimension {bad} is not finite ([{lo[bad]}, {hi[bad]}])")
-    if not (np.all(lo == lo[0]) and np.all(hi == hi[0])):
-        raise ValueError("env: the action box differs across dimensions; the four cells need one box for all")
-    return float(lo[0]), float(hi[0]), lo.shape[0]
+    if not np.all(hi > lo):
+        bad = int(np.argmax(~(hi > lo)))
+        raise ValueError(f"env: action box of dimension {bad} is empty ([{lo[bad]}, {hi[bad]}])")
+    return lo, hi
+
+
+class _UnitBox:
+    """A box ``[lo_i, hi_i]`` as the affine image of [0, 1]^d (or the box itself when it is
+    [-1, 1]^d or [0, 1]^d, the paper's, which need no change): a clipped or squashed Gaussian on
+    the box is the same geometry as on the unit box after ``a -> (a - lo) / (hi - lo)``, with
+    every margin a fraction of each dimension's range."""
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray):
+        self.lo, self.hi = lo, hi
+        uniform = {(-1.0, 1.0): "11", (0.0, 1.0): "01"}.get((float(lo[0]), float(hi[0])))
+        self.native = uniform if uniform is not None and np.all(lo == lo[0]) and np.all(hi == hi[0]) else None
+        self.range = hi - lo
+
+    def execute(self, head: str, u: np.ndarray) -> np.ndarray:
+        """The executed action of latent ``u`` (the head's rule, applied on the unit box)."""
+        if self.native is not None:
+            return _native.execute(head, np.ascontiguousarray(u), float(self.lo[0]), float(self.hi[0]))
+        # clip: a = clip(u) on the box is lo + range * clip((u - lo) / range) on [0, 1]; tanh: the
+        # squashed latent is unchanged and only its image is rescaled.
+        unit_u = (u - self.lo) / self.range if head == "clip" else u
+        return self.lo + self.range * _native.execute(head, np.ascontiguousarray(unit_u), 0.0, 1.0)
+
+    def geometry_inputs(self, head: str, mu: np.ndarray, log_std: np.ndarray) -> tuple:
+        """(map name, mu, log sigma) on the unit box."""
+        if self.native is not None:
+            return head + self.native, mu, log_std
+        if head == "clip":
+            return "clip01", (mu - self.lo) / self.range, log_std - np.log(self.range)
+        return "tanh01", mu, log_std
 
 
 def diagnose(
@@ -122,7 +154,9 @@ def diagnose(
         raise ValueError(f"episodes: got {episodes}, expected at least 1")
     if seed < 0:
         raise ValueError(f"seed: got {seed}, expected a non-negative integer")
-    lo, hi, d = _box(env)
+    lo, hi = _box(env)
+    d = lo.shape[0]
+    unit = _UnitBox(lo, hi)
     mus, lss, actions = [], [], []
     ret_s, ret_d = [], []
     for i in range(episodes):
@@ -143,7 +177,7 @@ def diagnose(
                     lss.append(ls[0])
                 else:
                     u = mu[0]
-                a = _native.execute(head, np.ascontiguousarray(u, np.float64), lo, hi)
+                a = unit.execute(head, np.asarray(u, np.float64))
                 if stochastic:
                     actions.append(a)
                 obs, r, term, trunc, _ = env.step(a.astype(env.action_space.dtype))
@@ -154,13 +188,14 @@ def diagnose(
             (ret_s if stochastic else ret_d).append(total)
     mu_arr = np.ascontiguousarray(np.stack(mus))
     ls_arr = np.ascontiguousarray(np.stack(lss))
-    report = four_cells(mu_arr, ls_arr, map=_map_name(head, lo, hi), margins=list(SWEEP))
+    map_name, mu_unit, ls_unit = unit.geometry_inputs(head, mu_arr, ls_arr)
+    report = four_cells(np.ascontiguousarray(mu_unit), np.ascontiguousarray(ls_unit), map=map_name, margins=list(SWEEP))
     acts = np.stack(actions)
     band = 0.05 * (hi - lo)
     near = float(np.mean((acts <= lo + band) | (acts >= hi - band)))
     return Diagnosis(
         head=head,
-        box=(lo, hi),
+        box=(float(lo[0]), float(hi[0])) if unit.native is not None else (lo.tolist(), hi.tolist()),
         episodes=episodes,
         eval_seed=seed,
         states=mu_arr.shape[0],
@@ -168,11 +203,8 @@ def diagnose(
         deterministic_returns=np.asarray(ret_d),
         geometry=report,
         realized_near_bound=near,
+        notes=[] if unit.native is not None else [
+            "the action box differs from [-1, 1]^d and [0, 1]^d: the cells are computed on [0, 1]^d after the affine map "
+            "a -> (a - low) / (high - low) per dimension (the same geometry; margins are fractions of each range)"
+        ],
     )
-
-
-def _map_name(head: str, lo: float, hi: float) -> str:
-    box = {(-1.0, 1.0): "11", (0.0, 1.0): "01"}.get((lo, hi))
-    if box is None:
-        raise ValueError(f"env: action box [{lo}, {hi}]; the four cells are available for [-1, 1] and [0, 1] boxes")
-    return head + box
