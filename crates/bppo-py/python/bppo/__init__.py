@@ -34,6 +34,18 @@ from . import envs as _envs
 __version__ = _native.__version__
 
 
+def load_policy(run_dir, step=None) -> "_native.FrozenPolicy":
+    """A checkpoint of a bppo run (``bppo train``'s run directory; ``step`` default: the latest) as
+    a Python callable on raw observations ``[B, obs_dim]``: ``policy(obs) -> (mu, log_std)``, each
+    ``[B, d]``, the latent Gaussian after the run's frozen observation normaliser; ``.head``
+    (``tanh``, ``clip``, ``beta``), ``.condition``, ``.task``, ``.step``, and
+    ``.deterministic_actions(obs)``, the executed actions of ``bppo eval``'s deterministic
+    episodes. ``bppo.diagnose(policy, env, head=policy.head)`` diagnoses it on any environment."""
+    import os
+
+    return _native.FrozenPolicy(os.fspath(run_dir), step)
+
+
 def _register_host() -> None:
     """Tells the Rust side which interpreter this is and where it finds the task packages
     (``importlib.util.find_spec`` locates a package without importing it)."""
@@ -68,6 +80,7 @@ __all__ = [
     "entropy",
     "executed_entropy_estimate",
     "four_cells",
+    "load_policy",
     "matched_lambdas",
     "temporal_metrics",
 ]

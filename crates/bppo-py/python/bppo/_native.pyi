@@ -56,3 +56,14 @@ class VecTask:
     def step(
         self, actions: npt.NDArray[np.float64]
     ) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64], list[bool], list[bool]]: ...
+
+class FrozenPolicy:
+    step: int
+    head: str
+    condition: str
+    task: str
+    obs_dim: int
+    action_dim: int
+    def __init__(self, run_dir: str, step: Optional[int] = None) -> None: ...
+    def __call__(self, obs: npt.NDArray[np.float64]) -> tuple[npt.NDArray[np.float64], npt.NDArray[np.float64]]: ...
+    def deterministic_actions(self, obs: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]: ...
