@@ -201,6 +201,10 @@ pub fn run_episode(
 }
 
 /// Episode `index` on `env` (whatever it did before: the reset determines the episode).
+/// The most steps an episode's arrays are reserved for up front (Dog-Stand's 1000; longer
+/// episodes grow them).
+const RESERVE_STEPS: usize = 1000;
+
 pub fn run_episode_on(
     env: &mut dyn Env,
     policy: &dyn PolicyEval,
@@ -229,8 +233,10 @@ pub fn run_episode_on(
     let mut action = vec![0.0; d];
     let mut ep = Episode::default();
     // Full-length episodes are the common case; reserving avoids regrowing (and re-faulting) the
-    // arrays, which otherwise shows up as ~10% kernel time on Dog-Stand.
-    let t = spec.max_episode_steps.max(1);
+    // arrays, which otherwise shows up as ~10% kernel time on Dog-Stand. A task without a time
+    // limit (`usize::MAX`, e.g. dm_control through Shimmy, which truncates by itself) reserves
+    // for the longest native episode only.
+    let t = spec.max_episode_steps.clamp(1, RESERVE_STEPS);
     let keep_samples = record.samples && mode == Mode::Stochastic;
     if record.raw_obs {
         ep.raw_obs.reserve_exact(t * spec.obs_dim);
