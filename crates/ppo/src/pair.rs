@@ -21,9 +21,10 @@ const PANICKED: u8 = 3;
 const EXIT: u8 = 4;
 
 /// How long a waiting thread (the helper between jobs, the caller for the helper's half) spins
-/// before it parks: longer than the serial gaps between the joins of one minibatch, and short
-/// enough that on a host whose cores other jobs share a waiting thread costs its own share only.
-const SPIN: Duration = Duration::from_micros(50);
+/// before it parks: longer than the serial gaps between the joins of one minibatch. Measured
+/// (BENCHMARKS.md, "Threads that park"): 50 us cost a quiet host's Dog-Stand run about a sixth of
+/// its speed, the helper parking between joins; so 2 ms, after which both threads park.
+const SPIN: Duration = Duration::from_millis(2);
 
 /// The type-erased job: a pointer to the caller's closure, valid until the caller sees `DONE`.
 struct Job(*mut (dyn FnMut() + Send + 'static));
