@@ -36,7 +36,20 @@ def test_four_cells_equal_the_cli(tmp_path, bppo_bin, map_, margins, absolute, s
     py = bppo.four_cells(mu, ls, map=map_, margins=margins, absolute_margin=absolute)
     assert py.raw == cli
     assert (py.atoms is not None) == map_.startswith("clip")
-    assert py.cells.p11 == cli["margins"][0]["p11"]
+    assert py.margins[0].cells.p11 == cli["margins"][0]["p11"]
+
+
+def test_plain_cells_are_the_papers_five_percent_margin():
+    rng = np.random.default_rng(2)
+    mu, ls = rng.normal(0, 2, (50, 3)), np.full(3, -0.5)
+    sweep = bppo.four_cells(mu, ls, map="tanh11", margins=[0.01, 0.025, 0.05, 0.1])
+    five = bppo.four_cells(mu, ls, map="tanh11", margins=[0.05])
+    assert sweep.cells == five.cells == sweep.at(0.05)
+    assert sweep.at(0.01) == sweep.margins[0].cells
+    with pytest.raises(ValueError, match="no 5% row"):
+        bppo.four_cells(mu, ls, map="tanh11", margins=[0.01, 0.1]).cells
+    with pytest.raises(ValueError, match="margin: got 0.2"):
+        sweep.at(0.2)
 
 
 def test_fortran_order_and_float32_give_the_c_order_float64_result():

@@ -104,8 +104,21 @@ class GeometryReport:
 
     @property
     def cells(self) -> FourCells:
-        """The cells of the first margin."""
-        return self.margins[0].cells
+        """The cells at the paper's 5% margin (every headline of the paper is at 5%), or at the one
+        margin the report has; otherwise ``ValueError`` (use :meth:`at`)."""
+        if len(self.margins) == 1:
+            return self.margins[0].cells
+        for row in self.margins:
+            if row.margin is not None and abs(row.margin - 0.05) < 1e-12:
+                return row.cells
+        raise ValueError(f"cells: the report has margins {[r.margin for r in self.margins]} and no 5% row; use .at(margin)")
+
+    def at(self, margin: float) -> FourCells:
+        """The cells at ``margin`` (a fraction of the range, one of the report's margins)."""
+        for row in self.margins:
+            if row.margin is not None and abs(row.margin - margin) < 1e-12:
+                return row.cells
+        raise ValueError(f"margin: got {margin}, expected one of {[r.margin for r in self.margins]}")
 
 
 def four_cells(
