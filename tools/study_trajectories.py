@@ -46,7 +46,7 @@ def main() -> int:
         return 2
     last = min(int(r[-1]["global_step"]) for r in rows.values())
     steps = sorted({s for s in range(args.every, last + 1, args.every)} | {last})
-    fields = [("mean_log_std", "log σ", 1, 3), ("mean_abs_mu", "E|μ|", 1, 3), ("p11", "P11", 100, 2),
+    fields = [("mean_log_std", "log σ", 1, 3), ("mean_abs_mu", "E\\|μ\\|", 1, 3), ("p11", "P11", 100, 2),
               ("p10", "P10", 100, 2), ("p01", "P01", 100, 2), ("episode_return", "return", 1, 1)]
     header = ["steps"] + [f"{name} {label}" for _, name, _, _ in fields for label in rows]
     print("| " + " | ".join(header) + " |")
