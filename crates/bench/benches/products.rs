@@ -1,13 +1,14 @@
-//! The networks' layer products at the update's shapes, `ppo::gemm::product` (on a CPU with
+//! The networks' layer products at the update's shapes, `nn::gemm::product` (on a CPU with
 //! AVX-512F its own f32 kernel) against matrixmultiply's sgemm on the same operands
-//! (`ppo::gemm::product_by_matrixmultiply`), timed in alternation in one process (the fastest of
+//! (`nn::gemm::product_by_matrixmultiply`), timed in alternation in one process (the fastest of
 //! 15 rounds each): `cargo bench -p bench --bench products`.
 //!
 //! Per network size (a Dog minibatch: 64 rows of 223-64-64-38; a MyoLeg one: 128 rows of
 //! 101-512-512-80, and each critic's last layer to one value), every layer's forward product
 //! (`X W^T` added to the bias), weight gradient (`delta^T X`) and input gradient (`delta W`).
 use bench::alternation::fastest_per_call;
-use ppo::gemm::{Operand, Shape, product, product_by_matrixmultiply};
+use nn::gemm::{product, product_by_matrixmultiply};
+use nn::operand::{Operand, Shape};
 
 #[derive(Clone, Copy)]
 enum Kind {

@@ -1,5 +1,5 @@
-//! The rollout's forward passes: a packed snapshot (`ppo::mlp::PackedMlp`, what the rollout uses
-//! below `ppo::mlp::FEW_ROWS` states) against `Mlp::forward` through `ppo::gemm::product` on the
+//! The rollout's forward passes: a packed snapshot (`nn::mlp::PackedMlp`, what the rollout uses
+//! below `nn::mlp::FEW_ROWS` states) against `Mlp::forward` through `nn::gemm::product` on the
 //! same rows, timed in alternation in one process (the fastest of 15 rounds each):
 //! `cargo bench -p bench --bench rollout_forward`.
 //!
@@ -7,7 +7,7 @@
 //! (101-512-512-80 actor and 101-512-512-1 critic, twelve states per step; the actor also at 16
 //! and 48 states), f32. Both paths must give the same bits, which each case checks.
 use bench::alternation::fastest_per_call;
-use ppo::mlp::{Activation, Mlp, MlpTape, PackedMlp};
+use nn::mlp::{Activation, Mlp, MlpTape, PackedMlp};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 

@@ -13,9 +13,9 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 
+use nn::real::Real;
 use ppo::config::{Precision, TrainConfig};
 use ppo::objective::Condition;
-use ppo::real::Real;
 use ppo::trainer::Trainer;
 
 use crate::tasks::median;

@@ -83,6 +83,11 @@ pub fn run(argv: Vec<OsString>, launcher: study::BppoCommand) -> ExitCode {
             return ExitCode::from(2);
         }
     };
+    // A bad instruction-set override is refused before any work, not in the middle of a kernel.
+    if let Err(e) = nn::simd::requested() {
+        eprintln!("error: {e}");
+        return ExitCode::from(2);
+    }
     // A training run (alone or as a study job) stops after its current iteration on SIGTERM or
     // SIGUSR1, with its resume state written: what a scheduler sends before a time limit.
     if matches!(&cli.command, Command::Train(_)) || matches!(&cli.command, Command::Study(a) if a.is_run_job()) {

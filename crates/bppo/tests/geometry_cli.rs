@@ -325,3 +325,24 @@ fn bad_input_exits_2_with_a_one_line_error() {
         "NaN",
     );
 }
+
+/// An instruction-set override that names no level is refused before any work; a valid one runs.
+#[test]
+fn a_bad_simd_override_exits_2_and_a_valid_one_runs() {
+    let run = |value: &str| {
+        Command::new(env!("CARGO_BIN_EXE_bppo"))
+            .args(["entropy", "check", "--json", "--repeats", "200"])
+            .env("BPPO_SIMD", value)
+            .output()
+            .expect("bppo runs")
+    };
+    let out = run("sse9");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(err.trim().lines().count(), 1, "{err}");
+    assert!(err.contains("BPPO_SIMD = \"sse9\"") && err.contains("avx2-fma"), "{err}");
+    for value in ["portable", "avx512"] {
+        let out = run(value);
+        assert_eq!(out.status.code(), Some(0), "BPPO_SIMD={value}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+}

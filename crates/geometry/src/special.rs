@@ -6,6 +6,9 @@ use std::f64::consts::{FRAC_1_SQRT_2, PI};
 /// log(2 pi e) / 2, the per-dimension constant of the Gaussian entropy.
 pub const HALF_LOG_2PI_E: f64 = 1.418_938_533_204_672_7;
 
+/// log(2 pi) / 2, the per-dimension constant of the Gaussian log density.
+pub const HALF_LOG_2PI: f64 = 0.918_938_533_204_672_8;
+
 /// Standard normal CDF, Phi(x) = erfc(-x / sqrt 2) / 2. Using erfc keeps full relative accuracy
 /// in the lower tail, which matters for the near-boundary probabilities of `eq:p11`.
 ///

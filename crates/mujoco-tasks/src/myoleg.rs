@@ -16,7 +16,9 @@
 //! - Reward `eq:myo_reward`; observation of 101 values (layout in [`obs_layout`]).
 
 pub mod model;
+mod options;
 pub mod reference;
+mod task_model;
 
 use std::collections::{BTreeMap, HashMap};
 use std::f64::consts::PI;
@@ -31,7 +33,10 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 pub use model::{MyoSuiteAssets, load_myosuite_model};
+pub use options::{Actuation, MuscleDynamics, MuscleTimeConstants, MyoLegOptions, ResetPose};
 pub use reference::{DEFAULT_CYCLE_PERIOD, ReferenceFrame, ReferenceGait};
+pub(crate) use task_model::impose_joint_couplings;
+pub use task_model::{build_task_model, shared_task_model};
 
 use crate::physics::warning_total;
 
@@ -80,156 +85,6 @@ pub const RESET_NOISE: f64 = 0.02;
 /// Scale of the optional velocity term r_v = exp(-0.1 sum_j (qdot*_j - qdot_j)^2) (DeepMimic's).
 pub const VELOCITY_SCALE: f64 = 0.1;
 
-/// Which actuators the policy drives.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Actuation {
-    Muscle,
-    Motor,
-}
-
-/// Muscle-activation variants of the isolation battery (Table `tab:isolation`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum MuscleDynamics {
-    Filter,
-    Override,
-    SymmetricTau,
-}
-
-impl MuscleDynamics {
-    /// The muscle time constants the variant's model has (`override` acts on the data each step).
-    pub fn time_constants(self) -> MuscleTimeConstants {
-        match self {
-            Self::Filter | Self::Override => MuscleTimeConstants::Native,
-            Self::SymmetricTau => MuscleTimeConstants::Symmetric,
-        }
-    }
-}
-
-/// The muscles' activation and deactivation time constants in the compiled model.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum MuscleTimeConstants {
-    /// MyoSuite's: 10 ms activation, 40 ms deactivation.
-    Native,
-    /// Both [`SYMMETRIC_TAU`].
-    Symmetric,
-}
-
-/// Where episodes start.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum ResetPose {
-    /// Reference-state initialisation: the skeleton posed and moving as the reference at a
-    /// seed-drawn phase, feet on the floor.
-    Reference,
-    /// MyoSuite's standing keyframe 0 at rest, reference phase 0.
-    Standing,
-}
-
-#[derive(Clone, Debug, PartialEq)]
-pub struct MyoLegOptions {
-    pub actuation: Actuation,
-    pub muscle_dynamics: MuscleDynamics,
-    /// `false` (default) reproduces the paper's r_v = 1.
-    pub velocity_reward: bool,
-    /// Seconds per reference gait cycle.
-    pub cycle_period: f64,
-    pub reset_pose: ResetPose,
-}
-
-impl Default for MyoLegOptions {
-    fn default() -> Self {
-        Self {
-            actuation: Actuation::Muscle,
-            muscle_dynamics: MuscleDynamics::Filter,
-            velocity_reward: false,
-            cycle_period: DEFAULT_CYCLE_PERIOD,
-            reset_pose: ResetPose::Reference,
-        }
-    }
-}
-
-impl MyoLegOptions {
-    pub const KEYS: [&str; 5] = ["actuation", "muscle-dynamics", "velocity-reward", "cycle-period", "reset-pose"];
-
-    /// Parses task options (`actuation = "motor"`, ...); an unknown key or value is an error that
-    /// names it and what was expected.
-    pub fn from_options(options: &BTreeMap<String, String>) -> Result<Self> {
-        let mut out = Self::default();
-        for (key, value) in options {
-            match key.as_str() {
-                "actuation" => {
-                    out.actuation = match value.as_str() {
-                        "muscle" => Actuation::Muscle,
-                        "motor" => Actuation::Motor,
-                        v => {
-                            return Err(TaskError::Input(format!(
-                                "myoleg-walk option actuation = {v:?}; expected muscle or motor"
-                            )));
-                        }
-                    }
-                }
-                "muscle-dynamics" => {
-                    out.muscle_dynamics = match value.as_str() {
-                        "filter" => MuscleDynamics::Filter,
-                        "override" => MuscleDynamics::Override,
-                        "symmetric-tau" => MuscleDynamics::SymmetricTau,
-                        v => {
-                            return Err(TaskError::Input(format!(
-                                "myoleg-walk option muscle-dynamics = {v:?}; expected filter, override or symmetric-tau"
-                            )));
-                        }
-                    }
-                }
-                "velocity-reward" => {
-                    out.velocity_reward = match value.as_str() {
-                        "off" | "false" => false,
-                        "on" | "true" => true,
-                        v => {
-                            return Err(TaskError::Input(format!(
-                                "myoleg-walk option velocity-reward = {v:?}; expected off or on"
-                            )));
-                        }
-                    }
-                }
-                "cycle-period" => {
-                    let p: f64 = value.parse().ok().filter(|p: &f64| p.is_finite() && *p > 0.0).ok_or_else(|| {
-                        TaskError::Input({
-                            format!(
-                                "myoleg-walk option cycle-period = {value:?}; expected a positive number of seconds"
-                            )
-                        })
-                    })?;
-                    out.cycle_period = p;
-                }
-                "reset-pose" => {
-                    out.reset_pose = match value.as_str() {
-                        "reference" => ResetPose::Reference,
-                        "standing" => ResetPose::Standing,
-                        v => {
-                            return Err(TaskError::Input(format!(
-                                "myoleg-walk option reset-pose = {v:?}; expected reference or standing"
-                            )));
-                        }
-                    }
-                }
-                k => {
-                    return Err(TaskError::Input(format!(
-                        "unknown myoleg-walk option {k:?}; expected one of {}",
-                        Self::KEYS.join(", ")
-                    )));
-                }
-            }
-        }
-        Ok(out)
-    }
-
-    pub fn action_dim(&self) -> usize {
-        match self.actuation {
-            Actuation::Muscle => NUM_MUSCLES,
-            Actuation::Motor => NUM_MOTORS,
-        }
-    }
-}
-
 /// Named slices of the 101-value observation, in order.
 pub fn obs_layout() -> [(&'static str, std::ops::Range<usize>); 9] {
     [
@@ -251,93 +106,6 @@ pub(crate) fn heading_frame_offset(root_xmat: &[f64; 9], pelvis: &[f64; 3], body
     let (s, c) = yaw.sin_cos();
     let w = [body[0] - pelvis[0], body[1] - pelvis[1], body[2] - pelvis[2]];
     [c * w[0] + s * w[1], -s * w[0] + c * w[1], w[2]]
-}
-
-/// Sets the joints driven by joint equality constraints (the knee's coupled translations and
-/// rotations) to the values their polynomials give, so a posed skeleton satisfies them exactly.
-/// MuJoCo's joint equality: y - y0 = a0 + a1 (x - x0) + ... + a4 (x - x0)^4, with y0, x0 from qpos0.
-pub(crate) fn impose_joint_couplings(model: &MjModel, qpos: &mut [f64]) {
-    let qpos0 = model.qpos0();
-    let adr = model.jnt_qposadr();
-    for e in 0..model.ffi().neq as usize {
-        if model.eq_type()[e] != MjtEq::mjEQ_JOINT {
-            continue;
-        }
-        let (j1, j2) = (model.eq_obj1id()[e], model.eq_obj2id()[e]);
-        if j1 < 0 || j2 < 0 {
-            continue;
-        }
-        let (y, x) = (adr[j1 as usize] as usize, adr[j2 as usize] as usize);
-        let a = &model.eq_data()[e];
-        let d = qpos[x] - qpos0[x];
-        qpos[y] = qpos0[y] + a[0] + d * (a[1] + d * (a[2] + d * (a[3] + d * a[4])));
-    }
-}
-
-/// The compiled model of a task variant, built on first use and shared, read-only, by every
-/// instance in the process (as dog-stand's is): twelve instances would otherwise compile twelve
-/// times and hold twelve copies of a model of about 27 MB (mostly meshes). The key is every
-/// argument of [`build_task_model`].
-pub fn shared_task_model(assets: &MyoSuiteAssets, tau: MuscleTimeConstants) -> Result<&'static MjModel> {
-    type Key = (PathBuf, PathBuf, MuscleTimeConstants);
-    static MODELS: OnceLock<Mutex<HashMap<Key, &'static MjModel>>> = OnceLock::new();
-    let key = (assets.myo_sim_models.clone(), assets.myosuite_assets.clone(), tau);
-    // Held while compiling: a second caller wants the same model and waits for it.
-    let mut models = MODELS.get_or_init(Mutex::default).lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-    if let Some(&model) = models.get(&key) {
-        return Ok(model);
-    }
-    let model: &'static MjModel = Box::leak(Box::new(build_task_model(assets, tau)?));
-    models.insert(key, model);
-    Ok(model)
-}
-
-/// The model of one task variant: myosuite's spec plus 14 motors, compiled, terrain hidden, with
-/// the variant's muscle time constants.
-pub fn build_task_model(assets: &MyoSuiteAssets, tau: MuscleTimeConstants) -> Result<MjModel> {
-    let mut spec = assets.myosuite_spec()?;
-    for joint in TRACKED_JOINTS {
-        let act = spec.add_actuator().with_trntype(MjtTrn::mjTRN_JOINT);
-        act.set_name(&format!("motor_{joint}")).map_err(|e| TaskError::Model(format!("naming motor_{joint}: {e}")))?;
-        act.set_target(joint);
-        act.set_to_motor();
-        act.gear_mut()[0] = MOTOR_GEAR;
-        act.set_ctrllimited(MjtLimited::mjLIMITED_TRUE);
-        *act.ctrlrange_mut() = [-1.0, 1.0];
-    }
-    if tau == MuscleTimeConstants::Symmetric {
-        for act in spec.actuator_iter_mut() {
-            if act.dyntype() == MjtDyn::mjDYN_MUSCLE {
-                let prm = act.dynprm_mut();
-                prm[1] = SYMMETRIC_TAU;
-                prm[0] = SYMMETRIC_TAU;
-            }
-        }
-    }
-    let mut model = spec.compile().map_err(|e| TaskError::Model(format!("compiling the MyoLeg task model: {e}")))?;
-    model::hide_terrain(&mut model)?;
-    check_model(&model)?;
-    Ok(model)
-}
-
-/// The structural facts the task relies on.
-fn check_model(model: &MjModel) -> Result<()> {
-    let m = model.ffi();
-    let (nq, nv, nu, na) = (m.nq, m.nv, m.nu, m.na);
-    if (nq, nv, nu, na) != (35, 34, 94, 80) {
-        return Err(TaskError::Model(format!(
-            "MyoLeg task model has nq {nq}, nv {nv}, nu {nu}, na {na}; expected 35, 34, 94, 80"
-        )));
-    }
-    if (m.opt.timestep - TIMESTEP).abs() > 1e-15 {
-        return Err(TaskError::Model(format!("MyoLeg model timestep {} s; expected {TIMESTEP}", m.opt.timestep)));
-    }
-    for i in 0..NUM_MUSCLES {
-        if model.actuator_dyntype()[i] != MjtDyn::mjDYN_MUSCLE || model.actuator_ctrlrange()[i] != [0.0, 1.0] {
-            return Err(TaskError::Model(format!("actuator {i} is not a muscle with ctrlrange [0, 1]")));
-        }
-    }
-    Ok(())
 }
 
 /// The `myoleg-walk` task.

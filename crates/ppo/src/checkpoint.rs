@@ -4,7 +4,7 @@
 //! run's `resume.safetensors` uses the same format.
 //!
 //! Tensors: `actor`, `critic` (flat parameter vectors in the run's precision, layer layout of
-//! [`crate::mlp::Mlp`]), `log_std` (f64), `obs_rms.mean`, `obs_rms.var` (f64, when observations are
+//! [`nn::mlp::Mlp`]), `log_std` (f64), `obs_rms.mean`, `obs_rms.var` (f64, when observations are
 //! normalised), `adam.m`, `adam.v` (f64, over `[actor, critic, log_std]`), `env.obs` (the current
 //! normalised observations), `env.actions.<i>` (executed actions of environment `i` since its last
 //! reset; see [`envs::vec_env`]).
@@ -23,10 +23,10 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{Precision, TrainConfig};
 use crate::head::ActionHead;
-use crate::mlp::Mlp;
 use crate::normalize::{ObsNormalizer, RewardNormalizer, RunningMeanStd};
 use crate::policy::{Policy, PolicyEval};
-use crate::real::Real;
+use nn::mlp::Mlp;
+use nn::real::Real;
 
 pub const FORMAT: &str = "bppo-checkpoint-1";
 

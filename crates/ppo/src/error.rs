@@ -9,7 +9,10 @@ pub enum PpoError {
     Config(String),
     /// A condition that does not combine with the head.
     #[error(transparent)]
-    Objective(#[from] crate::objective::ObjectiveError),
+    Objective(#[from] ObjectiveError),
+    /// A network value that is not valid (an activation name, the SIMD level).
+    #[error(transparent)]
+    Nn(#[from] nn::NnError),
     /// A policy head asked for something its actor outputs cannot give.
     #[error("{0}")]
     Head(String),
@@ -52,3 +55,18 @@ impl PpoError {
 }
 
 pub type Result<T, E = PpoError> = std::result::Result<T, E>;
+
+/// Errors of combining a condition with a head.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ObjectiveError {
+    #[error(
+        "condition \"executed\" with head \"clip\": clipping is not invertible and H(a) is not defined; use head \"tanh\""
+    )]
+    ExecutedEntropyOfClip,
+    #[error(
+        "condition {0:?} with head \"beta\": the mean penalties act on a Gaussian mean; use head \"tanh\" or \"clip\""
+    )]
+    PenaltyOnBeta(&'static str),
+    #[error("executed_samples = {0}: the antithetic estimator needs an even K >= 2")]
+    OddSamples(usize),
+}

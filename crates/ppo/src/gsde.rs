@@ -18,6 +18,7 @@
 //! computes (`log sigma_j(s) = log(sigma_j(s)^2) / 2`, carried in the actor output row after the
 //! means) and whose gradient goes to `P` ([`Gsde::backward`]), not to the network.
 
+use geometry::special::HALF_LOG_2PI;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
@@ -171,7 +172,7 @@ impl Gsde {
             let noise: f64 = phi.iter().enumerate().map(|(k, &f)| f * e[k * d + j]).sum();
             u[j] = mu[j] + noise;
             let z = noise * (-log_std[j]).exp();
-            logp += -0.5 * z * z - log_std[j] - crate::head::HALF_LN_2PI;
+            logp += -0.5 * z * z - log_std[j] - HALF_LOG_2PI;
         }
         logp
     }

@@ -5,7 +5,7 @@
 //!
 //! * **Conditions and heads** — [`objective::Objective::resolve`] turns a condition and a
 //!   [`head::HeadKind`] into the entropy term, its noise draws and the mean penalty; the head's
-//!   rules ([`head::HeadKind::has_latent_gaussian`], `entropy_term`, `margin`) are asked, never
+//!   rules ([`head_kind::HeadKind::has_latent_gaussian`], [`objective::EntropyTerm::for_head`], `margin`) are asked, never
 //!   re-implemented. [`head::ActionHead::boundary`] and [`head::ActionHead::entropy_grad`] give the
 //!   geometry and the entropy of a head.
 //! * **Load a checkpoint** — [`checkpoint::load_policy`]`(path)` returns a [`checkpoint::LoadedPolicy`]:
@@ -30,12 +30,11 @@
 //!   iteration [`trainer::Trainer::run_iteration`]; configs from [`config::resolve`] /
 //!   [`config::TrainConfig::preset`]; rollouts in [`rollout::RolloutBuffer`].
 //!
-//! Numerics: networks and Adam on their parameters are generic over [`real::Real`] (`f32` default
+//! Numerics: networks and Adam on their parameters (the `nn` crate) are generic over [`nn::real::Real`] (`f32` default
 //! for training speed, `f64` for tests); everything else (losses, distributions, GAE, normalisers,
 //! log sigma and its moments) is f64.
 //! Every gradient is tested against f64 central differences.
 
-pub mod adam;
 pub mod checkpoint;
 pub mod config;
 pub mod draws;
@@ -43,18 +42,15 @@ pub mod error;
 pub mod gsde;
 
 pub use error::{PpoError, Result};
-pub mod fastmath;
+pub mod fast_entropy;
 pub mod gae;
-pub mod gemm;
 pub mod head;
+pub mod head_kind;
 pub mod loss;
 pub mod metrics;
-pub mod mlp;
 pub mod normalize;
 pub mod objective;
-pub mod pair;
 pub mod policy;
-pub mod real;
 pub mod rollout;
 pub mod run_dir;
 pub mod step;

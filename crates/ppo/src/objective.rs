@@ -7,7 +7,8 @@
 //! * whether `-c_ent * mean_s H_s` enters the loss (`entropy_bonus`), and
 //! * the direct mean penalty with its coefficient (matched to `c_ent` unless given, `eq:lambda`).
 //!
-//! The head rules live in [`HeadKind`]: a Beta head measures its own entropy whichever entropy
+//! The rules of a head alone live in [`HeadKind`]; how a condition reads for a head is
+//! [`EntropyTerm::for_head`] here: a Beta head measures its own entropy whichever entropy
 //! condition is named (on the box the latent and executed entropies of a Beta policy differ by a
 //! constant), a clip head has no executed entropy (clipping is not invertible), and the mean
 //! penalties act on a Gaussian mean. The loss, the trainer and the gradient audit read the resolved
@@ -16,7 +17,9 @@
 use geometry::penalty::{MeanPenalty, matched_lambda_l2, matched_lambda_tanh2};
 use serde::{Deserialize, Serialize};
 
-use crate::head::HeadKind;
+use crate::head_kind::HeadKind;
+
+pub use crate::error::ObjectiveError;
 
 geometry::named_enum! {
     /// The experimental conditions of the paper by name.
@@ -44,6 +47,17 @@ geometry::named_enum! {
 }
 
 impl Condition {
+    /// How every table, figure and summary names the condition: the paper's names.
+    pub fn display_name(self) -> &'static str {
+        match self {
+            Condition::Latent => "H(u)",
+            Condition::None => "No entropy",
+            Condition::Executed => "H(a)",
+            Condition::Tanh2Penalty => "Tanh² mean penalty",
+            Condition::L2Penalty => "Pre-tanh L2",
+        }
+    }
+
     /// The entropy this condition asks for.
     pub fn entropy(self) -> EntropyKind {
         match self {
@@ -77,6 +91,20 @@ pub enum EntropyTerm {
 }
 
 impl EntropyTerm {
+    /// The entropy this head measures when a condition asks for `kind`, and whether it enters the
+    /// loss. A Beta head measures the Beta entropy for every kind (latent and executed coincide up
+    /// to a constant on the box); the Gaussian heads measure H(u) when no entropy is asked for, so
+    /// that the metrics always report it; a clip head has no executed entropy.
+    pub fn for_head(head: HeadKind, kind: EntropyKind, samples: usize) -> Result<(EntropyTerm, bool), ObjectiveError> {
+        Ok(match (head, kind) {
+            (HeadKind::Beta, k) => (EntropyTerm::Beta, k != EntropyKind::None),
+            (HeadKind::Clip, EntropyKind::Executed) => return Err(ObjectiveError::ExecutedEntropyOfClip),
+            (_, EntropyKind::Executed) => (EntropyTerm::Executed { samples }, true),
+            (_, EntropyKind::Latent) => (EntropyTerm::Latent, true),
+            (_, EntropyKind::None) => (EntropyTerm::Latent, false),
+        })
+    }
+
     /// Standard normals the term needs per state of a `d`-dimensional policy (`K/2` antithetic
     /// halves per dimension for the executed estimator, none otherwise).
     pub fn noise_per_state(self, d: usize) -> usize {
@@ -85,21 +113,6 @@ impl EntropyTerm {
             EntropyTerm::Latent | EntropyTerm::Beta => 0,
         }
     }
-}
-
-/// Errors of combining a condition with a head.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum ObjectiveError {
-    #[error(
-        "condition \"executed\" with head \"clip\": clipping is not invertible and H(a) is not defined; use head \"tanh\""
-    )]
-    ExecutedEntropyOfClip,
-    #[error(
-        "condition {0:?} with head \"beta\": the mean penalties act on a Gaussian mean; use head \"tanh\" or \"clip\""
-    )]
-    PenaltyOnBeta(&'static str),
-    #[error("executed_samples = {0}: the antithetic estimator needs an even K >= 2")]
-    OddSamples(usize),
 }
 
 /// The non-surrogate part of the actor loss (see the module docs).
@@ -126,7 +139,7 @@ impl Objective {
             return Err(ObjectiveError::OddSamples(executed_samples));
         }
         Self::check(condition, head)?;
-        let (entropy, entropy_bonus) = head.entropy_term(condition.entropy(), executed_samples)?;
+        let (entropy, entropy_bonus) = EntropyTerm::for_head(head, condition.entropy(), executed_samples)?;
         let penalty = condition.penalty().map(|p| {
             let matched = match p {
                 MeanPenalty::Tanh2 => matched_lambda_tanh2(ent_coef),
@@ -140,7 +153,7 @@ impl Objective {
     /// Whether a condition exists for a head at all (whatever the coefficients): a clip head has no
     /// executed entropy, a Beta head no mean penalty.
     pub fn check(condition: Condition, head: HeadKind) -> Result<(), ObjectiveError> {
-        head.entropy_term(condition.entropy(), 2)?;
+        EntropyTerm::for_head(head, condition.entropy(), 2)?;
         if condition.penalty().is_some() && !head.has_latent_gaussian() {
             return Err(ObjectiveError::PenaltyOnBeta(condition.name()));
         }

@@ -10,10 +10,11 @@ use rand::Rng;
 
 use crate::config::{InitScheme, TrainConfig};
 use crate::head::{ActionHead, ClipCounts, HeadKind};
-use crate::mlp::{FEW_ROWS, Mlp, MlpTape, PackedMlp};
 use crate::normalize::ObsNormalizer;
-use crate::pair::UpdateThreads;
-use crate::real::Real;
+use nn::adam::Adam;
+use nn::mlp::{FEW_ROWS, Mlp, MlpTape, PackedMlp};
+use nn::real::Real;
+use nn::threads::UpdateThreads;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Policy<T: Real> {
@@ -51,6 +52,11 @@ pub fn head_for(cfg: &TrainConfig, spec: &EnvSpec) -> Result<ActionHead> {
 }
 
 impl<T: Real> Policy<T> {
+    /// Adam with zero moments for this policy's parameters: actor, critic, log sigma.
+    pub fn new_adam(&self, eps: f64) -> Adam<T> {
+        Adam::new(self.actor.num_params() + self.critic.num_params(), self.log_std.len(), eps)
+    }
+
     /// A freshly initialised policy for a task (initialisation of `cfg.network.init`).
     pub fn new<R: Rng + ?Sized>(cfg: &TrainConfig, spec: &EnvSpec, rng: &mut R) -> Result<Self> {
         let head = head_for(cfg, spec)?;

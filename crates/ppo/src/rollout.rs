@@ -6,7 +6,7 @@
 use sha2::{Digest, Sha256};
 
 use crate::gae::gae;
-use crate::real::Real;
+use nn::real::Real;
 
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct RolloutBuffer<T: Real> {

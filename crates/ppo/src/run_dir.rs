@@ -17,9 +17,9 @@ use envs::EnvFactory;
 use crate::checkpoint::{CheckpointFile, CheckpointKind, checkpoint_stem};
 use crate::config::{Precision, TrainConfig};
 use crate::metrics::IterationMetrics;
-use crate::real::Real;
 use crate::tensorboard::EventWriter;
 use crate::trainer::Trainer;
+use nn::real::Real;
 
 /// What [`train`] did.
 #[derive(Clone, Debug)]

@@ -5,13 +5,13 @@
 //! calls it for every minibatch of every epoch; the PyTorch reference test calls it on a minibatch
 //! of its own and compares every gradient and the Adam step.
 
-use crate::adam::Adam;
 use crate::error::{PpoError, Result};
 use crate::loss::{LossGrads, LossSettings, LossStats, Minibatch, RolloutRows, StateTerms, minibatch_loss_with};
-use crate::mlp::MlpTape;
-use crate::pair::UpdateThreads;
 use crate::policy::Policy;
-use crate::real::Real;
+use nn::adam::Adam;
+use nn::mlp::MlpTape;
+use nn::real::Real;
+use nn::threads::UpdateThreads;
 
 /// One minibatch of a rollout: `n` normalised observations in the network precision and the
 /// stored rollout quantities in f64 (row `s` of each belongs to state `s`).

@@ -21,7 +21,6 @@ use geometry::margin::RangeMargin;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use crate::adam::Adam;
 use crate::checkpoint::{
     AdamMeta, CODE_REVISION, CheckpointFile, CheckpointKind, CheckpointMeta, EnvMeta, FORMAT, RngState, TensorSet,
 };
@@ -30,13 +29,14 @@ use crate::draws::{AHEAD_BYTES, DrawShape, UpdateDraws};
 use crate::head::ClipCounts;
 use crate::loss::{LossSettings, LossStats, RolloutRows};
 use crate::metrics::IterationMetrics;
-use crate::mlp::FEW_ROWS;
 use crate::normalize::RewardNormalizer;
-use crate::pair::UpdateThreads;
 use crate::policy::{Policy, PolicyWorkspace, mean_log_dispersion};
-use crate::real::Real;
 use crate::rollout::RolloutBuffer;
 use crate::step::{MinibatchInput, NonFiniteLoss, StepWorkspace, minibatch_step};
+use nn::adam::Adam;
+use nn::mlp::FEW_ROWS;
+use nn::real::Real;
+use nn::threads::UpdateThreads;
 
 /// Seed of a named random stream of a run: `splitmix64(splitmix64(seed) ^ fnv1a64(tag))`.
 pub fn stream_seed(seed: u64, tag: &str) -> u64 {
@@ -91,7 +91,7 @@ impl<T: Real> Trainer<T> {
         let spec = vec_env.spec().clone();
         let mut rng_init = ChaCha8Rng::seed_from_u64(stream_seed(cfg.seed, "init"));
         let policy = Policy::<T>::new(&cfg, &spec, &mut rng_init)?;
-        let adam = Adam::for_policy(&policy, cfg.adam_eps);
+        let adam = policy.new_adam(cfg.adam_eps);
         let reward_norm = cfg.normalize_reward.then(|| RewardNormalizer::new(cfg.num_envs, cfg.gamma, cfg.reward_clip));
         let mut t = Self::assemble(cfg, spec, policy, adam, vec_env, reward_norm)?;
         // The initial observations pass through the normaliser like every later one (Gymnasium's
@@ -531,7 +531,7 @@ impl<T: Real> Trainer<T> {
         let mut vec_env = VecEnv::new(factory, &cfg.task, cfg.num_envs, meta.env.base_seed, cfg.env_threads())?;
         let spec = vec_env.spec().clone();
         let policy = file.policy::<T>()?;
-        let mut adam = Adam::for_policy(&policy, meta.adam.eps);
+        let mut adam = policy.new_adam(meta.adam.eps);
         adam.t = meta.adam.t;
         let (m, v): (Vec<f64>, Vec<f64>) = (file.tensor("adam.m")?, file.tensor("adam.v")?);
         if adam.set_moments_f64(&m, &v).is_none() {

@@ -3,12 +3,11 @@
 
 use envs::EnvSpec;
 use geometry::penalty::MeanPenalty;
-use ppo::adam::Adam;
+use nn::threads::UpdateThreads;
 use ppo::config::TrainConfig;
 use ppo::head::HeadKind;
 use ppo::loss::RolloutRows;
 use ppo::objective::Condition;
-use ppo::pair::UpdateThreads;
 use ppo::policy::Policy;
 use ppo::step::{MinibatchInput, StepWorkspace, minibatch_step};
 use rand::SeedableRng;
@@ -30,7 +29,7 @@ struct Data {
 /// its clip and Adam step.
 fn loss_and_grads(p: &Policy<f64>, cfg: &TrainConfig, d: &Data, n: usize) -> (f64, Vec<f64>, Vec<f64>, Vec<f64>) {
     let mut policy = p.clone();
-    let mut adam = Adam::for_policy(&policy, 1e-8);
+    let mut adam = policy.new_adam(1e-8);
     let mut ws = StepWorkspace::default();
     let mb = MinibatchInput {
         n,

@@ -13,13 +13,12 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use envs::EnvSpec;
-use ppo::adam::Adam;
 use ppo::config::{Precision, TrainConfig};
 use ppo::loss::RolloutRows;
 use ppo::objective::{Condition, EntropyTerm};
-use ppo::pair::UpdateThreads;
+use nn::threads::UpdateThreads;
 use ppo::policy::{Policy, PolicyEval};
-use ppo::real::Real;
+use nn::real::Real;
 use ppo::step::{MinibatchInput, StepWorkspace, minibatch_step};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -132,7 +131,7 @@ fn run<T: Real>(case: &Case, precision: Precision) -> RustRun {
     let noise = settings.objective.entropy_noise_per_state(ACT);
     let data = batches(&p, noise, &mut rng);
     let before = params(&p);
-    let mut adam = Adam::for_policy(&p, cfg.adam_eps);
+    let mut adam = p.new_adam(cfg.adam_eps);
     let threads = UpdateThreads::new(1).unwrap();
     let mut ws = StepWorkspace::<T>::default();
     let lr = cfg.learning_rate;
@@ -168,7 +167,7 @@ fn run<T: Real>(case: &Case, precision: Precision) -> RustRun {
         (true, EntropyTerm::Beta) => unreachable!("tanh heads"),
     };
     let input = json!({
-        "activation": match cfg.network.activation { ppo::mlp::Activation::Tanh => "tanh", ppo::mlp::Activation::Relu => "relu" },
+        "activation": match cfg.network.activation { nn::mlp::Activation::Tanh => "tanh", nn::mlp::Activation::Relu => "relu" },
         "actor_sizes": p.actor.sizes(),
         "critic_sizes": p.critic.sizes(),
         "actor": before.0,

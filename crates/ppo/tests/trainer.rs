@@ -31,7 +31,7 @@ fn small(condition: Condition, head: HeadKind) -> TrainConfig {
     c
 }
 
-fn weights<T: ppo::real::Real>(t: &Trainer<T>) -> (Vec<u64>, Vec<u64>, Vec<u64>) {
+fn weights<T: nn::real::Real>(t: &Trainer<T>) -> (Vec<u64>, Vec<u64>, Vec<u64>) {
     (
         t.policy.actor.params.iter().map(|x| x.to_f64().to_bits()).collect(),
         t.policy.critic.params.iter().map(|x| x.to_f64().to_bits()).collect(),

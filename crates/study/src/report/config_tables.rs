@@ -6,9 +6,9 @@
 
 use std::fmt::Write as _;
 
+use nn::mlp::Activation;
 use ppo::config::TrainConfig;
 use ppo::head::HeadKind;
-use ppo::mlp::Activation;
 
 use crate::exec::StudyDir;
 

@@ -378,11 +378,7 @@ fn condition_rows(dir: &StudyDir, dispersion: &[(String, String)]) -> Vec<(Strin
     if !dispersion.is_empty() {
         return dispersion.to_vec();
     }
-    dir.plan
-        .conditions
-        .iter()
-        .map(|c| (c.label.clone(), paper_name(&c.label).map_or_else(|| c.label.clone(), str::to_string)))
-        .collect()
+    dir.plan.conditions.iter().map(|c| (c.label.clone(), display_name(&c.label))).collect()
 }
 
 /// The rows of a dispersion study, `(label, "dispersion / condition")` in spec order: empty unless
@@ -415,14 +411,7 @@ pub(crate) fn coefficient(c: f64) -> String {
 
 /// How a condition is named in the task-axis table.
 fn condition_name(c: ppo::objective::Condition) -> &'static str {
-    use ppo::objective::Condition::*;
-    match c {
-        Latent => "H(u)",
-        None => "No entropy",
-        Executed => "H(a)",
-        Tanh2Penalty => "Tanh² mean penalty",
-        L2Penalty => "Pre-tanh L2",
-    }
+    c.display_name()
 }
 
 pub(super) fn html_escape(s: &str) -> String {

@@ -78,10 +78,27 @@ impl Cell {
         }
     }
 
-    fn tex(self, decimals: usize) -> String {
+    /// [`Cell::md`] without the seed count of a single-seed value (the caption gives it).
+    pub(super) fn md_bare(self, decimals: usize) -> String {
         match self {
+            Cell::Value(Some(Stat { mean, sd: None, .. })) => format!("{mean:.decimals$}"),
+            other => other.md(decimals),
+        }
+    }
+
+    fn tex(self, decimals: usize, bare: bool) -> String {
+        match self {
+            Cell::Value(Some(Stat { mean, sd: None, .. })) if bare => format!("${mean:.decimals$}$"),
             Cell::Value(s) => fmt_stat_tex(s, decimals),
             Cell::NotApplicable => "n/a".into(),
+        }
+    }
+
+    /// The number of seeds behind a value.
+    fn count(self) -> Option<usize> {
+        match self {
+            Cell::Value(Some(s)) => Some(s.n),
+            _ => None,
         }
     }
 
@@ -167,13 +184,8 @@ pub(super) struct Table {
     pub(super) columns: Vec<Column>,
 }
 
-/// How the paper names its conditions and MyoLeg isolation configurations, by run label.
-pub(super) const PAPER_NAMES: &[(&str, &str)] = &[
-    ("latent", "H(u)"),
-    ("none", "No entropy"),
-    ("tanh2-penalty", "Tanh² mean penalty"),
-    ("l2-penalty", "Pre-tanh L2"),
-    ("executed", "H(a)"),
+/// How the paper names its MyoLeg isolation configurations, by run label.
+const ISOLATION_NAMES: &[(&str, &str)] = &[
     ("motor", "Motor, 14D"),
     ("override", "Override, 80D"),
     ("filter", "Filter, 80D"),
@@ -181,14 +193,29 @@ pub(super) const PAPER_NAMES: &[(&str, &str)] = &[
     ("beta", "Beta, 80D"),
 ];
 
-/// The paper's name of a run label, if it is one of the paper's.
+/// The paper's name of a run label, if it is one of the paper's: a condition's own name
+/// ([`ppo::objective::Condition::display_name`]) or an isolation configuration's.
 pub(super) fn paper_name(label: &str) -> Option<&'static str> {
-    PAPER_NAMES.iter().find(|(l, _)| *l == label).map(|(_, n)| *n)
+    label
+        .parse::<ppo::objective::Condition>()
+        .ok()
+        .map(|c| c.display_name())
+        .or_else(|| ISOLATION_NAMES.iter().find(|(l, _)| *l == label).map(|(_, n)| *n))
+}
+
+/// The name every table and figure gives a run label: the paper's name, or the label itself.
+pub(super) fn display_name(label: &str) -> String {
+    paper_name(label).map_or_else(|| label.to_string(), str::to_string)
 }
 
 /// Table rows for the paper's labels, in the order given, each with its paper name.
 pub(super) fn rows(labels: &[&str]) -> Vec<(String, String)> {
     labels.iter().map(|l| (l.to_string(), paper_name(l).expect("a paper label").to_string())).collect()
+}
+
+/// A display name in LaTeX.
+pub(super) fn tex_name(name: &str) -> String {
+    name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$")
 }
 
 pub(super) fn fmt_stat(s: Option<Stat>, decimals: usize) -> String {
@@ -208,36 +235,14 @@ pub(super) fn fmt_stat_tex(s: Option<Stat>, decimals: usize) -> String {
 }
 
 pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (String, String, String, Vec<String>) {
-    let mut md = String::new();
-    let mut tex = String::new();
-    let mut html = String::new();
     let mut sources = Vec::new();
-    let _ = writeln!(md, "## {}\n", t.caption);
-    // A `|` inside a Markdown cell would end it.
-    let _ = writeln!(
-        md,
-        "| Condition | {} |",
-        t.columns.iter().map(|c| c.title.replace('|', "\\|")).collect::<Vec<_>>().join(" | ")
-    );
-    let _ = writeln!(md, "|---|{}", "---:|".repeat(t.columns.len()));
-    let _ = writeln!(tex, "% {}\n\\begin{{tabular}}{{l{}}}\n\\toprule", t.caption, "r".repeat(t.columns.len()));
-    let _ = writeln!(
-        tex,
-        "Condition & {} \\\\\n\\midrule",
-        t.columns.iter().map(|c| c.latex).collect::<Vec<_>>().join(" & ")
-    );
-    let _ = writeln!(
-        html,
-        "<h2>{}</h2><table><tr><th>Condition</th>{}</tr>",
-        html_escape(t.caption),
-        t.columns.iter().map(|c| format!("<th>{}</th>", html_escape(c.title))).collect::<String>()
-    );
     // Rows of conditions the study does not have are left out, not printed as missing.
+    let mut rows: Vec<(&str, Vec<Cell>)> = Vec::new();
     for (label, name) in t.rows.iter().filter(|(l, _)| dir.plan.condition(l).is_some()) {
         let results = final_results(dir, inputs, JobKind::Eval, label);
         sources.extend(results.iter().map(|r| r.rel.clone()));
         let head = dir.plan.condition(label).map(|c| c.head);
-        let cells: Vec<Cell> = t
+        let cells = t
             .columns
             .iter()
             .map(|c| {
@@ -246,21 +251,52 @@ pub(super) fn render_table(dir: &StudyDir, inputs: &Inputs, t: &Table) -> (Strin
                 Cell::of(head, c, &xs)
             })
             .collect();
+        rows.push((name, cells));
+    }
+    // A table of single-seed values says so once, in its caption, not in every cell.
+    let counts = || rows.iter().flat_map(|(_, cells)| cells).filter_map(|c| c.count());
+    let one_seed = counts().next().is_some() && counts().all(|n| n == 1);
+    let caption = if one_seed { format!("{} (one seed, n = 1)", t.caption) } else { t.caption.to_string() };
+    let mut md = String::new();
+    let mut tex = String::new();
+    let mut html = String::new();
+    let _ = writeln!(md, "## {caption}\n");
+    // A `|` inside a Markdown cell would end it.
+    let _ = writeln!(
+        md,
+        "| Condition | {} |",
+        t.columns.iter().map(|c| c.title.replace('|', "\\|")).collect::<Vec<_>>().join(" | ")
+    );
+    let _ = writeln!(md, "|---|{}", "---:|".repeat(t.columns.len()));
+    let _ = writeln!(tex, "% {caption}\n\\begin{{tabular}}{{l{}}}\n\\toprule", "r".repeat(t.columns.len()));
+    let _ = writeln!(
+        tex,
+        "Condition & {} \\\\\n\\midrule",
+        t.columns.iter().map(|c| c.latex).collect::<Vec<_>>().join(" & ")
+    );
+    let _ = writeln!(
+        html,
+        "<h2>{}</h2><table><tr><th>Condition</th>{}</tr>",
+        html_escape(&caption),
+        t.columns.iter().map(|c| format!("<th>{}</th>", html_escape(c.title))).collect::<String>()
+    );
+    for (name, cells) in &rows {
+        let md_cell = |s: &Cell, c: &Column| if one_seed { s.md_bare(c.decimals) } else { s.md(c.decimals) };
         let _ = writeln!(
             md,
             "| {name} | {} |",
-            cells.iter().zip(&t.columns).map(|(s, c)| s.md(c.decimals)).collect::<Vec<_>>().join(" | ")
+            cells.iter().zip(&t.columns).map(|(s, c)| md_cell(s, c)).collect::<Vec<_>>().join(" | ")
         );
         let _ = writeln!(
             tex,
             "{} & {} \\\\",
-            name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$"),
-            cells.iter().zip(&t.columns).map(|(s, c)| s.tex(c.decimals)).collect::<Vec<_>>().join(" & ")
+            tex_name(name),
+            cells.iter().zip(&t.columns).map(|(s, c)| s.tex(c.decimals, one_seed)).collect::<Vec<_>>().join(" & ")
         );
         let _ = write!(html, "<tr><td>{}</td>", html_escape(name));
         for (s, c) in cells.iter().zip(&t.columns) {
             let class = if s.is_missing() { " class=\"missing\"" } else { "" };
-            let _ = write!(html, "<td{class}>{}</td>", html_escape(&s.md(c.decimals)));
+            let _ = write!(html, "<td{class}>{}</td>", html_escape(&md_cell(s, c)));
         }
         html.push_str("</tr>\n");
     }
@@ -312,7 +348,7 @@ pub(super) fn margins_p01_table(dir: &StudyDir, inputs: &Inputs) -> (String, Str
                 .collect();
             let seed = r.seed.map(|s| s.to_string()).unwrap_or_default();
             let _ = writeln!(md, "| {name} | {seed} | {} |", cells.join(" | "));
-            let _ = writeln!(tex, "{name} & {seed} & {} \\\\", cells.join(" & "));
+            let _ = writeln!(tex, "{} & {seed} & {} \\\\", tex_name(name), cells.join(" & "));
             let _ = writeln!(
                 html,
                 "<tr><td>{}</td><td>{seed}</td>{}</tr>",
@@ -525,19 +561,20 @@ pub(super) fn gradients_table(dir: &StudyDir, inputs: &Inputs) -> (String, Strin
     for c in dir.plan.conditions.iter().filter(|c| audited(&c.label)) {
         let rs = final_results(dir, inputs, JobKind::Gradients, &c.label);
         if rs.is_empty() {
-            let _ = writeln!(md, "| {} | – | {} |", c.label, vec!["missing"; cols.len()].join(" | "));
+            let _ = writeln!(md, "| {} | – | {} |", display_name(&c.label), vec!["missing"; cols.len()].join(" | "));
             continue;
         }
         for r in rs {
             sources.push(r.rel.clone());
             let cells: Vec<String> = cols.iter().map(|(_, read)| fmt_ci(r.gradients().map(read))).collect();
             let seed = r.seed.map(|s| s.to_string()).unwrap_or_default();
-            let _ = writeln!(md, "| {} | {seed} | {} |", c.label, cells.join(" | "));
-            let _ = writeln!(tex, "{} & {seed} & {} \\\\", c.label, cells.join(" & "));
+            let name = display_name(&c.label);
+            let _ = writeln!(md, "| {name} | {seed} | {} |", cells.join(" | "));
+            let _ = writeln!(tex, "{} & {seed} & {} \\\\", tex_name(&name), cells.join(" & "));
             let _ = writeln!(
                 html,
                 "<tr><td>{}</td><td>{seed}</td>{}</tr>",
-                c.label,
+                html_escape(&name),
                 cells.iter().map(|x| format!("<td>{x}</td>")).collect::<String>()
             );
         }

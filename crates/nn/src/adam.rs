@@ -11,9 +11,9 @@
 //! the parameter precision, as torch keeps `exp_avg`/`exp_avg_sq` in the parameter dtype: the
 //! networks' in `T`, log sigma's in f64.
 
-use crate::pair::UpdateThreads;
-use crate::policy::Policy;
 use crate::real::Real;
+use crate::simd::{self, Isa};
+use crate::threads::UpdateThreads;
 
 #[derive(Clone, Debug, PartialEq)]
 pub struct Adam<T: Real> {
@@ -43,11 +43,6 @@ impl<T: Real> Adam<T> {
             m_log_std: vec![0.0; log_std_params],
             v_log_std: vec![0.0; log_std_params],
         }
-    }
-
-    /// Zero moments for the parameters of `policy`.
-    pub fn for_policy(policy: &Policy<T>, eps: f64) -> Self {
-        Self::new(policy.actor.num_params() + policy.critic.num_params(), policy.log_std.len(), eps)
     }
 
     /// Both moments over `[actor, critic, log_std]` in f64 (exact: every value is a `T`), the
@@ -128,14 +123,30 @@ fn adam_apply<T: Real>(
     step: (f64, f64),
     hyper: (f64, f64, f64),
 ) {
+    adam_apply_at(simd::ceiling(), params, grads, m, v, coef, step, hyper)
+}
+
+/// [`adam_apply`] at the level `isa`.
+#[allow(clippy::too_many_arguments)]
+fn adam_apply_at<T: Real>(
+    isa: Isa,
+    params: &mut [T],
+    grads: &[T],
+    m: &mut [T],
+    v: &mut [T],
+    coef: f64,
+    step: (f64, f64),
+    hyper: (f64, f64, f64),
+) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: the CPU supports AVX2 (checked above).
+        if isa.allows(Isa::Avx2) {
+            // SAFETY: `allows` found AVX2 on this CPU.
             unsafe { adam_apply_avx2(params, grads, m, v, coef, step, hyper) };
             return;
         }
     }
+    let _ = isa;
     adam_apply_portable(params, grads, m, v, coef, step, hyper)
 }
 
@@ -236,5 +247,33 @@ mod tests {
         b.set_moments_f64(&m, &v).unwrap();
         assert_eq!(a, b);
         assert!(b.set_moments_f64(&m[1..], &v).is_none());
+    }
+
+    /// Each level this CPU runs, forced, against the portable loop: the same bits, in both
+    /// precisions.
+    #[test]
+    fn every_simd_path_matches_the_portable_one() {
+        fn check<T: Real>() {
+            let n = 37;
+            let value = |i: usize, s: f64| T::from_f64(((i as f64) * s).sin());
+            let grads: Vec<T> = (0..n).map(|i| value(i, 0.7)).collect();
+            let start = |_| {
+                let p: Vec<T> = (0..n).map(|i| value(i, 0.3)).collect();
+                let m: Vec<T> = (0..n).map(|i| value(i, 1.1)).collect();
+                let v: Vec<T> = (0..n).map(|i| T::from_f64(value(i, 0.9).to_f64().abs())).collect();
+                (p, m, v)
+            };
+            let run = |isa| {
+                let (mut p, mut m, mut v) = start(());
+                adam_apply_at(isa, &mut p, &grads, &mut m, &mut v, 0.8, (1e-3, 0.3), (0.9, 0.999, 1e-5));
+                [p, m, v].map(|xs| xs.iter().map(|x| x.to_f64().to_bits()).collect::<Vec<_>>())
+            };
+            let portable = run(Isa::Portable);
+            for isa in simd::available() {
+                assert_eq!(run(isa), portable, "{} at {isa:?}", T::NAME);
+            }
+        }
+        check::<f32>();
+        check::<f64>();
     }
 }

@@ -49,10 +49,10 @@ pub trait Real: Copy + Debug + Default + PartialOrd + Send + Sync + 'static + st
     );
     /// [`crate::gemm::product`] by this type's own kernel, where it has one and the CPU runs it
     /// (f32 with AVX-512F); false when the product is left to [`Real::gemm`].
-    const PANEL_PRODUCT: crate::gemm::PanelKernel<Self>;
+    const PANEL_PRODUCT: crate::operand::PanelKernel<Self>;
     /// [`crate::mlp::PackedMlp`]'s layer product by this type's own kernel, where it has one and
     /// the CPU runs it (f32 with AVX-512F); false when the portable loops do it.
-    const PACKED_ROWS: crate::mlp::PackedRowsKernel<Self>;
+    const PACKED_ROWS: crate::operand::PackedRowsKernel<Self>;
     fn safetensors_dtype() -> safetensors::Dtype;
     fn to_le_bytes_vec(xs: &[Self]) -> Vec<u8>;
     fn from_le_bytes_slice(b: &[u8]) -> Vec<Self>;
@@ -64,8 +64,8 @@ macro_rules! impl_real {
             const NAME: &'static str = $name;
             const FAST_MATH: bool = $fast;
             const ZERO: Self = 0.0;
-            const PANEL_PRODUCT: crate::gemm::PanelKernel<Self> = $panel;
-            const PACKED_ROWS: crate::mlp::PackedRowsKernel<Self> = $packed;
+            const PANEL_PRODUCT: crate::operand::PanelKernel<Self> = $panel;
+            const PACKED_ROWS: crate::operand::PackedRowsKernel<Self> = $packed;
             const ONE: Self = 1.0;
             #[inline]
             fn from_f64(x: f64) -> Self {
@@ -139,8 +139,8 @@ impl_real!(
     f32,
     "f32",
     matrixmultiply::sgemm,
-    crate::gemm::panel_product_f32,
-    crate::mlp::packed_rows_f32,
+    crate::kernels::panel_product_f32,
+    crate::kernels::packed_rows_f32,
     safetensors::Dtype::F32,
     4,
     crate::fastmath::tanh_f32,

@@ -7,13 +7,15 @@
 //! `[out, in]` (row-major) followed by a bias `[out]`, all layers concatenated into one flat
 //! parameter vector, which keeps Adam, gradient clipping and safetensors trivial.
 
-use crate::error::{PpoError, Result};
+use crate::error::NnError;
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::gemm::{self, Operand, Shape};
+use crate::gemm;
+use crate::operand::{COLUMN_BLOCK, DEPTH_BLOCK, Operand, Shape};
 use crate::real::Real;
+use crate::simd::{self, Isa};
 
 /// Hidden-layer nonlinearity (the output layer is linear).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -24,12 +26,12 @@ pub enum Activation {
 }
 
 impl std::str::FromStr for Activation {
-    type Err = PpoError;
-    fn from_str(s: &str) -> Result<Self> {
+    type Err = NnError;
+    fn from_str(s: &str) -> Result<Self, NnError> {
         match s {
             "tanh" => Ok(Activation::Tanh),
             "relu" => Ok(Activation::Relu),
-            other => Err(PpoError::Config(format!("unknown activation {other:?}; expected \"tanh\" or \"relu\""))),
+            other => Err(NnError::Activation(other.to_string())),
         }
     }
 }
@@ -237,8 +239,6 @@ pub struct PackedMlp<T: Real> {
     layers: Vec<(Vec<T>, Vec<T>)>,
 }
 
-/// Output columns of a weight panel, summed side by side in registers (two AVX vectors of f32).
-const COLUMN_BLOCK: usize = 16;
 /// Rows taken together: each loaded piece of a panel serves this many rows.
 const ROW_BLOCK: usize = 4;
 
@@ -289,13 +289,20 @@ fn add_rows_times<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
     if (T::PACKED_ROWS)(x, n_in, panels, out) {
         return;
     }
+    add_rows_times_at(simd::ceiling(), x, n_in, panels, out)
+}
+
+/// The loops of [`add_rows_times`] at the level `isa`: fused multiply-adds where `isa` allows
+/// AVX2 + FMA, separate multiplies and adds otherwise.
+fn add_rows_times_at<T: Real>(isa: Isa, x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-            // SAFETY: AVX2 and FMA are available (checked above).
+        if isa.allows(Isa::Avx2Fma) {
+            // SAFETY: `allows` found AVX2 and FMA on this CPU.
             return unsafe { add_rows_times_fma(x, n_in, panels, out) };
         }
     }
+    let _ = isa;
     add_rows_times_with(x, n_in, panels, out, |a, b, c| a.mul(b).add(c))
 }
 
@@ -303,119 +310,6 @@ fn add_rows_times<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
 #[target_feature(enable = "avx2,fma")]
 unsafe fn add_rows_times_fma<T: Real>(x: &[T], n_in: usize, panels: &[T], out: &mut [T]) {
     add_rows_times_with(x, n_in, panels, out, |a, b, c| a.mul_add(b, c))
-}
-
-/// A type's own kernel for [`add_rows_times`]: does it and returns true, or returns false and
-/// leaves it to the portable loops.
-pub type PackedRowsKernel<T> = fn(&[T], usize, &[T], &mut [T]) -> bool;
-
-/// [`Real::PACKED_ROWS`] for f32: the AVX-512F kernel when the CPU has it, false otherwise. Checks
-/// the slices' lengths itself, so it is safe to call on its own.
-pub(crate) fn packed_rows_f32(x: &[f32], n_in: usize, panels: &[f32], out: &mut [f32]) -> bool {
-    let rows = x.len().checked_div(n_in).unwrap_or(0);
-    if rows == 0
-        || x.len() != rows * n_in
-        || !out.len().is_multiple_of(rows)
-        || !panels.len().is_multiple_of(n_in * COLUMN_BLOCK)
-    {
-        return false;
-    }
-    let n_out = out.len() / rows;
-    if panels.len() / (n_in * COLUMN_BLOCK) != n_out.div_ceil(COLUMN_BLOCK) {
-        return false;
-    }
-    #[cfg(target_arch = "x86_64")]
-    {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has AVX-512F (checked above); `x` holds `rows x n_in` values, `out`
-            // `rows x n_out`, and `panels` one `n_in x COLUMN_BLOCK` panel per started block of
-            // COLUMN_BLOCK output columns (checked above).
-            unsafe { packed_avx512::add_rows_times(x, n_in, panels, out, rows, n_out) };
-            return true;
-        }
-    }
-    false
-}
-
-/// The packed layer product with AVX-512F: one 16-lane register holds a panel's row, so twelve
-/// rows fit side by side in registers and each weight is loaded once per twelve rows. Each
-/// element is the chain of [`add_rows_times_with`] (fused multiply-adds in input order from zero
-/// per depth block, the block's sum then added to the output), so the bits are the same.
-#[cfg(target_arch = "x86_64")]
-mod packed_avx512 {
-    use super::COLUMN_BLOCK;
-    use crate::gemm::DEPTH_BLOCK;
-    use crate::gemm::avx512::lanes;
-    use std::arch::x86_64::*;
-
-    const ROWS: usize = 12;
-    // One register of 16 f32 lanes holds a panel's row (and `lanes` masks 16).
-    const _: () = assert!(COLUMN_BLOCK == 16);
-
-    /// # Safety
-    /// AVX-512F; `x` is `rows x n_in`, `out` `rows x n_out`, `panels` holds
-    /// `n_out.div_ceil(COLUMN_BLOCK)` panels of `n_in x COLUMN_BLOCK`.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn add_rows_times(
-        x: &[f32],
-        n_in: usize,
-        panels: &[f32],
-        out: &mut [f32],
-        rows: usize,
-        n_out: usize,
-    ) {
-        for r0 in (0..rows).step_by(ROWS) {
-            let (x, out) = (x[r0 * n_in..].as_ptr(), out[r0 * n_out..].as_mut_ptr());
-            // SAFETY (all arms): rows r0.. of x and out exist, as many as the arm takes.
-            unsafe {
-                match (rows - r0).min(ROWS) {
-                    12 => block::<12>(x, n_in, panels, out, n_out),
-                    11 => block::<11>(x, n_in, panels, out, n_out),
-                    10 => block::<10>(x, n_in, panels, out, n_out),
-                    9 => block::<9>(x, n_in, panels, out, n_out),
-                    8 => block::<8>(x, n_in, panels, out, n_out),
-                    7 => block::<7>(x, n_in, panels, out, n_out),
-                    6 => block::<6>(x, n_in, panels, out, n_out),
-                    5 => block::<5>(x, n_in, panels, out, n_out),
-                    4 => block::<4>(x, n_in, panels, out, n_out),
-                    3 => block::<3>(x, n_in, panels, out, n_out),
-                    2 => block::<2>(x, n_in, panels, out, n_out),
-                    _ => block::<1>(x, n_in, panels, out, n_out),
-                }
-            }
-        }
-    }
-
-    /// `R` rows from `x` (`R x n_in`) into `out` (`R x n_out`).
-    #[inline]
-    #[target_feature(enable = "avx512f")]
-    unsafe fn block<const R: usize>(x: *const f32, n_in: usize, panels: &[f32], out: *mut f32, n_out: usize) {
-        for (p, panel) in panels.chunks_exact(n_in * COLUMN_BLOCK).enumerate() {
-            let mask = lanes(n_out, p * COLUMN_BLOCK);
-            let panel = panel.as_ptr();
-            for k0 in (0..n_in).step_by(DEPTH_BLOCK) {
-                let k1 = (k0 + DEPTH_BLOCK).min(n_in);
-                let mut acc = [_mm512_setzero_ps(); R];
-                for k in k0..k1 {
-                    // SAFETY: k < n_in, so the panel row and every row's element k exist.
-                    unsafe {
-                        let w = _mm512_loadu_ps(panel.add(k * COLUMN_BLOCK));
-                        for (r, a) in acc.iter_mut().enumerate() {
-                            *a = _mm512_fmadd_ps(_mm512_set1_ps(*x.add(r * n_in + k)), w, *a);
-                        }
-                    }
-                }
-                for (r, a) in acc.iter().enumerate() {
-                    // SAFETY: the masked lanes from column p * COLUMN_BLOCK are inside row r.
-                    unsafe {
-                        let o = out.add(r * n_out + p * COLUMN_BLOCK);
-                        let sum = _mm512_add_ps(*a, _mm512_maskz_loadu_ps(mask, o));
-                        _mm512_mask_storeu_ps(o, mask, sum);
-                    }
-                }
-            }
-        }
-    }
 }
 
 /// Blocking rows and columns only decides which chains run side by side; every output element is
@@ -437,8 +331,8 @@ fn add_rows_times_with<T: Real>(
         let r1 = (r0 + ROW_BLOCK).min(rows);
         let (x, out) = (&x[r0 * n_in..r1 * n_in], &mut out[r0 * n_out..r1 * n_out]);
         for (p, panel) in panels.chunks_exact(n_in * COLUMN_BLOCK).enumerate() {
-            for k0 in (0..n_in).step_by(gemm::DEPTH_BLOCK) {
-                let at = Block { x, n_in, panel, depth: k0..(k0 + gemm::DEPTH_BLOCK).min(n_in) };
+            for k0 in (0..n_in).step_by(DEPTH_BLOCK) {
+                let at = Block { x, n_in, panel, depth: k0..(k0 + DEPTH_BLOCK).min(n_in) };
                 let columns = p * COLUMN_BLOCK..((p + 1) * COLUMN_BLOCK).min(n_out);
                 match r1 - r0 {
                     4 => add_sums(at.sums::<4>(multiply_add), out, n_out, columns),
@@ -537,24 +431,34 @@ avx2_dispatch!(activate_portable, activate_avx2, (act: Activation, out: &mut [T]
 avx2_dispatch!(activation_backward_portable, activation_backward_avx2, (act: Activation, delta: &mut [T], h: &[T]));
 
 fn activate<T: Real>(act: Activation, out: &mut [T]) {
+    activate_at(simd::ceiling(), act, out)
+}
+
+fn activate_at<T: Real>(isa: Isa, act: Activation, out: &mut [T]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: AVX2 is available (checked above).
+        if isa.allows(Isa::Avx2) {
+            // SAFETY: `allows` found AVX2 on this CPU.
             return unsafe { activate_avx2(act, out) };
         }
     }
+    let _ = isa;
     activate_portable(act, out)
 }
 
 fn activation_backward<T: Real>(act: Activation, delta: &mut [T], h: &[T]) {
+    activation_backward_at(simd::ceiling(), act, delta, h)
+}
+
+fn activation_backward_at<T: Real>(isa: Isa, act: Activation, delta: &mut [T], h: &[T]) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx2") {
-            // SAFETY: AVX2 is available (checked above).
+        if isa.allows(Isa::Avx2) {
+            // SAFETY: `allows` found AVX2 on this CPU.
             return unsafe { activation_backward_avx2(act, delta, h) };
         }
     }
+    let _ = isa;
     activation_backward_portable(act, delta, h)
 }
 
@@ -584,135 +488,4 @@ pub fn orthogonal<R: Rng + ?Sized>(rng: &mut R, rows: usize, cols: usize) -> Vec
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use rand::SeedableRng;
-    use rand_chacha::ChaCha8Rng;
-
-    fn loss(net: &Mlp<f64>, x: &[f64], batch: usize, weights: &[f64]) -> f64 {
-        let mut tape = MlpTape::default();
-        net.forward(x, batch, &mut tape);
-        tape.output().iter().zip(weights).map(|(o, w)| o * w + 0.5 * o * o).sum()
-    }
-
-    #[test]
-    fn backward_matches_finite_differences() {
-        for act in [Activation::Tanh, Activation::Relu] {
-            let mut rng = ChaCha8Rng::seed_from_u64(1);
-            let mut net = Mlp::<f64>::new(&[5, 7, 6, 3], act);
-            net.init_orthogonal(&mut rng, 2f64.sqrt(), 1.0);
-            for p in &mut net.params {
-                {
-                    let e: f64 = StandardNormal.sample(&mut rng);
-                    *p += 0.1 * e;
-                }
-            }
-            let batch = 4;
-            let x: Vec<f64> = (0..batch * 5).map(|_| StandardNormal.sample(&mut rng)).collect();
-            let wts: Vec<f64> = (0..batch * 3).map(|_| StandardNormal.sample(&mut rng)).collect();
-            let mut tape = MlpTape::default();
-            net.forward(&x, batch, &mut tape);
-            let d_out: Vec<f64> = tape.output().iter().zip(&wts).map(|(o, w)| w + o).collect();
-            let mut grad = vec![0.0; net.num_params()];
-            net.backward(&x, &mut tape, &d_out, &mut grad);
-            let h = 1e-6;
-            for k in 0..net.num_params() {
-                let mut plus = net.clone();
-                plus.params[k] += h;
-                let mut minus = net.clone();
-                minus.params[k] -= h;
-                let fd = (loss(&plus, &x, batch, &wts) - loss(&minus, &x, batch, &wts)) / (2.0 * h);
-                assert!((fd - grad[k]).abs() < 1e-6 * (1.0 + fd.abs()), "{act:?} param {k}: fd {fd} vs {}", grad[k]);
-            }
-        }
-    }
-
-    #[test]
-    fn orthogonal_is_orthonormal_and_layout_matches_torch_linear() {
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        for (r, c) in [(4, 7), (7, 4), (5, 5)] {
-            let w = orthogonal(&mut rng, r, c);
-            let (n, m, rowwise) = if r <= c { (r, c, true) } else { (c, r, false) };
-            for i in 0..n {
-                for j in 0..n {
-                    let dot: f64 = (0..m)
-                        .map(|k| if rowwise { w[i * c + k] * w[j * c + k] } else { w[k * c + i] * w[k * c + j] })
-                        .sum();
-                    assert!((dot - if i == j { 1.0 } else { 0.0 }).abs() < 1e-12);
-                }
-            }
-        }
-        // Parameter count of the paper's Dog actor (223-64-64-38) and critic.
-        let actor = Mlp::<f32>::new(&[223, 64, 64, 38], Activation::Tanh);
-        let critic = Mlp::<f32>::new(&[223, 64, 64, 1], Activation::Tanh);
-        assert_eq!(actor.num_params() + critic.num_params() + 38, 39_565);
-        let actor = Mlp::<f32>::new(&[101, 512, 512, 80], Activation::Relu);
-        let critic = Mlp::<f32>::new(&[101, 512, 512, 1], Activation::Relu);
-        assert_eq!(actor.num_params() + critic.num_params() + 80, 671_393);
-    }
-
-    /// A packed snapshot's forward pass on a few rows gives the bits of the same rows inside a
-    /// minibatch, in both precisions, for layers shallower and deeper than matrixmultiply's depth
-    /// block and narrower and wider than a panel.
-    #[test]
-    fn a_packed_snapshot_gives_the_bits_of_a_minibatch() {
-        fn check<T: Real>(sizes: &[usize]) {
-            let mut rng = ChaCha8Rng::seed_from_u64(11);
-            let mut net = Mlp::<T>::new(sizes, Activation::Tanh);
-            net.init_orthogonal(&mut rng, 1.3, 0.7);
-            let snapshot = PackedMlp::snapshot(&net);
-            let n = FEW_ROWS + 5;
-            let x: Vec<T> = (0..n * sizes[0]).map(|i| T::from_f64(((i as f64) * 0.731).sin() * 2.0)).collect();
-            let mut whole = MlpTape::default();
-            net.forward(&x, n, &mut whole);
-            let d_out = *sizes.last().unwrap();
-            for rows in 1..=FEW_ROWS {
-                for start in [0, 5] {
-                    let mut few = MlpTape::default();
-                    snapshot.forward(&x[start * sizes[0]..(start + rows) * sizes[0]], rows, &mut few);
-                    assert_eq!(
-                        few.output(),
-                        &whole.output()[start * d_out..(start + rows) * d_out],
-                        "{} {sizes:?}, {rows} rows from {start}",
-                        T::NAME
-                    );
-                }
-            }
-        }
-        for sizes in [&[223, 64, 64, 38][..], &[101, 512, 512, 80], &[3, 4, 2], &[600, 9, 1]] {
-            check::<f32>(sizes);
-            check::<f64>(sizes);
-        }
-        // On a CPU with AVX-512F the f32 rows above went through its kernel, not the loops.
-        #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            let (x, panels, mut out) = (vec![1.0f32; 3], vec![0.5f32; 3 * COLUMN_BLOCK], vec![0.0f32; 2]);
-            assert!(super::packed_rows_f32(&x, 3, &panels, &mut out), "the AVX-512 kernel must take f32 rows");
-            assert_eq!(out, [1.5, 1.5]);
-        }
-        assert!(!super::packed_rows_f32(&[1.0; 4], 3, &[0.0; 3 * COLUMN_BLOCK], &mut [0.0; 1]), "rows must be whole");
-    }
-
-    #[test]
-    fn forward_matches_naive_loops() {
-        let mut rng = ChaCha8Rng::seed_from_u64(5);
-        let mut net = Mlp::<f64>::new(&[3, 4, 2], Activation::Tanh);
-        net.init_orthogonal(&mut rng, 1.3, 0.7);
-        for p in &mut net.params {
-            *p += 0.05;
-        }
-        let x = [0.1, -0.2, 0.3, 1.0, 0.5, -0.5];
-        let mut tape = MlpTape::default();
-        net.forward(&x, 2, &mut tape);
-        let (w0, b0) = net.layer(0);
-        let (w1, b1) = net.layer(1);
-        for b in 0..2 {
-            let h: Vec<f64> =
-                (0..4).map(|o| (b0[o] + (0..3).map(|i| w0[o * 3 + i] * x[b * 3 + i]).sum::<f64>()).tanh()).collect();
-            for o in 0..2 {
-                let y = b1[o] + (0..4).map(|i| w1[o * 4 + i] * h[i]).sum::<f64>();
-                assert!((y - tape.output()[b * 2 + o]).abs() < 1e-14);
-            }
-        }
-    }
-}
+mod tests;
