@@ -171,6 +171,16 @@ def check(root: str, args, strace: str) -> int:
         if c.run("bppo diagnose of the SB3 zip", ["bppo", *diagnose]):
             with open(os.path.join(c.work, "d.json")) as f:
                 c.expect("diagnosis JSON", json.load(f).get("schema") == "bppo.diagnose/1", "schema")
+    cleanrl = ["python", "-m", "bppo.cleanrl_ppo", "--env-id", "bppo/BoundedReach-v0", "--total-timesteps", "128",
+               "--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1", "--entropy", "executed",
+               "--ent-coef", "1e-3", "--log-dir", "cleanrl", "--exp-name", "reach", "--save-model", "true"]
+    if c.run("python -m bppo.cleanrl_ppo, two rollouts", cleanrl):
+        import glob
+
+        models = glob.glob(os.path.join(c.work, "cleanrl", "*", "reach.cleanrl_model"))
+        c.expect("a .cleanrl_model and TensorBoard events", len(models) == 1 and glob.glob(os.path.join(c.work, "cleanrl", "*", "events.out.tfevents.*")), str(models))
+        if models:
+            c.run("bppo diagnose of the .cleanrl_model", ["bppo", "diagnose", models[0], "--env", "bppo/BoundedReach-v0", "--episodes", "2"])
     if c.run("bppo study run quick --scale 0.01", ["bppo", "study", "run", "quick", "--scale", "0.01", "--dir", "study"], 1800):
         report = os.path.join(c.work, "study/report/index.html")
         c.expect("study report", os.path.isfile(report), f"{report} missing")

@@ -1,6 +1,6 @@
 """PyTorch reference of bppo's PPO minibatch step: CleanRL's loss and the paper's H(a) estimator.
 
-Usage: python tools/torch_reference.py IN.json OUT.json [IN2.json OUT2.json ...]
+Usage: python tools/torch_reference.py [--cleanrl-script] IN.json OUT.json [IN2.json OUT2.json ...]
 
 Reads networks, log sigma, settings and a list of minibatches written by
 `crates/ppo/tests/torch_reference.rs`, and runs, in float64 with autograd, the update of CleanRL's
@@ -20,6 +20,10 @@ antithetic estimator of H(a), written as in the paper:
     u_k = mu + sigma eps_k,  eps in {e_1, -e_1, e_2, -e_2}
     l(u) = log 4 - 2u - 2 softplus(-2u)   (y = tanh u on [-1, 1]),   log 2 - ... on [0, 1]
     H(a) = H_u + (1/K) sum_k sum_i l(u_k,i)
+
+With `--cleanrl-script` the same steps run through bppo's own CleanRL-style script instead
+(`bppo.cleanrl_ppo`: its `Agent`, its `ppo_loss`, its optimiser), the weights assigned to the
+agent's layers.
 
 Networks follow torch.nn.Linear's layout (weight [out, in], then bias), tanh or ReLU between
 hidden layers and a linear output. Writes, per step, the loss terms, the pre-clip gradient of every
@@ -61,10 +65,74 @@ def flat(net, attr):
 
 def main():
     args = sys.argv[1:]
+    script = bool(args) and args[0] == "--cleanrl-script"
+    if script:
+        args = args[1:]
     if not args or len(args) % 2:
-        sys.exit("usage: torch_reference.py IN.json OUT.json [IN2.json OUT2.json ...]")
+        sys.exit("usage: torch_reference.py [--cleanrl-script] IN.json OUT.json [IN2.json OUT2.json ...]")
     for i in range(0, len(args), 2):
-        run(args[i], args[i + 1])
+        (run_script if script else run)(args[i], args[i + 1])
+
+
+def run_script(in_path, out_path):
+    from bppo import cleanrl_ppo
+
+    inp = json.load(open(in_path))
+    s = inp["settings"]
+    # The script's value clip is CleanRL's: the policy clip coefficient, and half the squared error.
+    assert s["vf_clip_coef"] == s["clip_coef"] and s["value_loss_scale"] == 0.5, s
+    assert inp["activation"] == "tanh" and inp["actor_sizes"][1:-1] == [64, 64] == inp["critic_sizes"][1:-1]
+    obs_dim, d = inp["actor_sizes"][0], inp["actor_sizes"][-1]
+    agent = cleanrl_ppo.Agent(obs_dim, d).double()
+    for net, key in ((agent.actor_mean, "actor"), (agent.critic, "critic")):
+        lin = [m for m in net if isinstance(m, torch.nn.Linear)]
+        values, k = inp[key], 0
+        for layer in lin:
+            for p in (layer.weight, layer.bias):
+                p.data.copy_(torch.tensor(values[k:k + p.numel()]).reshape(p.shape))
+                k += p.numel()
+        assert k == len(values)
+    agent.actor_logstd.data.copy_(torch.tensor(inp["log_std"]).reshape(1, d))
+    args = cleanrl_ppo.Args(
+        entropy=inp["entropy"], ent_coef=s["ent_coef"], clip_coef=s["clip_coef"], clip_vloss=s["clip_vloss"],
+        norm_adv=s["norm_adv"], vf_coef=s["vf_coef"], max_grad_norm=s["max_grad_norm"],
+    ).check()
+    optimizer = torch.optim.Adam(agent.parameters(), lr=s["lr"], eps=s["adam_eps"])
+    steps = []
+    flat_of = lambda net, attr: [v for m in net if isinstance(m, torch.nn.Linear) for t in (m.weight, m.bias) for v in getattr(t, attr).reshape(-1).tolist()]
+    for mb in inp["minibatches"]:
+        n = mb["n"]
+        batch = {
+            "obs": torch.tensor(mb["obs"]).reshape(n, -1),
+            "actions": torch.tensor(mb["samples"]).reshape(n, d),
+            "logprobs": torch.tensor(mb["old_logp"]),
+            "advantages": torch.tensor(mb["advantages"]),
+            "returns": torch.tensor(mb["returns"]),
+            "values": torch.tensor(mb["old_values"]),
+        }
+        noise = torch.tensor(mb["entropy_eps"]).reshape(n, -1, d) if inp["entropy"] == "executed" else None
+        loss, parts = cleanrl_ppo.ppo_loss(agent, batch, args, inp["squash"], noise=noise)
+        optimizer.zero_grad()
+        loss.backward()
+        grads = (flat_of(agent.actor_mean, "grad"), flat_of(agent.critic, "grad"), agent.actor_logstd.grad.reshape(-1).tolist())
+        grad_norm = torch.nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm).item()
+        steps.append({
+            "loss": loss.item(),
+            "pg_loss": parts["pg_loss"],
+            "v_loss": parts["v_loss"],
+            "entropy": parts["entropy"],
+            "grad_norm": grad_norm,
+            "grad_actor": grads[0],
+            "grad_critic": grads[1],
+            "grad_log_std": grads[2],
+        })
+        optimizer.step()
+    json.dump({
+        "steps": steps,
+        "actor": flat_of(agent.actor_mean, "data"),
+        "critic": flat_of(agent.critic, "data"),
+        "log_std": agent.actor_logstd.data.reshape(-1).tolist(),
+    }, open(out_path, "w"))
 
 
 def run(in_path, out_path):

@@ -5,7 +5,10 @@
 //! and of the entropy with respect to the parameter matrix (SB3's by autograd; bppo's through the
 //! head's log sigma gradient and `Gsde::backward`).
 
-use std::path::{Path, PathBuf};
+mod common;
+
+use common::{floats, python};
+use std::path::Path;
 use std::process::Command;
 
 use geometry::maps::SquashMap;
@@ -16,16 +19,6 @@ use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde_json::{Value, json};
-
-fn python() -> PathBuf {
-    std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"))
-}
-
-fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
-}
 
 fn close(what: &str, got: &[f64], want: &[f64]) {
     assert_eq!(got.len(), want.len(), "{what}");

@@ -8,17 +8,22 @@
 //! The f64 path must agree to 1e-9 of each group's largest value; the f32 fast-math training path
 //! (same weights, rounded to f32) to 1e-4 for gradients and to 1e-3 of the learning rate for the
 //! parameter changes.
+//!
+//! The f64 runs are compared a second time with bppo's CleanRL-style script (`python -m
+//! bppo.cleanrl_ppo`): its `Agent`, its `ppo_loss` and its optimiser on the same inputs, to the
+//! same 1e-9.
 
-use std::path::{Path, PathBuf};
-use std::process::Command;
+mod common;
+
+use common::{floats, rel, run_reference};
 
 use envs::EnvSpec;
+use nn::real::Real;
+use nn::threads::UpdateThreads;
 use ppo::config::{Precision, TrainConfig};
 use ppo::loss::RolloutRows;
 use ppo::objective::{Condition, EntropyTerm};
-use nn::threads::UpdateThreads;
 use ppo::policy::{Policy, PolicyEval};
-use nn::real::Real;
 use ppo::step::{MinibatchInput, StepWorkspace, minibatch_step};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -29,12 +34,6 @@ const OBS: usize = 223;
 const ACT: usize = 38;
 const N: usize = 64;
 const STEPS: usize = 3;
-
-fn python() -> PathBuf {
-    std::env::var_os("BPPO_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| Path::new(env!("CARGO_MANIFEST_DIR")).join("../../.venv/bin/python"))
-}
 
 struct Case {
     condition: Condition,
@@ -201,36 +200,6 @@ fn run<T: Real>(case: &Case, precision: Precision) -> RustRun {
     RustRun { stats, grads, before, after: params(&p), input }
 }
 
-/// Runs the reference once for every input (one Python start for all cases).
-fn reference(inputs: &[(String, Value)], dir: &Path) -> Vec<Value> {
-    let mut args = Vec::new();
-    for (name, input) in inputs {
-        let (i, o) = (dir.join(format!("{name}-in.json")), dir.join(format!("{name}-out.json")));
-        std::fs::write(&i, serde_json::to_string(input).unwrap()).unwrap();
-        args.extend([i, o]);
-    }
-    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/torch_reference.py");
-    let out = Command::new(python())
-        .arg(&script)
-        .args(&args)
-        .env("OMP_NUM_THREADS", "1")
-        .output()
-        .unwrap_or_else(|e| panic!("cannot run {}: {e}", python().display()));
-    assert!(out.status.success(), "torch_reference.py failed: {}", String::from_utf8_lossy(&out.stderr));
-    args.chunks(2).map(|p| serde_json::from_str(&std::fs::read_to_string(&p[1]).unwrap()).unwrap()).collect()
-}
-
-fn floats(v: &Value) -> Vec<f64> {
-    v.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect()
-}
-
-/// Largest difference relative to the largest reference magnitude of the group.
-fn rel(got: &[f64], want: &[f64]) -> f64 {
-    assert_eq!(got.len(), want.len());
-    let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs())).max(1e-300);
-    got.iter().zip(want).fold(0.0f64, |m, (a, b)| m.max((a - b).abs())) / scale
-}
-
 fn compare(name: &str, r: &RustRun, reference: &Value, grad_tol: f64, step_tol: f64, lr: f64) -> f64 {
     let mut worst = 0.0f64;
     for (k, step) in reference["steps"].as_array().unwrap().iter().enumerate() {
@@ -296,12 +265,19 @@ fn minibatch_steps_match_pytorch_autograd_and_adam() {
         runs.push((format!("{name} f64"), run::<f64>(c, Precision::F64), 1e-9, 1e-9));
         runs.push((format!("{name} f32"), run::<f32>(c, Precision::F32), 1e-4, 1e-3));
     }
-    let inputs: Vec<(String, Value)> = runs.iter().map(|r| (r.0.replace(' ', "-"), r.1.input.clone())).collect();
-    let wants = reference(&inputs, dir.path());
+    let inputs: Vec<(String, &Value)> = runs.iter().map(|r| (r.0.replace(' ', "-"), &r.1.input)).collect();
+    let wants = run_reference("torch_reference.py", &[], &inputs, dir.path());
     let mut report = String::new();
     for ((name, r, grad_tol, step_tol), want) in runs.iter().zip(&wants) {
         let worst = compare(name, r, want, *grad_tol, *step_tol, lr);
         report += &format!("{name}: largest relative difference {worst:.1e}\n");
+    }
+    let f64_runs: Vec<_> = runs.iter().filter(|r| r.0.ends_with("f64")).collect();
+    let f64_inputs: Vec<(String, &Value)> = f64_runs.iter().map(|r| (r.0.replace(' ', "-"), &r.1.input)).collect();
+    let script = run_reference("torch_reference.py", &["--cleanrl-script"], &f64_inputs, dir.path());
+    for ((name, r, grad_tol, step_tol), want) in f64_runs.into_iter().zip(&script) {
+        let worst = compare(&format!("{name} (bppo.cleanrl_ppo)"), r, want, *grad_tol, *step_tol, lr);
+        report += &format!("{name} against bppo.cleanrl_ppo: largest relative difference {worst:.1e}\n");
     }
     // The largest relative differences, for the record (`cargo test -- --nocapture`).
     println!("{report}");

@@ -1,4 +1,9 @@
-"""``python -m bppo diagnose MODEL.zip --env ID`` (and ``bppo diagnose``): the paper's diagnostic of a saved SB3 model.
+"""``python -m bppo diagnose MODEL --env ID`` (and ``bppo diagnose``): the paper's diagnostic of a saved model.
+
+MODEL is an SB3 zip (PPO, A2C) or a CleanRL ``.cleanrl_model`` state dict (the architecture read
+from its tensors; its observation statistics and action map from ``--obs-rms``, else from the
+``MODEL.obs_rms.npz`` that ``bppo.cleanrl_ppo`` writes beside it; without either, raw
+observations and CleanRL's clip).
 
 Prints the four cells, the margin sweep, the mean statistics and the reading of P10 against P01;
 ``--json FILE`` also writes them (the geometry object is the same JSON as ``bppo geometry``).
@@ -17,10 +22,12 @@ def _parse(argv):
     p = argparse.ArgumentParser(prog="bppo diagnose", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("diagnose", help="diagnose a saved Stable-Baselines3 model")
-    d.add_argument("model", help="an SB3 model zip (PPO, A2C with a Gaussian policy)")
+    d.add_argument("model", help="an SB3 model zip (PPO, A2C with a Gaussian policy) or a CleanRL .cleanrl_model")
     d.add_argument("--env", required=True, help="a Gymnasium id, e.g. bppo/DogStand-v0 or dm_control/dog-stand-v0")
     d.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE", help="keyword for gymnasium.make")
     d.add_argument("--vecnormalize", help="the VecNormalize pickle the model was trained with")
+    d.add_argument("--obs-rms", help="a .cleanrl_model's observation statistics (.npz with mean, var)")
+    d.add_argument("--head", choices=["clip", "tanh"], help="a .cleanrl_model's action map (default: from its sidecar, else clip)")
     d.add_argument("--episodes", type=int, default=30)
     d.add_argument("--seed", type=int, default=0)
     d.add_argument("--max-steps", type=int, default=None, help="cut episodes at this length")
@@ -39,16 +46,52 @@ def _kwargs(pairs):
 
 
 def diagnose_main(args) -> int:
-    import gymnasium as gym
-
     import bppo
-    from bppo.adapters import sb3_policy
 
     if not os.path.isfile(args.model):
         raise ValueError(f"model {args.model!r}: no such file")
     if args.json_out and os.path.exists(args.json_out):
         raise ValueError(f"--json {args.json_out!r} exists; choose a new file")
+    env = _env(args)
+    adapted = _cleanrl(args) if args.model.endswith(".cleanrl_model") else _sb3(args, env)
+    result = bppo.diagnose(adapted, env, episodes=args.episodes, seed=args.seed, max_steps=args.max_steps)
+    _report(args, result)
+    return 0
+
+
+def _cleanrl(args):
+    import numpy as np
+    import torch
+
+    from bppo.adapters import cleanrl_agent, cleanrl_policy
+
+    try:
+        state = torch.load(args.model, map_location="cpu", weights_only=True)
+    except Exception as e:  # noqa: BLE001  (any unreadable file is bad input)
+        raise ValueError(f"model {args.model!r}: not a readable torch state dict ({type(e).__name__})") from None
+    agent = cleanrl_agent(state)
+    side = args.obs_rms or (args.model + ".obs_rms.npz" if os.path.isfile(args.model + ".obs_rms.npz") else None)
+    rms, head = None, args.head
+    if side is not None:
+        if not os.path.isfile(side):
+            raise ValueError(f"--obs-rms {side!r}: no such file")
+        with np.load(side) as z:
+            if "mean" not in z or "var" not in z:
+                raise ValueError(f"--obs-rms {side!r}: expected arrays 'mean' and 'var'")
+
+            class _Rms:
+                mean, var = z["mean"], z["var"]
+
+            rms = _Rms
+            if head is None and "action_map" in z:
+                head = str(z["action_map"])
+    return cleanrl_policy(agent, obs_rms=rms, head=head or "clip")
+
+
+def _sb3(args, env):
     from stable_baselines3 import A2C, PPO
+
+    from bppo.adapters import sb3_policy
 
     model = None
     for cls in (PPO, A2C):
@@ -59,6 +102,20 @@ def diagnose_main(args) -> int:
             continue
     if model is None:
         raise ValueError(f"model {args.model!r}: not a loadable SB3 PPO or A2C zip")
+    vec_norm = None
+    if args.vecnormalize:
+        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+
+        vec_norm = VecNormalize.load(args.vecnormalize, DummyVecEnv([lambda: env]))
+        vec_norm.training = False
+    return sb3_policy(model, vec_normalize=vec_norm)
+
+
+def _env(args):
+    import gymnasium as gym
+
+    if args.env.split(":")[-1].startswith("bppo/"):
+        import bppo.envs  # noqa: F401  (registers bppo's ids)
     if args.env.split(":")[-1].startswith("dm_control/"):
         import shimmy
 
@@ -66,15 +123,10 @@ def diagnose_main(args) -> int:
     env = gym.make(args.env, **_kwargs(args.env_kwarg))
     if isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
-    vec_norm = None
-    if args.vecnormalize:
-        from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
+    return env
 
-        vec_norm = VecNormalize.load(args.vecnormalize, DummyVecEnv([lambda: env]))
-        vec_norm.training = False
-    result = bppo.diagnose(
-        sb3_policy(model, vec_normalize=vec_norm), env, episodes=args.episodes, seed=args.seed, max_steps=args.max_steps
-    )
+
+def _report(args, result):
     print(result)
     if args.json_out:
         out = {
@@ -96,7 +148,6 @@ def diagnose_main(args) -> int:
         with open(tmp, "x") as f:
             json.dump(out, f, indent=1)
         os.replace(tmp, args.json_out)
-    return 0
 
 
 def main(argv=None) -> int:

@@ -57,12 +57,17 @@ def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
     return AdaptedPolicy(call, head, transform)
 
 
-def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPolicy:
+def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "clip") -> AdaptedPolicy:
     """A CleanRL ``ppo_continuous_action.py`` ``Agent`` (``actor_mean``, ``actor_logstd``).
 
     ``obs_rms``: the ``NormalizeObservation`` wrapper's running statistics the agent was trained
-    with (``env.obs_rms``), applied with the script's clip to +-``clip_obs``."""
+    with (``env.obs_rms``, or anything with ``mean`` and ``var``), applied with the script's clip to
+    +-``clip_obs``. ``head``: ``"clip"`` (CleanRL's ``ClipAction``) or ``"tanh"`` (the tanh map of
+    ``bppo.cleanrl_ppo --action-map tanh``)."""
     import torch
+
+    if head not in ("clip", "tanh"):
+        raise ValueError(f"head: got {head!r}, expected 'clip' or 'tanh'")
 
     for name in ("actor_mean", "actor_logstd"):
         if not hasattr(agent, name):
@@ -80,4 +85,33 @@ def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPolicy
     if obs_rms is not None:
         mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
         transform = lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
-    return AdaptedPolicy(call, "clip", transform)
+    return AdaptedPolicy(call, head, transform)
+
+
+def cleanrl_agent(state: dict):
+    """A CleanRL continuous-action ``Agent`` rebuilt from its state dict (a ``.cleanrl_model``
+    file): the layer sizes are read from the tensors (``actor_mean.{0,2,...}.weight``), the hidden
+    activation is CleanRL's tanh."""
+    import torch
+
+    keys = sorted(
+        (int(k.split(".")[1]), k) for k in state if k.startswith("actor_mean.") and k.endswith(".weight")
+    )
+    if not keys or "actor_logstd" not in state:
+        raise ValueError("model: not a CleanRL continuous-action state dict (no actor_mean.*.weight / actor_logstd)")
+    layers = []
+    for i, (index, key) in enumerate(keys):
+        if index != 2 * i:
+            raise ValueError(f"model: {key}: expected linear layers at actor_mean.0, .2, .4, ... with tanh between")
+        out_dim, in_dim = state[key].shape
+        if i:
+            layers.append(torch.nn.Tanh())
+        layers.append(torch.nn.Linear(in_dim, out_dim))
+    actor_mean = torch.nn.Sequential(*layers)
+    actor_mean.load_state_dict({k[len("actor_mean.") :]: v for k, v in state.items() if k.startswith("actor_mean.")})
+    agent = torch.nn.Module()
+    agent.actor_mean = actor_mean
+    agent.actor_logstd = torch.nn.Parameter(state["actor_logstd"].clone())
+    if agent.actor_logstd.shape[-1] != layers[-1].out_features:
+        raise ValueError(f"model: actor_logstd has {agent.actor_logstd.shape[-1]} values for {layers[-1].out_features} actions")
+    return agent

@@ -1,0 +1,412 @@
+"""PPO for continuous actions in CleanRL's single-file style, with the paper's Dog-Stand changes.
+
+    python -m bppo.cleanrl_ppo --env-id bppo/DogStand-v0 --entropy executed --ent-coef 1e-3
+
+The algorithm is CleanRL's ``ppo_continuous_action.py`` (written for this project, read top to
+bottom: arguments, ``make_env``, ``Agent``, then the loop: rollout, GAE, epochs of shuffled
+minibatches with the clipped surrogate, the clipped value loss and a global gradient-norm clip).
+What the paper changed, as options:
+
+* ``--action-map tanh`` (default): the policy's Gaussian lives in an unbounded latent space and
+  the environment executes ``a = low + (tanh u + 1) (high - low) / 2``; ``clip`` is CleanRL's
+  original ``ClipAction``.
+* ``--entropy latent`` (CleanRL's ``c_ent H(u)``), ``executed`` (``c_ent H(a)``, the appendix's
+  K-sample antithetic estimator with the stable log-Jacobian, ``bppo.torch.executed_entropy``) or
+  ``none``; ``--mean-penalty tanh2|l2`` adds ``(lambda / 2) E_s sum_i f(mu_i)`` with lambda matched
+  to ``--ent-coef`` unless ``--penalty-coef`` is given.
+
+Gymnasium 1.x: the vector environment resets an environment in the step that ends its episode
+(``AutoresetMode.SAME_STEP``), as CleanRL's Gymnasium 0.29 one did. TensorBoard events go to
+``--log-dir/RUN_NAME``; with ``--save-model`` the weights go to ``RUN_NAME/EXP_NAME.cleanrl_model``
+(a state dict, as CleanRL saves them) and the observation statistics and action map beside it
+(``.cleanrl_model.obs_rms.npz``), so that ``bppo diagnose RUN_NAME/EXP_NAME.cleanrl_model --env ID``
+reads the policy as it acted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import math
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Optional
+
+import gymnasium as gym
+import numpy as np
+import torch
+import torch.nn as nn
+
+from . import torch as bt
+
+ENTROPIES = ("latent", "executed", "none")
+PENALTIES = ("tanh2", "l2")
+ACTION_MAPS = ("tanh", "clip")
+
+
+@dataclass
+class Args:
+    exp_name: str = "cleanrl_ppo"
+    seed: int = 1
+    torch_deterministic: bool = True
+    cuda: bool = False
+    env_id: str = "bppo/DogStand-v0"
+    total_timesteps: int = 1_000_000
+    learning_rate: float = 3e-4
+    num_envs: int = 1
+    num_steps: int = 2048
+    anneal_lr: bool = True
+    gamma: float = 0.99
+    gae_lambda: float = 0.95
+    num_minibatches: int = 32
+    update_epochs: int = 10
+    norm_adv: bool = True
+    clip_coef: float = 0.2
+    clip_vloss: bool = True
+    ent_coef: float = 0.0
+    vf_coef: float = 0.5
+    max_grad_norm: float = 0.5
+    target_kl: Optional[float] = None
+    # The paper's changes.
+    action_map: str = "tanh"
+    entropy: str = "latent"
+    ent_samples: int = 4
+    mean_penalty: Optional[str] = None
+    penalty_coef: Optional[float] = None
+    log_dir: str = "runs"
+    save_model: bool = False
+    # Filled in at run time.
+    batch_size: int = 0
+    minibatch_size: int = 0
+    num_iterations: int = 0
+
+    def check(self) -> "Args":
+        """Refuses values the algorithm cannot run with (ValueError naming the value)."""
+        choices = {"entropy": ENTROPIES, "action_map": ACTION_MAPS}
+        for name, allowed in choices.items():
+            if getattr(self, name) not in allowed:
+                raise ValueError(f"{name}: got {getattr(self, name)!r}, expected one of {list(allowed)}")
+        if self.mean_penalty is not None and self.mean_penalty not in PENALTIES:
+            raise ValueError(f"mean_penalty: got {self.mean_penalty!r}, expected None or one of {list(PENALTIES)}")
+        if self.mean_penalty is not None and self.entropy != "none":
+            raise ValueError(f"mean_penalty {self.mean_penalty!r} with entropy {self.entropy!r}: the paper's penalty conditions have no entropy term (use --entropy none)")
+        if self.entropy == "executed" and self.action_map != "tanh":
+            raise ValueError("entropy 'executed' with action_map 'clip': clipping is not invertible and H(a) is not defined")
+        if not (self.ent_samples >= 2 and self.ent_samples % 2 == 0):
+            raise ValueError(f"ent_samples: got {self.ent_samples}, expected an even number >= 2 (antithetic pairs)")
+        for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}: got {getattr(self, name)}, expected a positive integer")
+        if not (math.isfinite(self.ent_coef) and self.ent_coef >= 0):
+            raise ValueError(f"ent_coef: got {self.ent_coef}, expected a finite value >= 0")
+        if (self.num_envs * self.num_steps) % self.num_minibatches:
+            raise ValueError(
+                f"num_minibatches: got {self.num_minibatches}, expected a divisor of num_envs x num_steps = {self.num_envs * self.num_steps}"
+            )
+        return self
+
+
+def parse_args(argv=None) -> Args:
+    parser = argparse.ArgumentParser(prog="python -m bppo.cleanrl_ppo", description=__doc__.split("\n\n")[0])
+    for f in dataclasses.fields(Args):
+        if f.name in ("batch_size", "minibatch_size", "num_iterations"):
+            continue
+        flag = "--" + f.name.replace("_", "-")
+        kind = {"int": int, "float": float, "str": str}.get(str(f.type).replace("Optional[", "").rstrip("]"), str)
+        if f.type in ("bool", bool):
+            parser.add_argument(flag, type=_boolean, default=f.default, metavar="BOOL")
+        else:
+            parser.add_argument(flag, type=kind, default=f.default)
+    return Args(**vars(parser.parse_args(argv))).check()
+
+
+def _boolean(text: str) -> bool:
+    if text.lower() in ("true", "1", "yes"):
+        return True
+    if text.lower() in ("false", "0", "no"):
+        return False
+    raise argparse.ArgumentTypeError(f"{text!r}: expected true or false")
+
+
+class TanhAction(gym.ActionWrapper):
+    """An unbounded latent action for the agent, executed as ``low + (tanh u + 1) (high - low) / 2``."""
+
+    def __init__(self, env: gym.Env):
+        super().__init__(env)
+        space = env.action_space
+        self._low = space.low.astype(np.float64)
+        self._range = (space.high - space.low).astype(np.float64)
+        self.action_space = gym.spaces.Box(-np.inf, np.inf, space.shape, np.float32)
+        self.squash = "tanh01" if np.all(space.low == 0) and np.all(space.high == 1) else "tanh11"
+
+    def action(self, u):
+        a = self._low + 0.5 * (np.tanh(np.asarray(u, dtype=np.float64)) + 1.0) * self._range
+        return a.astype(self.env.action_space.dtype)
+
+
+def make_env(env_id: str, action_map: str, gamma: float):
+    def thunk():
+        if env_id.startswith("bppo/"):
+            import bppo.envs  # noqa: F401  (registers bppo's Gymnasium ids)
+        env = gym.make(env_id)
+        env = gym.wrappers.FlattenObservation(env)
+        env = gym.wrappers.RecordEpisodeStatistics(env)
+        env = TanhAction(env) if action_map == "tanh" else gym.wrappers.ClipAction(env)
+        env = gym.wrappers.NormalizeObservation(env)
+        env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
+        env = gym.wrappers.NormalizeReward(env, gamma=gamma)
+        env = gym.wrappers.TransformReward(env, lambda reward: np.clip(reward, -10, 10))
+        return env
+
+    return thunk
+
+
+def layer_init(layer: nn.Linear, std: float = math.sqrt(2), bias_const: float = 0.0) -> nn.Linear:
+    nn.init.orthogonal_(layer.weight, std)
+    nn.init.constant_(layer.bias, bias_const)
+    return layer
+
+
+class Agent(nn.Module):
+    """CleanRL's continuous-action agent: 64-64 tanh critic and actor mean, a shared log sigma."""
+
+    def __init__(self, obs_dim: int, action_dim: int, hidden: int = 64):
+        super().__init__()
+        self.critic = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, hidden)),
+            nn.Tanh(),
+            layer_init(nn.Linear(hidden, hidden)),
+            nn.Tanh(),
+            layer_init(nn.Linear(hidden, 1), std=1.0),
+        )
+        self.actor_mean = nn.Sequential(
+            layer_init(nn.Linear(obs_dim, hidden)),
+            nn.Tanh(),
+            layer_init(nn.Linear(hidden, hidden)),
+            nn.Tanh(),
+            layer_init(nn.Linear(hidden, action_dim), std=0.01),
+        )
+        self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
+
+    def get_value(self, x):
+        return self.critic(x)
+
+    def get_action_and_value(self, x, action=None):
+        mean = self.actor_mean(x)
+        logstd = self.actor_logstd.expand_as(mean)
+        probs = torch.distributions.Normal(mean, logstd.exp())
+        if action is None:
+            action = probs.sample()
+        return action, probs.log_prob(action).sum(1), mean, logstd, self.critic(x)
+
+
+def ppo_loss(agent: Agent, mb: dict, args: Args, squash: str, generator=None, noise=None):
+    """The loss of one minibatch and its parts (floats): the clipped surrogate, the (clipped) value
+    loss, the condition's regulariser ``-c_ent H`` or ``lambda P``. ``mb`` holds ``obs``,
+    ``actions``, ``logprobs``, ``advantages``, ``returns``, ``values``; the executed entropy's
+    normals come from ``noise`` (``[n, K/2, d]``) or are drawn with ``generator``."""
+    _, newlogprob, mean, logstd, newvalue = agent.get_action_and_value(mb["obs"], mb["actions"])
+    logratio = newlogprob - mb["logprobs"]
+    ratio = logratio.exp()
+    with torch.no_grad():
+        approx_kl = ((ratio - 1) - logratio).mean()
+        clipfrac = ((ratio - 1.0).abs() > args.clip_coef).float().mean()
+
+    mb_advantages = mb["advantages"]
+    if args.norm_adv:
+        mb_advantages = (mb_advantages - mb_advantages.mean()) / (mb_advantages.std() + 1e-8)
+    pg_loss1 = -mb_advantages * ratio
+    pg_loss2 = -mb_advantages * torch.clamp(ratio, 1 - args.clip_coef, 1 + args.clip_coef)
+    pg_loss = torch.max(pg_loss1, pg_loss2).mean()
+
+    newvalue = newvalue.view(-1)
+    if args.clip_vloss:
+        v_loss_unclipped = (newvalue - mb["returns"]) ** 2
+        v_clipped = mb["values"] + torch.clamp(newvalue - mb["values"], -args.clip_coef, args.clip_coef)
+        v_loss_clipped = (v_clipped - mb["returns"]) ** 2
+        v_loss = 0.5 * torch.max(v_loss_unclipped, v_loss_clipped).mean()
+    else:
+        v_loss = 0.5 * ((newvalue - mb["returns"]) ** 2).mean()
+
+    # The paper's change: which entropy (if any) enters the loss, and the direct mean penalties.
+    latent = bt.latent_entropy(logstd)
+    if args.entropy == "executed":
+        entropy = bt.executed_entropy(mean, logstd, map=squash, samples=args.ent_samples, generator=generator, noise=noise)
+    else:
+        entropy = latent
+    regulariser = -args.ent_coef * entropy.mean() if args.entropy != "none" else torch.zeros((), dtype=mean.dtype)
+    if args.mean_penalty is not None:
+        regulariser = regulariser + bt.mean_penalty(mean, args.mean_penalty, penalty_coef(args)).mean()
+    loss = pg_loss + regulariser + v_loss * args.vf_coef
+    parts = {
+        "pg_loss": pg_loss.item(),
+        "v_loss": v_loss.item(),
+        "entropy": entropy.mean().item(),
+        "latent_entropy": latent.mean().item(),
+        "regulariser": regulariser.item(),
+        "approx_kl": approx_kl.item(),
+        "clipfrac": clipfrac.item(),
+    }
+    return loss, parts
+
+
+def penalty_coef(args: Args) -> float:
+    """Lambda: the one given, or the coefficient matched to ``ent_coef`` (bppo's rule)."""
+    if args.penalty_coef is not None:
+        return args.penalty_coef
+    return bt.matched_lambda(args.mean_penalty, args.ent_coef or 1e-3)
+
+
+def main(argv=None) -> Path:
+    args = parse_args(argv)
+    args.batch_size = int(args.num_envs * args.num_steps)
+    args.minibatch_size = int(args.batch_size // args.num_minibatches)
+    args.num_iterations = max(1, args.total_timesteps // args.batch_size)
+    run_name = f"{args.env_id.replace('/', '_')}__{args.exp_name}__{args.seed}__{int(time.time())}"
+    run_dir = Path(args.log_dir) / run_name
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(run_dir))
+    writer.add_text(
+        "hyperparameters",
+        "|param|value|\n|-|-|\n%s" % ("\n".join([f"|{key}|{value}|" for key, value in vars(args).items()])),
+    )
+
+    random.seed(args.seed)
+    np.random.seed(args.seed)
+    torch.manual_seed(args.seed)
+    torch.backends.cudnn.deterministic = args.torch_deterministic
+    device = torch.device("cuda" if torch.cuda.is_available() and args.cuda else "cpu")
+    generator = torch.Generator(device=device).manual_seed(args.seed)
+
+    envs = gym.vector.SyncVectorEnv(
+        [make_env(args.env_id, args.action_map, args.gamma) for _ in range(args.num_envs)],
+        autoreset_mode=gym.vector.AutoresetMode.SAME_STEP,
+    )
+    assert isinstance(envs.single_action_space, gym.spaces.Box), "only continuous action space is supported"
+    squash = envs.envs[0].get_wrapper_attr("squash") if args.action_map == "tanh" else "tanh11"
+    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    action_dim = int(np.prod(envs.single_action_space.shape))
+    agent = Agent(obs_dim, action_dim).to(device)
+    optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
+
+    obs = torch.zeros((args.num_steps, args.num_envs, obs_dim)).to(device)
+    actions = torch.zeros((args.num_steps, args.num_envs, action_dim)).to(device)
+    logprobs = torch.zeros((args.num_steps, args.num_envs)).to(device)
+    rewards = torch.zeros((args.num_steps, args.num_envs)).to(device)
+    dones = torch.zeros((args.num_steps, args.num_envs)).to(device)
+    values = torch.zeros((args.num_steps, args.num_envs)).to(device)
+
+    global_step = 0
+    start_time = time.time()
+    next_obs, _ = envs.reset(seed=args.seed)
+    next_obs = torch.Tensor(next_obs).to(device)
+    next_done = torch.zeros(args.num_envs).to(device)
+
+    for iteration in range(1, args.num_iterations + 1):
+        if args.anneal_lr:
+            frac = 1.0 - (iteration - 1.0) / args.num_iterations
+            optimizer.param_groups[0]["lr"] = frac * args.learning_rate
+
+        for step in range(0, args.num_steps):
+            global_step += args.num_envs
+            obs[step] = next_obs
+            dones[step] = next_done
+            with torch.no_grad():
+                action, logprob, _, _, value = agent.get_action_and_value(next_obs)
+                values[step] = value.flatten()
+            actions[step] = action
+            logprobs[step] = logprob
+
+            next_obs, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
+            next_done = np.logical_or(terminations, truncations)
+            rewards[step] = torch.tensor(reward).to(device).view(-1)
+            next_obs, next_done = torch.Tensor(next_obs).to(device), torch.Tensor(next_done).to(device)
+            if "episode" in infos:
+                for i in np.flatnonzero(infos.get("_episode", [])):
+                    r, length = float(infos["episode"]["r"][i]), int(infos["episode"]["l"][i])
+                    print(f"global_step={global_step}, episodic_return={r:.2f}")
+                    writer.add_scalar("charts/episodic_return", r, global_step)
+                    writer.add_scalar("charts/episodic_length", length, global_step)
+
+        # GAE, bootstrapped from the value of the next observation.
+        with torch.no_grad():
+            next_value = agent.get_value(next_obs).reshape(1, -1)
+            advantages = torch.zeros_like(rewards).to(device)
+            lastgaelam = 0
+            for t in reversed(range(args.num_steps)):
+                if t == args.num_steps - 1:
+                    nextnonterminal = 1.0 - next_done
+                    nextvalues = next_value
+                else:
+                    nextnonterminal = 1.0 - dones[t + 1]
+                    nextvalues = values[t + 1]
+                delta = rewards[t] + args.gamma * nextvalues * nextnonterminal - values[t]
+                advantages[t] = lastgaelam = delta + args.gamma * args.gae_lambda * nextnonterminal * lastgaelam
+            returns = advantages + values
+
+        b = {
+            "obs": obs.reshape((-1, obs_dim)),
+            "actions": actions.reshape((-1, action_dim)),
+            "logprobs": logprobs.reshape(-1),
+            "advantages": advantages.reshape(-1),
+            "returns": returns.reshape(-1),
+            "values": values.reshape(-1),
+        }
+
+        b_inds = np.arange(args.batch_size)
+        clipfracs = []
+        for epoch in range(args.update_epochs):
+            np.random.shuffle(b_inds)
+            for start in range(0, args.batch_size, args.minibatch_size):
+                mb_inds = b_inds[start : start + args.minibatch_size]
+                loss, parts = ppo_loss(agent, {k: v[mb_inds] for k, v in b.items()}, args, squash, generator)
+                clipfracs.append(parts["clipfrac"])
+                optimizer.zero_grad()
+                loss.backward()
+                nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
+                optimizer.step()
+            if args.target_kl is not None and parts["approx_kl"] > args.target_kl:
+                break
+
+        y_pred, y_true = b["values"].cpu().numpy(), b["returns"].cpu().numpy()
+        var_y = np.var(y_true)
+        explained_var = np.nan if var_y == 0 else 1 - np.var(y_true - y_pred) / var_y
+
+        writer.add_scalar("charts/learning_rate", optimizer.param_groups[0]["lr"], global_step)
+        writer.add_scalar("losses/value_loss", parts["v_loss"], global_step)
+        writer.add_scalar("losses/policy_loss", parts["pg_loss"], global_step)
+        writer.add_scalar("losses/entropy", parts["entropy"], global_step)
+        writer.add_scalar("losses/latent_entropy", parts["latent_entropy"], global_step)
+        writer.add_scalar("losses/regulariser", parts["regulariser"], global_step)
+        writer.add_scalar("losses/approx_kl", parts["approx_kl"], global_step)
+        writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
+        writer.add_scalar("losses/explained_variance", explained_var, global_step)
+        writer.add_scalar("policy/mean_log_std", agent.actor_logstd.mean().item(), global_step)
+        sps = int(global_step / (time.time() - start_time))
+        print("SPS:", sps)
+        writer.add_scalar("charts/SPS", sps, global_step)
+
+    if args.save_model:
+        path = run_dir / f"{args.exp_name}.cleanrl_model"
+        torch.save(agent.state_dict(), path)
+        # What the state dict does not hold: the first environment's observation statistics and
+        # the action map, which `bppo diagnose MODEL.cleanrl_model` reads from this sidecar.
+        rms = envs.envs[0].get_wrapper_attr("obs_rms")
+        np.savez(f"{path}.obs_rms.npz", mean=rms.mean, var=rms.var, action_map=np.array(args.action_map))
+        print(f"model saved to {path}")
+    envs.close()
+    writer.close()
+    return run_dir
+
+
+if __name__ == "__main__":
+    import sys
+
+    try:
+        main()
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        sys.exit(2)
