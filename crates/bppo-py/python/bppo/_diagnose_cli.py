@@ -1,6 +1,6 @@
 """``python -m bppo diagnose MODEL --env ID`` (and ``bppo diagnose``): the paper's diagnostic of a saved model.
 
-MODEL is an SB3 zip (PPO, A2C) or a CleanRL ``.cleanrl_model`` state dict (the architecture read
+MODEL is an SB3 zip (PPO, A2C, SAC) or a CleanRL ``.cleanrl_model`` state dict (the architecture read
 from its tensors; its observation statistics and action map from ``--obs-rms``, else from the
 ``MODEL.obs_rms.npz`` that ``bppo.cleanrl_ppo`` writes beside it; without either, raw
 observations and CleanRL's clip).
@@ -22,7 +22,7 @@ def _parse(argv):
     p = argparse.ArgumentParser(prog="bppo diagnose", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("diagnose", help="diagnose a saved Stable-Baselines3 model")
-    d.add_argument("model", help="an SB3 model zip (PPO, A2C with a Gaussian policy) or a CleanRL .cleanrl_model")
+    d.add_argument("model", help="an SB3 model zip (PPO, A2C, SAC) or a CleanRL .cleanrl_model")
     d.add_argument("--env", required=True, help="a Gymnasium id, e.g. bppo/DogStand-v0 or dm_control/dog-stand-v0")
     d.add_argument("--env-kwarg", action="append", default=[], metavar="KEY=VALUE", help="keyword for gymnasium.make")
     d.add_argument("--vecnormalize", help="the VecNormalize pickle the model was trained with")
@@ -89,19 +89,19 @@ def _cleanrl(args):
 
 
 def _sb3(args, env):
-    from stable_baselines3 import A2C, PPO
+    from stable_baselines3 import A2C, PPO, SAC
 
     from bppo.adapters import sb3_policy
 
     model = None
-    for cls in (PPO, A2C):
+    for cls in (PPO, A2C, SAC):
         try:
             model = cls.load(args.model, device="cpu")
             break
         except Exception:  # noqa: BLE001  (the other algorithm's loader is tried next)
             continue
     if model is None:
-        raise ValueError(f"model {args.model!r}: not a loadable SB3 PPO or A2C zip")
+        raise ValueError(f"model {args.model!r}: not a loadable SB3 PPO, A2C or SAC zip")
     vec_norm = None
     if args.vecnormalize:
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize

@@ -1,8 +1,11 @@
 """Policies of other libraries as ``bppo.diagnose`` callables: ``obs [B, obs_dim] -> (mu, log_std)``.
 
-Both adapters read the Gaussian the library samples from, in its latent coordinate, and name the
-head it executes through: SB3's and CleanRL's PPO sample u ~ N(mu, sigma^2) and clip u to the box
-(head ``"clip"``); SB3 with ``squash_output`` (gSDE) squashes with tanh (head ``"tanh"``).
+Every adapter reads the Gaussian the library samples from, in its latent coordinate, and names
+the head it executes through: SB3's and CleanRL's PPO sample u ~ N(mu, sigma^2) and clip u to the
+box (head ``"clip"``); SB3 with ``squash_output`` (gSDE) squashes with tanh (head ``"tanh"``); SAC
+(SB3's and CleanRL's) samples a state-dependent Gaussian and executes ``tanh u`` scaled onto the
+box (head ``"tanh"``, log sigma per state), which is how the paper's "Relation to SAC" is measured
+on real SAC policies.
 """
 
 from __future__ import annotations
@@ -22,13 +25,35 @@ class AdaptedPolicy:
     obs_transform: Optional[Callable] = None
 
 
+def _vec_normalize_transform(vec_normalize):
+    if vec_normalize is None or not vec_normalize.norm_obs:
+        return None
+    return lambda o: vec_normalize.normalize_obs(o)  # noqa: E731
+
+
 def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
-    """An SB3 on-policy model with a diagonal Gaussian (``PPO("MlpPolicy", ...)``, A2C).
+    """An SB3 model with a diagonal Gaussian: on-policy (``PPO("MlpPolicy", ...)``, A2C) or SAC
+    (its squashed Gaussian with a state-dependent log sigma, clamped to SB3's [-20, 2]).
 
     ``vec_normalize``: the ``VecNormalize`` the model was trained with (loaded from its pickle);
     its frozen observation statistics are applied before the policy, returns stay raw."""
     import torch
     from stable_baselines3.common.distributions import DiagGaussianDistribution, StateDependentNoiseDistribution
+
+    from stable_baselines3.sac.policies import SACPolicy
+
+    if isinstance(model.policy, SACPolicy):
+        actor = model.policy.actor
+        if actor.use_sde:
+            raise ValueError("model: a SAC policy with gSDE (use_sde=True); expected SAC's per-state Gaussian")
+
+        def call_sac(obs: np.ndarray):
+            with torch.no_grad():
+                x, _ = model.policy.obs_to_tensor(obs)
+                mean, log_std, _ = actor.get_action_dist_params(x)
+            return mean.detach().double().cpu().numpy(), log_std.detach().double().cpu().numpy()
+
+        return AdaptedPolicy(call_sac, "tanh", _vec_normalize_transform(vec_normalize))
 
     policy = model.policy
     if not isinstance(policy.action_dist, (DiagGaussianDistribution, StateDependentNoiseDistribution)):
@@ -48,13 +73,7 @@ def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
 
     # bppo.sb3's policy acts in the latent space and its environment executes the tanh map.
     head = "tanh" if isinstance(policy, BoundedActorCriticPolicy) or getattr(policy, "squash_output", False) else "clip"
-    transform = None
-    if vec_normalize is not None:
-        if not vec_normalize.norm_obs:
-            transform = None
-        else:
-            transform = lambda o: vec_normalize.normalize_obs(o)  # noqa: E731
-    return AdaptedPolicy(call, head, transform)
+    return AdaptedPolicy(call, head, _vec_normalize_transform(vec_normalize))
 
 
 def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "clip") -> AdaptedPolicy:
@@ -86,6 +105,28 @@ def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "cli
         mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
         transform = lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
     return AdaptedPolicy(call, head, transform)
+
+
+def cleanrl_sac_policy(actor, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPolicy:
+    """CleanRL's SAC ``Actor`` (``sac_continuous_action.py``): ``actor(x)`` gives the mean and the
+    state's log sigma (tanh-rescaled into [-5, 2]); the action is ``tanh u`` scaled onto the box."""
+    import torch
+
+    for name in ("fc_mean", "fc_logstd"):
+        if not hasattr(actor, name):
+            raise ValueError(f"actor: has no {name}; expected a CleanRL sac_continuous_action Actor")
+    param = next(actor.parameters())
+
+    def call(obs: np.ndarray):
+        with torch.no_grad():
+            mean, log_std = actor(torch.as_tensor(obs, dtype=param.dtype, device=param.device))
+        return mean.detach().double().cpu().numpy(), log_std.detach().double().cpu().numpy()
+
+    transform = None
+    if obs_rms is not None:
+        mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
+        transform = lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
+    return AdaptedPolicy(call, "tanh", transform)
 
 
 def cleanrl_agent(state: dict):
