@@ -1,5 +1,6 @@
 //! A vector of `N` task instances stepped in lock-step, on `T` threads, the caller among them
-//! ([`crate::crew::Crew`]): thread `t` steps instances `t * N / T .. (t + 1) * N / T`.
+//! ([`crate::crew::Crew::share`]): each thread takes the next instance not yet taken, so a thread
+//! that another job has preempted holds up no instance but the one it is stepping.
 //!
 //! **Auto-reset, same step.** When instance `i` ends an episode (`terminated` or `truncated`), the
 //! observation it ended in is copied to [`VecStep::terminal_obs`] row `i`, the instance is reset at
@@ -91,6 +92,9 @@ pub struct VecEnvState {
     pub episode_return: Vec<f64>,
     pub episode_length: Vec<usize>,
 }
+
+/// An instance as the threads of one step share it, with the result of its step.
+type SlotCell<'a> = std::sync::Mutex<(&'a mut Slot, Option<Result<()>>)>;
 
 struct Slot {
     env: Box<dyn Env>,
@@ -244,25 +248,25 @@ impl VecEnv {
                 .map(|(i, s)| s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]))
                 .collect()
         } else {
-            // Thread t's contiguous share of the instances, each share behind its own (never
-            // contended) lock so that the shared task can hand out disjoint mutable slices.
-            let mut shares = Vec::with_capacity(threads);
-            let mut rest = &mut self.slots[..];
-            for t in 0..threads {
-                let (start, end) = (t * n / threads, (t + 1) * n / threads);
-                let (share, tail) = rest.split_at_mut(end - start);
-                rest = tail;
-                shares.push(std::sync::Mutex::new((start, share, Vec::new())));
-            }
-            self.crew.run(&|t| {
-                let mut guard = shares[t].lock().unwrap_or_else(|e| e.into_inner());
-                let (start, share, results) = &mut *guard;
-                for (j, s) in share.iter_mut().enumerate() {
-                    let i = *start + j;
-                    results.push(s.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]));
+            // Whichever thread is there takes the next instance: a helper that another job has
+            // preempted leaves its instances to the others instead of holding up the step. Each
+            // instance sits behind its own lock, taken once per step (never contended), so the
+            // shared task can hand out disjoint mutable access.
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let cells: Vec<SlotCell<'_>> = self.slots.iter_mut().map(|s| std::sync::Mutex::new((s, None))).collect();
+            self.crew.share(&|_| {
+                loop {
+                    let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    let Some(cell) = cells.get(i) else { break };
+                    let mut guard = cell.lock().unwrap_or_else(|e| e.into_inner());
+                    let (slot, result) = &mut *guard;
+                    *result = Some(slot.step(i, base_seed, &actions[i * a_dim..(i + 1) * a_dim]));
                 }
             });
-            shares.into_iter().flat_map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).2).collect()
+            cells
+                .into_iter()
+                .map(|m| m.into_inner().unwrap_or_else(|e| e.into_inner()).1.expect("every instance was stepped"))
+                .collect()
         };
         results.into_iter().collect::<Result<()>>()?;
         out.reward.clear();

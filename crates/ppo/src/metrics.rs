@@ -38,6 +38,18 @@ pub struct IterationMetrics {
     pub beta_edge_clamps: u64,
     /// Environment steps per second of this iteration (wall clock; the only nondeterministic column).
     pub sps: f64,
+    /// Wall-clock seconds of the iteration's phases, for `bppo bench train` (not a column).
+    #[serde(skip)]
+    pub phases: PhaseSeconds,
+}
+
+/// Where an iteration's wall-clock time went.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PhaseSeconds {
+    /// The rollout: policy forward passes, environment steps, GAE and the rollout's geometry.
+    pub rollout: f64,
+    /// The epochs of minibatch updates.
+    pub update: f64,
 }
 
 impl IterationMetrics {

@@ -183,7 +183,10 @@ impl<T: Real> Trainer<T> {
         self.rollout.compute_advantages(&last_values, self.cfg.gamma, self.cfg.gae_lambda);
 
         let mut m = self.rollout_metrics(lr, &rollout);
+        let update_start = Instant::now();
+        m.phases.rollout = (update_start - start).as_secs_f64();
         let (stats, grad_norm, n_mb) = self.update(lr)?;
+        m.phases.update = update_start.elapsed().as_secs_f64();
         let inv = 1.0 / n_mb as f64;
         m.entropy = stats.entropy * inv;
         m.approx_kl = stats.approx_kl * inv;

@@ -72,6 +72,7 @@ fn results_do_not_depend_on_thread_counts() {
             while !t.is_done() {
                 let mut m = t.run_iteration().unwrap();
                 m.sps = 0.0;
+                m.phases = Default::default();
                 rows.push(m.csv_row());
             }
             let got = (weights(&t), rows);

@@ -10,9 +10,11 @@ use bench::replay::{DogTrajectories, RecordingFactory};
 use bench::tasks::{ceiling_steps_per_second, process_cpu_seconds};
 use bench::update::{UpdateSize, bench_update};
 use clap::{Args, Subcommand};
+use envs::EnvFactory;
 use ppo::config::{Flags, Precision, Preset, resolve};
 use ppo::objective::Condition;
 use ppo::run_dir::{create_run_dir, train_holding};
+use rand::SeedableRng;
 
 #[derive(Args)]
 pub struct BenchArgs {
@@ -160,9 +162,15 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let mut replay_rates: Vec<f64> = Vec::new();
     let mut iteration_start = Instant::now();
     let mut inner_s: Vec<f64> = Vec::new();
+    let mut phases: Vec<ppo::metrics::PhaseSeconds> = Vec::new();
+    let mut peaks: Vec<f64> = Vec::new();
+    let update_threads = cfg.update_threads();
     let summary = train_holding(lock, &cfg, &factory, &scratch, false, &mut |m| {
         iteration_s.push(iteration_start.elapsed().as_secs_f64());
         inner_s.push(cfg.batch_size() as f64 / m.sps);
+        phases.push(m.phases);
+        // The cores' FMA peak right after the iteration, on as many threads as the update uses.
+        peaks.push(bench::peak::fma_peak(update_threads, 0.05));
         match ceiling_steps_per_second(&cfg.task, slice) {
             Ok(Some(rate)) => slice_rates.push(rate),
             Ok(None) => {}
@@ -211,6 +219,7 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let replay_ceiling = (!replay_rates.is_empty())
         .then(|| replay_rates.len() as f64 / replay_rates.iter().map(|r| 1.0 / r).sum::<f64>());
     let median_paired = median_paired(&slice_rates);
+    let phase_table = phase_table(&cfg, &phases, &peaks, &replay_rates, &slice_rates)?;
     let row = serde_json::json!({
         "task": cfg.task.name, "preset": cfg.preset, "condition": cfg.condition, "num_envs": cfg.num_envs,
         "env_threads": cfg.env_threads(), "update_threads": cfg.update_threads(),
@@ -222,6 +231,7 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
         "own_trajectories_ceiling_steps_per_s": replay_ceiling,
         "median_iteration_over_own_trajectories": median_replay,
         "median_share_outside_rollout_and_update": median_outside,
+        "phases": phase_table,
     });
     if a.json {
         println!("{row}");
@@ -265,6 +275,69 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
             println!("  raw mj_step on the run's own trajectories {c:>10.1} steps/s");
             println!("                 median of each iteration / the replay of its own steps {m:.3}");
         }
+        print_phases(&phase_table);
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Each phase of an iteration against its own limit, medians from the second iteration on: the
+/// rollout against the bare physics of the same number of steps (the replay of its own steps on
+/// dog-stand, else the raw ceiling slice), the update against the time its arithmetic (the
+/// networks' FLOP count) takes at the FMA peak measured right after the iteration.
+fn phase_table(
+    cfg: &ppo::config::TrainConfig,
+    phases: &[ppo::metrics::PhaseSeconds],
+    peaks: &[f64],
+    replay_rates: &[f64],
+    slice_rates: &[f64],
+) -> anyhow::Result<serde_json::Value> {
+    let spec = mujoco_tasks::TaskRegistry.make(&cfg.task)?.spec().clone();
+    let policy = ppo::policy::Policy::<f64>::new(cfg, &spec, &mut rand_chacha::ChaCha8Rng::seed_from_u64(0))?;
+    let batch = cfg.batch_size();
+    let flops = cfg.update_epochs as f64 * (policy.actor.training_flops(batch) + policy.critic.training_flops(batch));
+    let median = |mut xs: Vec<f64>| -> Option<f64> {
+        xs.retain(|x| x.is_finite());
+        xs.sort_by(f64::total_cmp);
+        (!xs.is_empty()).then(|| xs[xs.len() / 2])
+    };
+    let skip = usize::from(phases.len() > 1);
+    let rollout = median(phases.iter().skip(skip).map(|p| p.rollout).collect());
+    let update = median(phases.iter().skip(skip).map(|p| p.update).collect());
+    let (limit_rates, limit) = if replay_rates.is_empty() {
+        (slice_rates, "raw ceiling slice")
+    } else {
+        (replay_rates, "replay of its own steps")
+    };
+    let physics = median(limit_rates.iter().skip(skip).map(|r| batch as f64 / r).collect());
+    let peak = median(peaks.iter().skip(skip).copied().collect());
+    let at_peak = peak.map(|p| flops / p);
+    let share = |limit: Option<f64>, actual: Option<f64>| Some(limit? / actual?);
+    Ok(serde_json::json!({
+        "rollout_s": rollout, "rollout_limit": limit, "rollout_limit_s": physics,
+        "rollout_limit_over_rollout": share(physics, rollout),
+        "update_s": update, "update_flops": flops, "fma_peak_flops_per_s": peak,
+        "fma_peak_isa": bench::peak::peak_isa().name(), "update_threads": cfg.update_threads(),
+        "update_at_peak_s": at_peak, "update_at_peak_over_update": share(at_peak, update),
+        "actor_sizes": policy.actor.sizes(), "critic_sizes": policy.critic.sizes(),
+    }))
+}
+
+fn print_phases(t: &serde_json::Value) {
+    let f = |k: &str| t[k].as_f64();
+    println!("  phase      median s    limit s   limit / phase   the limit");
+    if let (Some(r), Some(l)) = (f("rollout_s"), f("rollout_limit_s")) {
+        let what = t["rollout_limit"].as_str().unwrap_or("");
+        println!("  rollout   {r:>9.3}  {l:>9.3}   {:>13.3}   physics of the same steps ({what})", l / r);
+    }
+    if let (Some(u), Some(p), Some(flops)) = (f("update_s"), f("update_at_peak_s"), f("update_flops")) {
+        let peak = f("fma_peak_flops_per_s").unwrap_or(f64::NAN);
+        println!(
+            "  update    {u:>9.3}  {p:>9.3}   {:>13.3}   {:.2} GFLOP at the {} FMA peak, {:.1} GFLOP/s on {} threads",
+            p / u,
+            flops / 1e9,
+            t["fma_peak_isa"].as_str().unwrap_or(""),
+            peak / 1e9,
+            t["update_threads"]
+        );
+    }
 }

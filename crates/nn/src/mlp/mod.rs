@@ -104,6 +104,16 @@ impl<T: Real> Mlp<T> {
         *self.sizes.last().unwrap()
     }
 
+    /// Floating-point operations (two per multiply-add) of one [`Mlp::forward`] and
+    /// [`Mlp::backward`] on `rows` rows: per layer the forward product and the weight gradient,
+    /// and the input gradient of every layer but the first (nothing asks for the gradient of the
+    /// network's input). Biases and activations are left out (a few percent at these sizes).
+    pub fn training_flops(&self, rows: usize) -> f64 {
+        let products: Vec<f64> = self.sizes.windows(2).map(|w| (w[0] * w[1]) as f64).collect();
+        let all: f64 = products.iter().sum();
+        2.0 * rows as f64 * (3.0 * all - products.first().copied().unwrap_or(0.0))
+    }
+
     pub fn num_layers(&self) -> usize {
         self.offsets.len()
     }
