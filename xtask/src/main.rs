@@ -23,6 +23,7 @@ use std::fs;
 use std::path::{Path, PathBuf};
 use std::process::{Command, ExitCode};
 
+mod modules;
 mod wheel;
 use wheel::wheel;
 
@@ -361,6 +362,11 @@ fn lint(root: &Path, cargo: &std::ffi::OsStr) -> Result<()> {
         if !status.success() {
             return Err(format!("`{what}` failed; fix the findings above (`cargo fmt --all` formats)"));
         }
+    }
+    eprintln!("xtask: no import cycles between the modules of a crate");
+    let cycles = modules::import_cycles(root)?;
+    if !cycles.is_empty() {
+        return Err(format!("import cycles between modules: {}", cycles.join("; ")));
     }
     Ok(())
 }
