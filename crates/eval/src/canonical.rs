@@ -61,7 +61,7 @@ pub fn geometry_report(
     let head = policy.head();
     let Some(boundary) = head.boundary()? else { return Ok(None) };
     let margins = margins.iter().map(|&m| head.kind.margin(m)).collect::<Result<Vec<_>, _>>()?;
-    let (mu, log_std) = head.gaussian_rows(actor_out, policy.log_std(), n);
+    let (mu, log_std) = head.geometry_rows(actor_out, policy.log_std(), n);
     let batch = PolicyBatch::new(&mu, &log_std, n, policy.action_dim())?;
     Ok(Some(GeometryReport::compute(boundary, &batch, &margins)?))
 }

@@ -115,7 +115,7 @@ fn score(policy: &dyn PolicyEval, parts: &[&[f64]], margin: f64) -> Result<FourC
         for chunk in part.chunks(SCORE_CHUNK * policy.obs_dim()) {
             let n = chunk.len() / policy.obs_dim();
             let out = policy.actor_outputs_raw(chunk, n);
-            let (mu, log_std) = head.gaussian_rows(&out, policy.log_std(), n);
+            let (mu, log_std) = head.geometry_rows(&out, policy.log_std(), n);
             cells.add(&PolicyBatch::new(&mu, &log_std, n, d)?)?;
         }
     }

@@ -230,19 +230,39 @@ impl ActionHead {
     }
 
     /// How this head's executed action meets the box, for the four cells: `None` for Beta (no
-    /// latent Gaussian). A clip head needs one box for all dimensions; a tanh head's cells live in
-    /// the normalized coordinate, and its box (when all dimensions share one) only serves to convert
-    /// an absolute margin.
+    /// latent Gaussian). A tanh head's cells live in the normalized coordinate, and its box (when
+    /// all dimensions share one) only serves to convert an absolute margin. A clip head's cells are
+    /// against its box; on a box that differs per dimension they are against the unit box, on the
+    /// rows of [`ActionHead::geometry_rows`], so that a margin is a fraction of each dimension's
+    /// range (clipping commutes with the affine map of each dimension onto [0, 1]).
     pub fn boundary(&self) -> Result<Option<Boundary>> {
         Ok(match self.kind {
             HeadKind::Beta => None,
-            HeadKind::Clip => Some(Boundary::Clip {
-                executed: self.uniform_box().ok_or_else(|| {
-                    PpoError::Head("the action box differs across dimensions; the four-cell geometry needs one box for all dimensions".into())
-                })?,
-            }),
+            HeadKind::Clip => Some(Boundary::Clip { executed: self.uniform_box().unwrap_or(ActionBox::UNIT) }),
             HeadKind::Tanh => Some(Boundary::Tanh { executed: self.uniform_box().unwrap_or(ActionBox::SYMMETRIC) }),
         })
+    }
+
+    /// The means and log sigmas of [`ActionHead::gaussian_rows`] in the coordinates of
+    /// [`ActionHead::boundary`]: unchanged, except for a clip head on a box that differs per
+    /// dimension, whose dimension `i` is mapped onto [0, 1] (`(mu - low_i) / (high_i - low_i)`,
+    /// log sigma less `ln(high_i - low_i)`).
+    pub fn geometry_rows<'a>(
+        &self,
+        actor_out: &'a [f64],
+        log_std: &'a [f64],
+        n: usize,
+    ) -> (std::borrow::Cow<'a, [f64]>, std::borrow::Cow<'a, [f64]>) {
+        let (mu, ls) = self.gaussian_rows(actor_out, log_std, n);
+        if self.kind != HeadKind::Clip || self.uniform_box().is_some() {
+            return (mu, ls);
+        }
+        let d = self.action_dim();
+        let range: Vec<f64> = self.low.iter().zip(&self.high).map(|(l, h)| h - l).collect();
+        let mu =
+            mu.chunks_exact(d).flat_map(|row| (0..d).map(|i| (row[i] - self.low[i]) / range[i]).collect::<Vec<_>>());
+        let ls = ls.iter().enumerate().map(|(k, l)| l - range[k % d].ln());
+        (std::borrow::Cow::Owned(mu.collect()), std::borrow::Cow::Owned(ls.collect()))
     }
 
     /// The entropy `term` of the state with actor output `out`, and its gradient with respect to
@@ -480,6 +500,7 @@ pub fn sigmoid(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use geometry::cells::PolicyBatch;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
@@ -565,5 +586,54 @@ mod tests {
         let mut c = ClipCounts::default();
         let mut x = [0.0];
         assert!(b.sample(&[f64::INFINITY, 0.0], &[0.0], &mut ChaCha8Rng::seed_from_u64(0), &mut x, &mut c).is_err());
+    }
+
+    /// A clip head on a box that differs per dimension: its cells (at an absolute margin, the clip
+    /// convention) are those of each dimension's own box with the margin a fraction of its range,
+    /// computed here directly from the normal CDF.
+    #[test]
+    fn a_clip_head_on_a_per_dimension_box_has_each_dimensions_cells() {
+        use statrs::distribution::{ContinuousCDF, Normal};
+        let (low, high) = (vec![-2.0, 0.0, -0.5], vec![2.0, 1.0, 3.5]);
+        let head = ActionHead::new(HeadKind::Clip, SquashMap::Tanh11, low.clone(), high.clone(), None).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        let (n, d) = (40, 3);
+        let mu: Vec<f64> = (0..n * d)
+            .map(|k| {
+                let (lo, hi) = (low[k % d], high[k % d]);
+                lo + (hi - lo)
+                    * (rand_distr::Distribution::<f64>::sample(&rand_distr::Uniform::new(-0.2, 1.2).unwrap(), &mut rng))
+            })
+            .collect();
+        let ls = vec![-1.0, -2.0, 0.3];
+        let (gm, gl) = head.geometry_rows(&mu, &ls, n);
+        let batch = PolicyBatch::new(&gm, &gl, n, d).unwrap();
+        let m = 0.05;
+        let margin = head.kind.margin(m).unwrap();
+        let cells = head.boundary().unwrap().unwrap().cells(&batch, &margin).unwrap().cells;
+        let (mut p11, mut p10, mut p01) = (0.0, 0.0, 0.0);
+        for s in 0..n {
+            for i in 0..d {
+                let (lo, hi) = (low[i], high[i]);
+                let (a, b) = (lo + m * (hi - lo), hi - m * (hi - lo));
+                let sigma = ls[i].exp();
+                let near = |centre: f64| {
+                    let g = Normal::new(centre, sigma).unwrap();
+                    g.cdf(a) + 1.0 - g.cdf(b)
+                };
+                let x = mu[s * d + i];
+                p11 += near(x);
+                p10 += f64::from(!(a..=b).contains(&x));
+                p01 += near(0.5 * (lo + hi));
+            }
+        }
+        let k = (n * d) as f64;
+        for (what, got, want) in [("P11", cells.p11, p11 / k), ("P10", cells.p10, p10 / k), ("P01", cells.p01, p01 / k)]
+        {
+            assert!((got - want).abs() < 1e-10, "{what}: head {got}, direct {want}");
+        }
+        // A box shared by every dimension keeps its own coordinates.
+        let uniform = ActionHead::new(HeadKind::Clip, SquashMap::Tanh11, vec![-2.0; 3], vec![2.0; 3], None).unwrap();
+        assert_eq!(uniform.geometry_rows(&mu, &ls, n).0.as_ref(), &mu[..]);
     }
 }

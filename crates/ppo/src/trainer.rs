@@ -384,11 +384,12 @@ impl<T: Real> Trainer<T> {
         };
         (m.mean_abs_mu, m.p11, m.p10, m.p01) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
         if head.has_latent_gaussian() {
-            let (mu, log_std) = head.gaussian_rows(&r.actor_out, &self.policy.log_std, batch);
+            let (mu, _) = head.gaussian_rows(&r.actor_out, &self.policy.log_std, batch);
             m.mean_abs_mu = mu.iter().map(|x| x.abs()).sum::<f64>() / (batch * ad) as f64;
             let margin = head.kind.margin(RangeMargin::paper_default().fraction());
             let cells = (|| {
                 let boundary = head.boundary().ok()??;
+                let (mu, log_std) = head.geometry_rows(&r.actor_out, &self.policy.log_std, batch);
                 let batch = PolicyBatch::new(&mu, &log_std, batch, ad).ok()?;
                 boundary.cells(&batch, &margin.ok()?).ok()
             })();
