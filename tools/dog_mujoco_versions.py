@@ -35,8 +35,9 @@ WORKER = r"""
 import json, sys
 import numpy as np
 from dm_control import suite
-import mujoco, dm_control
-print(json.dumps({"mujoco": mujoco.__version__, "dm_control": getattr(dm_control, "__version__", "?")}), flush=True)
+import mujoco
+from importlib.metadata import version
+print(json.dumps({"mujoco": mujoco.__version__, "dm_control": version("dm_control")}), flush=True)
 env = None
 for line in sys.stdin:
     msg = json.loads(line)
