@@ -456,6 +456,9 @@ mod tests {
         assert!(!Cell::of(Some(beta), &p11, &[]).is_missing(), "a quantity the head lacks is not missing");
         assert_eq!(Cell::of(Some(beta), &realized, &[2.0]).md(2), "2.00 (n=1)");
         assert_eq!(Cell::of(Some(tanh), &p11, &[3.0, 5.0]).md(2), "4.00 ± 1.41");
+        // A value that rounds to zero has no sign.
+        assert_eq!(Cell::of(Some(tanh), &p11, &[-0.0004]).md_bare(3), "0.000");
+        assert_eq!(fixed(-0.25, 2), "-0.25");
         assert!(Cell::of(Some(tanh), &p11, &[]).is_missing(), "a Gaussian head without the value is missing");
         assert_eq!(Cell::of(Some(tanh), &p11, &[]).md(2), "missing");
     }

@@ -81,14 +81,14 @@ impl Cell {
     /// [`Cell::md`] without the seed count of a single-seed value (the caption gives it).
     pub(super) fn md_bare(self, decimals: usize) -> String {
         match self {
-            Cell::Value(Some(Stat { mean, sd: None, .. })) => format!("{mean:.decimals$}"),
+            Cell::Value(Some(Stat { mean, sd: None, .. })) => fixed(mean, decimals),
             other => other.md(decimals),
         }
     }
 
     fn tex(self, decimals: usize, bare: bool) -> String {
         match self {
-            Cell::Value(Some(Stat { mean, sd: None, .. })) if bare => format!("${mean:.decimals$}$"),
+            Cell::Value(Some(Stat { mean, sd: None, .. })) if bare => format!("${}$", fixed(mean, decimals)),
             Cell::Value(s) => fmt_stat_tex(s, decimals),
             Cell::NotApplicable => "n/a".into(),
         }
@@ -218,19 +218,28 @@ pub(super) fn tex_name(name: &str) -> String {
     name.replace("H(u)", "$H(u)$").replace("H(a)", "$H(a)$").replace('²', "$^2$")
 }
 
+/// `x` with `decimals` decimals, and no sign on a value that rounds to zero (`0.000`, not `-0.000`).
+pub(super) fn fixed(x: f64, decimals: usize) -> String {
+    let t = format!("{x:.decimals$}");
+    match t.strip_prefix('-') {
+        Some(rest) if rest.chars().all(|c| c == '0' || c == '.') => rest.to_string(),
+        _ => t,
+    }
+}
+
 pub(super) fn fmt_stat(s: Option<Stat>, decimals: usize) -> String {
     match s {
         None => "missing".into(),
-        Some(Stat { mean, sd: Some(sd), .. }) => format!("{mean:.decimals$} ± {sd:.decimals$}"),
-        Some(Stat { mean, sd: None, n }) => format!("{mean:.decimals$} (n={n})"),
+        Some(Stat { mean, sd: Some(sd), .. }) => format!("{} ± {}", fixed(mean, decimals), fixed(sd, decimals)),
+        Some(Stat { mean, sd: None, n }) => format!("{} (n={n})", fixed(mean, decimals)),
     }
 }
 
 pub(super) fn fmt_stat_tex(s: Option<Stat>, decimals: usize) -> String {
     match s {
         None => "missing".into(),
-        Some(Stat { mean, sd: Some(sd), .. }) => format!("${mean:.decimals$}\\pm{sd:.decimals$}$"),
-        Some(Stat { mean, sd: None, n }) => format!("${mean:.decimals$}$ ($n={n}$)"),
+        Some(Stat { mean, sd: Some(sd), .. }) => format!("${}\\pm{}$", fixed(mean, decimals), fixed(sd, decimals)),
+        Some(Stat { mean, sd: None, n }) => format!("${}$ ($n={n}$)", fixed(mean, decimals)),
     }
 }
 

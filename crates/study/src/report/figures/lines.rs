@@ -42,7 +42,7 @@ pub(super) fn draw_log_std<DB: DrawingBackend>(
     let mut chart = ChartBuilder::on(&plot)
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(60)
+        .y_label_area_size(75)
         .build_cartesian_2d(x0.max(0.0)..x1, y0..y1)
         .map_err(pe)?;
     chart
@@ -152,7 +152,7 @@ pub(super) fn draw_lines<DB: DrawingBackend>(
     let mut chart = ChartBuilder::on(&plot)
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(60)
+        .y_label_area_size(75)
         .build_cartesian_2d(x0..x1, y_lo..y1)
         .map_err(pe)?;
     let mut mesh = chart.configure_mesh();
@@ -186,7 +186,7 @@ pub(super) fn draw_regime<DB: DrawingBackend>(
     let mut chart = ChartBuilder::on(&plot)
         .margin(15)
         .x_label_area_size(45)
-        .y_label_area_size(60)
+        .y_label_area_size(75)
         .build_cartesian_2d(x0.min(0.0)..x1 * 1.1, y0..y1)
         .map_err(pe)?;
     chart
