@@ -115,3 +115,34 @@ def test_bad_input_raises_value_error_naming_the_argument(call, named):
     mu, ls = _batch(4)
     with pytest.raises(ValueError, match=named):
         call(mu, ls)
+
+
+def test_four_cells_on_a_box_that_differs_per_dimension_against_the_normal_cdf():
+    import math
+
+    rng = np.random.default_rng(3)
+    low, high = np.array([-2.0, 0.0, -0.5]), np.array([2.0, 1.0, 3.5])
+    n, d, m = 50, 3, 0.05
+    mu = low + (high - low) * rng.uniform(-0.2, 1.2, size=(n, d))
+    log_std = np.array([-1.0, -2.0, 0.3])
+    cells = bppo.four_cells(mu, log_std, map="clip11", box=(low, high)).cells
+    phi = lambda x: 0.5 * math.erfc(-x / math.sqrt(2))  # noqa: E731
+    p11 = p10 = p01 = 0.0
+    for s in range(n):
+        for i in range(d):
+            a, b = low[i] + m * (high[i] - low[i]), high[i] - m * (high[i] - low[i])
+            sd = math.exp(log_std[i])
+            near = lambda c: phi((a - c) / sd) + 1 - phi((b - c) / sd)  # noqa: E731
+            p11 += near(mu[s, i])
+            p10 += not (a <= mu[s, i] <= b)
+            p01 += near(0.5 * (low[i] + high[i]))
+    k = n * d
+    assert cells.p11 == pytest.approx(p11 / k, abs=1e-10)
+    assert cells.p10 == pytest.approx(p10 / k, abs=1e-12)
+    assert cells.p01 == pytest.approx(p01 / k, abs=1e-10)
+    with pytest.raises(ValueError, match="tanh map"):
+        bppo.four_cells(mu, log_std, map="tanh11", box=(low, high))
+    with pytest.raises(ValueError, match="absolute_margin"):
+        bppo.four_cells(mu, log_std, map="clip11", box=(low, high), absolute_margin=0.1)
+    with pytest.raises(ValueError, match="low < high"):
+        bppo.four_cells(mu, log_std, map="clip11", box=(high, low))

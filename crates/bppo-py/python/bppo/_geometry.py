@@ -127,16 +127,33 @@ def four_cells(
     map: str = "tanh11",
     margins: Optional[Sequence[float]] = None,
     absolute_margin: Optional[float] = None,
+    box: Optional[tuple] = None,
 ) -> GeometryReport:
     """Four cells, atoms (clip), E|mu| quantiles and the fraction of means outside the box.
 
     ``mu``: [N, d] latent means; ``log_std``: [d] (state-independent) or [N, d]; ``map``: tanh01,
     tanh11, clip01 or clip11; ``margins``: fractions of the range in (0, 0.5) (default the paper's
     0.05); ``absolute_margin``: a distance D from either bound instead (clip maps).
+    ``box``: ``(low, high)``, each ``[d]``, for a clip map onto a box that differs per dimension:
+    each dimension is mapped onto [0, 1] (clipping commutes with that affine map), so a margin is a
+    fraction of each dimension's range and the report is on clip01's coordinates.
     """
     _check_map("map", map, _MAPS)
     mu = as_f64("mu", mu)
     log_std = as_f64("log_std", log_std)
+    if box is not None:
+        if not map.startswith("clip"):
+            raise ValueError(f"box with map {map!r}: a tanh map's cells live in its normalized coordinate whatever the box; expected a clip map")
+        if absolute_margin is not None:
+            raise ValueError("absolute_margin with a per-dimension box: expected margins, fractions of each dimension's range")
+        low, high = (np.asarray(b, dtype=np.float64) for b in box)
+        d = mu.shape[-1] if mu.ndim else 0
+        if low.shape != (d,) or high.shape != (d,):
+            raise ValueError(f"box: bounds of shapes {low.shape} and {high.shape}, expected ({d},) each")
+        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
+            raise ValueError(f"box: expected finite bounds with low < high, got low {low.tolist()} and high {high.tolist()}")
+        span = high - low
+        mu, log_std, map = (mu - low) / span, log_std - np.log(span), "clip01"
     ms = None if margins is None else [float(m) for m in margins]
     raw = json.loads(_native.geometry_report(mu, log_std, map, ms, absolute_margin))
     raw["map"] = map
