@@ -25,6 +25,14 @@ class AdaptedPolicy:
     obs_transform: Optional[Callable] = None
 
 
+def _obs_rms_transform(obs_rms, clip_obs: float):
+    """Gymnasium's ``NormalizeObservation`` statistics, frozen, with CleanRL's clip."""
+    if obs_rms is None:
+        return None
+    mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
+    return lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
+
+
 def _vec_normalize_transform(vec_normalize):
     if vec_normalize is None or not vec_normalize.norm_obs:
         return None
@@ -100,11 +108,7 @@ def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "cli
             log_std = agent.actor_logstd.expand_as(mu)
         return mu.detach().double().cpu().numpy(), log_std.detach().double().cpu().numpy()
 
-    transform = None
-    if obs_rms is not None:
-        mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
-        transform = lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
-    return AdaptedPolicy(call, head, transform)
+    return AdaptedPolicy(call, head, _obs_rms_transform(obs_rms, clip_obs))
 
 
 def cleanrl_sac_policy(actor, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPolicy:
@@ -122,11 +126,7 @@ def cleanrl_sac_policy(actor, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPo
             mean, log_std = actor(torch.as_tensor(obs, dtype=param.dtype, device=param.device))
         return mean.detach().double().cpu().numpy(), log_std.detach().double().cpu().numpy()
 
-    transform = None
-    if obs_rms is not None:
-        mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
-        transform = lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
-    return AdaptedPolicy(call, "tanh", transform)
+    return AdaptedPolicy(call, "tanh", _obs_rms_transform(obs_rms, clip_obs))
 
 
 def cleanrl_agent(state: dict):
