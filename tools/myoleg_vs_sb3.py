@@ -2,7 +2,7 @@
 """MyoLeg training throughput, bppo's `sb3-myoleg` preset against Stable-Baselines3's PPO with the same
 hyperparameters on the same task, measured side by side in one invocation:
 
-  .venv/bin/python tools/myoleg_vs_sb3.py [--rollouts 2] [--rounds 1] [--bppo target/release/bppo]
+  .venv/bin/python tools/myoleg_vs_sb3.py [--rollouts 2] [--rounds 1] [--bppo target/release/bppo] [--competing-process]
 
 bppo: `bppo bench train --preset sb3-myoleg --condition none --steps R*24576 --json` (12 envs,
 2048-step rollouts per env, 512-512 ReLU actor and critic, 10 epochs of 128-sample minibatches;
@@ -20,6 +20,10 @@ bppo: the whole training run). Prints all four and both ratios.
 On a shared host one pair's ratio moves by +-15% with the neighbours' load, so `--rounds N` runs N
 pairs back to back, the order alternating (bppo first in odd rounds, SB3 first in even ones), and
 ends with the median ratio over the rounds and its range.
+
+`--competing-process` runs one CPU-bound process (a Python busy loop) for the whole measurement,
+started before the first round and stopped after the last, also on failure: the two sides then
+share the two cores with a neighbour, as on a busy cluster node.
 """
 
 import argparse
@@ -28,6 +32,7 @@ import os
 import pathlib
 import statistics
 import subprocess
+import sys
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -100,11 +105,23 @@ def main():
     ap.add_argument("--rollouts", type=positive, default=2, help="rollouts of 24576 steps each side trains")
     ap.add_argument("--rounds", type=positive, default=1, help="pairs to run, alternating which side goes first")
     ap.add_argument("--bppo", default=str(ROOT / "target" / "release" / "bppo"), help="the bppo binary to measure")
+    ap.add_argument("--competing-process", action="store_true",
+                    help="run one CPU-bound busy loop beside both sides for the whole measurement")
     a = ap.parse_args()
     if not os.access(a.bppo, os.X_OK):
         ap.error(f"--bppo {a.bppo!r}: expected an executable bppo binary (build it with `cargo build --release`)")
     os.environ.setdefault("MUJOCO_GL", "disable")
     steps = a.rollouts * 12 * 2048
+    hog = subprocess.Popen([sys.executable, "-c", "while True: pass"]) if a.competing_process else None
+    try:
+        measure(a, steps)
+    finally:
+        if hog is not None:
+            hog.kill()
+            hog.wait()
+
+
+def measure(a, steps: int) -> None:
     ratios, ratios_with_setup = [], []
     for round_ in range(1, a.rounds + 1):
         if round_ % 2:
@@ -117,7 +134,7 @@ def main():
         ratios.append(bppo_rate / sb3_rate)
         ratios_with_setup.append(bppo_with_setup / sb3_with_setup)
         print(json.dumps({
-            "round": round_, "steps": steps,
+            "round": round_, "steps": steps, "competing_process": a.competing_process,
             "bppo_steps_per_s": bppo_rate, "sb3_steps_per_s": sb3_rate, "ratio": ratios[-1],
             "bppo_setup_s": ours["setup_s"],
             "bppo_with_setup_steps_per_s": bppo_with_setup, "sb3_with_setup_steps_per_s": sb3_with_setup,

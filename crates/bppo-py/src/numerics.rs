@@ -2,7 +2,7 @@
 
 use geometry::cells::PolicyBatch;
 use geometry::entropy::EntropySummary;
-use geometry::maps::{ActionMap, SquashMap};
+use geometry::maps::{ActionMap, PerDimensionBox, SquashMap};
 use geometry::margin::{AbsoluteMargin, RangeMargin};
 use geometry::penalty::MeanPenalty;
 use geometry::report::{GeometryReport, Margin};
@@ -14,10 +14,12 @@ use pyo3::prelude::*;
 use crate::convert::*;
 
 /// The four cells, atoms (clip) and mean statistics of a policy batch at each margin
-/// (`GeometryReport`, JSON). `margins` are fractions of the range in (0, 0.5);
-/// `absolute_margin` an absolute distance D from either bound (clip maps), instead of `margins`.
+/// (`GeometryReport`, JSON, with the `map` it is reported under). `margins` are fractions of the
+/// range in (0, 0.5); `absolute_margin` an absolute distance D from either bound (clip maps),
+/// instead of `margins`; `box_bounds` `(low, high)` for a clip map onto a box that differs per
+/// dimension (`PerDimensionBox`: reported as clip01 on each dimension's unit coordinates).
 #[pyfunction]
-#[pyo3(signature = (mu, log_std, map, margins=None, absolute_margin=None))]
+#[pyo3(signature = (mu, log_std, map, margins=None, absolute_margin=None, box_bounds=None))]
 pub(crate) fn geometry_report(
     py: Python<'_>,
     mu: &Bound<'_, PyAny>,
@@ -25,11 +27,21 @@ pub(crate) fn geometry_report(
     map: &str,
     margins: Option<Vec<f64>>,
     absolute_margin: Option<f64>,
+    box_bounds: Option<(Vec<f64>, Vec<f64>)>,
 ) -> PyResult<String> {
     let map: ActionMap = parse_enum("map", map)?;
     let (mu_ro, mu_shape) = f64_array("mu", mu)?;
     let (ls_ro, ls_shape) = f64_array("log_std", log_std)?;
     let (n, d) = policy_shapes(&mu_shape, &ls_shape)?;
+    let bx = match box_bounds {
+        None => None,
+        Some(_) if absolute_margin.is_some() => {
+            return Err(PyValueError::new_err(
+                "absolute_margin with a per-dimension box: expected margins, fractions of each dimension's range",
+            ));
+        }
+        Some((low, high)) => Some(PerDimensionBox::new(low, high).map_err(|e| value_error(format!("box: {e}")))?),
+    };
     let margins: Vec<Margin> = match (margins, absolute_margin) {
         (Some(_), Some(_)) => {
             return Err(PyValueError::new_err("margins and absolute_margin: give one of them, not both"));
@@ -50,11 +62,21 @@ pub(crate) fn geometry_report(
         }
     };
     let (mu_flat, ls_flat) = (flat(&mu_ro), flat(&ls_ro));
+    let (map, mu_flat, ls_flat) = match &bx {
+        None => (map, mu_flat, ls_flat),
+        Some(bx) => {
+            let (map, mu, ls) =
+                bx.clip_rows(map, &mu_flat, &ls_flat, d).map_err(|e| value_error(format!("box: {e}")))?;
+            (map, mu.into(), ls.into())
+        }
+    };
     let (mu_s, ls_s): (&[f64], &[f64]) = (&mu_flat, &ls_flat);
     let json = py.detach(|| -> Result<String, String> {
         let batch = PolicyBatch::new(mu_s, ls_s, n, d).map_err(|e| e.to_string())?;
         let report = GeometryReport::compute(map.boundary(), &batch, &margins).map_err(|e| e.to_string())?;
-        serde_json::to_string(&report).map_err(|e| e.to_string())
+        let mut v = serde_json::to_value(&report).map_err(|e| e.to_string())?;
+        v["map"] = serde_json::Value::from(map.name());
+        serde_json::to_string(&v).map_err(|e| e.to_string())
     });
     json.map_err(PyValueError::new_err)
 }

@@ -33,7 +33,8 @@ def test_a_checkpoint_acts_in_python_as_in_bppo_eval(tmp_path, bppo_bin):
         policy(obs)
     mu, log_std = policy(np.stack([obs, obs]))
     assert mu.shape == log_std.shape == (2, 3)
-    np.testing.assert_array_equal(np.tanh(mu[0]), policy.deterministic_actions(obs[None, :])[0])
+    # The executed map is low + (tanh u + 1) (high - low) / 2, tanh u to within rounding on [-1, 1].
+    np.testing.assert_allclose(policy.deterministic_actions(obs[None, :])[0], np.tanh(mu[0]), rtol=0, atol=4e-16)
     # The canonical protocol on it from Python: the same geometry bppo eval reports.
     d = bppo.diagnose(policy, env, episodes=3, seed=0, head=policy.head)
     assert d.states == sum(evaluated["stochastic"]["lengths"])

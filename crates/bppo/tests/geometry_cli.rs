@@ -42,6 +42,10 @@ impl Inputs {
             .unwrap();
         write_npy(root.join("ls_inf.npy"), &Array1::from(vec![0.0, f64::INFINITY])).unwrap();
         write_npy(root.join("mu_int.npy"), &Array2::<i32>::zeros((2, 2))).unwrap();
+        write_npy(root.join("low.npy"), &Array1::from(vec![-2.0, 0.0])).unwrap();
+        write_npy(root.join("high.npy"), &Array1::from(vec![2.0, 8.0])).unwrap();
+        write_npy(root.join("low3.npy"), &Array1::from(vec![-2.0, 0.0, 1.0])).unwrap();
+        write_npy(root.join("high3.npy"), &Array1::from(vec![2.0, 8.0, 5.0])).unwrap();
         std::fs::write(root.join("not.npy"), "this is not an npy file\n").unwrap();
         Inputs { _dir: dir, root }
     }
@@ -143,6 +147,44 @@ fn geometry_json_for_clip_has_atoms_and_f32_and_state_dependent_std_work() {
     let p = v["atoms"]["p01"].as_f64().unwrap();
     let s = (-0.5f64).exp();
     assert!((p - 2.0 * phi(-0.5 / s)).abs() < 1e-12, "atom P01 at the centre 0.5");
+}
+
+#[test]
+fn a_clip_map_on_a_per_dimension_box_matches_the_normal_cdf_per_dimension() {
+    let i = Inputs::new();
+    let v = json_of(&bppo(&[
+        "geometry",
+        "--mu",
+        p(&i.path("mu.npy")),
+        "--log-std",
+        p(&i.path("ls.npy")),
+        "--map",
+        "clip11",
+        "--low",
+        p(&i.path("low.npy")),
+        "--high",
+        p(&i.path("high.npy")),
+        "--json",
+    ]));
+    assert_eq!(v["map"], "clip01");
+    // Directly on the original coordinates: dimension i's band is 5% of its own range.
+    let (mu, ls, low, high) = ([0.0, 2.0, -3.0, 0.5, 1.0, -0.2, 0.6, 4.0], [-0.5f64, 0.2], [-2.0, 0.0], [2.0, 8.0]);
+    let (mut p11, mut p10, mut p01) = (0.0, 0.0, 0.0);
+    for s in 0..4 {
+        for d in 0..2 {
+            let m = 0.05 * (high[d] - low[d]);
+            let (a, b, sd) = (low[d] + m, high[d] - m, ls[d].exp());
+            let near = |c: f64| phi((a - c) / sd) + 1.0 - phi((b - c) / sd);
+            p11 += near(mu[s * 2 + d]);
+            p10 += f64::from(!(a..=b).contains(&mu[s * 2 + d]));
+            p01 += near(0.5 * (low[d] + high[d]));
+        }
+    }
+    let cells = &v["margins"][0];
+    for (key, want) in [("p11", p11 / 8.0), ("p10", p10 / 8.0), ("p01", p01 / 8.0)] {
+        let got = cells[key].as_f64().unwrap();
+        assert!((got - want).abs() < 1e-10, "{key}: {got} vs {want}");
+    }
 }
 
 #[test]
@@ -301,6 +343,14 @@ fn bad_input_exits_2_with_a_one_line_error() {
     run(g(&mu, &ls, &["--map", "tanh01", "--margin", "0.05,abc"]), "\"abc\"");
     run(g(&mu, &ls, &["--map", "clip01", "--absolute-margin", "0.5"]), "absolute margin");
     run(g(&mu, &ls, &["--map", "clip01", "--absolute-margin", "-1"]), "absolute margin");
+    let (low, high, low3, high3) = (i.path("low.npy"), i.path("high.npy"), i.path("low3.npy"), i.path("high3.npy"));
+    let bx = |map: &str, low: &Path, high: &Path| g(&mu, &ls, &["--map", map, "--low", p(low), "--high", p(high)]);
+    run(bx("tanh11", &low, &high), "a clip map");
+    run(bx("clip11", &high, &low), "low < high");
+    run(bx("clip11", &low3, &high3), "one bound per action dimension (2)");
+    run(bx("clip11", &low3, &high), "same length");
+    run(bx("clip11", &mu, &high), "1-D array");
+    run(g(&mu, &ls, &["--map", "clip11", "--low", p(&low)]), "--high");
     // entropy
     let e = |extra: &[&str]| -> Vec<String> {
         let mut v: Vec<String> =

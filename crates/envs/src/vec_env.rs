@@ -1,6 +1,13 @@
-//! A vector of `N` task instances stepped in lock-step, on `T` threads, the caller among them
-//! ([`crate::crew::Crew::share`]): each thread takes the next instance not yet taken, so a thread
-//! that another job has preempted holds up no instance but the one it is stepping.
+//! A vector of `N` task instances, stepped in one of two ways on `T` threads, the caller among them:
+//!
+//! * [`VecEnv::step`]: all instances in lock-step, one step at a time ([`crate::crew::Crew::share`]):
+//!   each thread takes the next instance not yet taken, so a thread that another job has preempted
+//!   holds up no instance but the one it is stepping.
+//! * [`VecEnv::run_groups`]: the instances in `T` contiguous groups, and each thread runs a whole
+//!   group for as long as its task says (a rollout: many steps with the policy in between), the
+//!   threads meeting only when every group is done. This is for callers whose instances do not
+//!   depend on each other between steps; a preempted thread then delays only its own group, and a
+//!   thread that never starts leaves its group to the others.
 //!
 //! **Auto-reset, same step.** When instance `i` ends an episode (`terminated` or `truncated`), the
 //! observation it ended in is copied to [`VecStep::terminal_obs`] row `i`, the instance is reset at
@@ -233,6 +240,42 @@ impl VecEnv {
         }
     }
 
+    /// Threads in all, the caller included.
+    pub fn threads(&self) -> usize {
+        self.crew.threads()
+    }
+
+    /// Splits the instances into [`VecEnv::threads`] contiguous groups (sizes differing by at most
+    /// one, the larger first) and calls `task` once for each group, on whichever thread takes it;
+    /// returns when every group is done. Each instance belongs to one group and is touched only by
+    /// the call that has it, so what the task computes from its group's instances does not depend
+    /// on the thread count, provided that it does not depend on how the instances are grouped. A
+    /// panic in any call is re-raised here.
+    pub fn run_groups(&mut self, task: &(dyn Fn(&mut EnvGroup<'_>) + Sync)) {
+        let (n, groups) = (self.slots.len(), self.crew.threads());
+        let (spec, base_seed) = (&self.spec, self.base_seed);
+        let mut rest = &mut self.slots[..];
+        let mut cells = Vec::with_capacity(groups);
+        let mut first = 0;
+        for g in 0..groups {
+            let len = n / groups + usize::from(g < n % groups);
+            let (head, tail) = rest.split_at_mut(len);
+            cells.push(std::sync::Mutex::new(EnvGroup { first, slots: head, spec, base_seed }));
+            rest = tail;
+            first += len;
+        }
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        self.crew.share(&|_| {
+            loop {
+                let g = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                let Some(cell) = cells.get(g) else { break };
+                task(&mut cell.lock().unwrap_or_else(|e| e.into_inner()));
+            }
+        });
+        drop(cells);
+        self.gather_obs();
+    }
+
     /// Steps every instance with its row of `actions` (`num_envs * action_dim` executed actions,
     /// inside the box) and auto-resets the ones that finished. `out` is overwritten. An error of
     /// an instance (the lowest-numbered one, whatever the thread count) leaves the vector unusable.
@@ -269,23 +312,7 @@ impl VecEnv {
                 .collect()
         };
         results.into_iter().collect::<Result<()>>()?;
-        out.reward.clear();
-        out.terminated.clear();
-        out.truncated.clear();
-        out.unstable.clear();
-        out.finished.clear();
-        out.terminal_obs.clear();
-        out.terminal_obs.resize(n * o_dim, 0.0);
-        for (i, s) in self.slots.iter_mut().enumerate() {
-            out.reward.push(s.outcome.reward);
-            out.terminated.push(s.outcome.terminated);
-            out.truncated.push(s.outcome.truncated);
-            out.unstable.push(s.outcome.unstable);
-            if let Some(f) = s.finished.take() {
-                out.terminal_obs[i * o_dim..(i + 1) * o_dim].copy_from_slice(&s.terminal_obs);
-                out.finished.push(f);
-            }
-        }
+        collect_outcomes(&mut self.slots, o_dim, out);
         self.gather_obs();
         Ok(())
     }
@@ -352,10 +379,115 @@ impl VecEnv {
     }
 }
 
+/// Writes the outcomes of the last step of `slots` into `out` (row `i` for `slots[i]`).
+fn collect_outcomes(slots: &mut [Slot], o_dim: usize, out: &mut VecStep) {
+    out.reward.clear();
+    out.terminated.clear();
+    out.truncated.clear();
+    out.unstable.clear();
+    out.finished.clear();
+    out.terminal_obs.clear();
+    out.terminal_obs.resize(slots.len() * o_dim, 0.0);
+    for (i, s) in slots.iter_mut().enumerate() {
+        out.reward.push(s.outcome.reward);
+        out.terminated.push(s.outcome.terminated);
+        out.truncated.push(s.outcome.truncated);
+        out.unstable.push(s.outcome.unstable);
+        if let Some(f) = s.finished.take() {
+            out.terminal_obs[i * o_dim..(i + 1) * o_dim].copy_from_slice(&s.terminal_obs);
+            out.finished.push(f);
+        }
+    }
+}
+
+/// The instances `first..first + len` of a vector, for one thread ([`VecEnv::run_groups`]).
+pub struct EnvGroup<'a> {
+    first: usize,
+    slots: &'a mut [Slot],
+    spec: &'a EnvSpec,
+    base_seed: u64,
+}
+
+impl EnvGroup<'_> {
+    /// The vector's indices of this group's instances.
+    pub fn indices(&self) -> std::ops::Range<usize> {
+        self.first..self.first + self.slots.len()
+    }
+
+    pub fn len(&self) -> usize {
+        self.slots.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.slots.is_empty()
+    }
+
+    pub fn spec(&self) -> &EnvSpec {
+        self.spec
+    }
+
+    /// Current observation of the group's instance `j` (the vector's `first + j`).
+    pub fn obs(&self, j: usize) -> &[f64] {
+        &self.slots[j].obs
+    }
+
+    /// [`VecEnv::step`] for this group alone, on the calling thread: `actions` and `out` have a row
+    /// per instance of the group, and [`EpisodeSummary::env_index`] is the vector's index.
+    pub fn step(&mut self, actions: &[f64], out: &mut VecStep) -> Result<()> {
+        let (a_dim, o_dim) = (self.spec.action_dim, self.spec.obs_dim);
+        assert_eq!(actions.len(), self.slots.len() * a_dim, "actions must be group size * action_dim");
+        for (j, s) in self.slots.iter_mut().enumerate() {
+            s.step(self.first + j, self.base_seed, &actions[j * a_dim..(j + 1) * a_dim])?;
+        }
+        collect_outcomes(self.slots, o_dim, out);
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::{BoundedReach, BuiltinFactory};
+
+    #[test]
+    fn groups_step_like_the_whole_vector_for_any_thread_count() {
+        let task = TaskSpec::new(BoundedReach::NAME).with("max-steps", 7).with("action-dim", 3);
+        let act = |t: usize, i: usize, k: usize| ((t * 15 + i * 3 + k) as f64 * 0.37).sin();
+        let mut whole = VecEnv::new(&BuiltinFactory, &task, 5, 11, 1).unwrap();
+        let mut out = VecStep::default();
+        let mut want = Vec::new();
+        for t in 0..30 {
+            let actions: Vec<f64> = (0..5).flat_map(|i| (0..3).map(move |k| act(t, i, k))).collect();
+            whole.step(&actions, &mut out).unwrap();
+            want.push((out.reward.clone(), out.finished.clone()));
+        }
+        for threads in [1, 2, 3, 8] {
+            let mut v = VecEnv::new(&BuiltinFactory, &task, 5, 11, threads).unwrap();
+            // Per instance: (step, row in its group, reward, the episode that step ended).
+            type Seen = Vec<(usize, usize, f64, Option<EpisodeSummary>)>;
+            let got: Vec<std::sync::Mutex<Seen>> = (0..5).map(|_| Default::default()).collect();
+            v.run_groups(&|g| {
+                let mut out = VecStep::default();
+                let idx = g.indices();
+                for t in 0..30 {
+                    let actions: Vec<f64> = idx.clone().flat_map(|i| (0..3).map(move |k| act(t, i, k))).collect();
+                    g.step(&actions, &mut out).unwrap();
+                    for (j, i) in idx.clone().enumerate() {
+                        let f = out.finished.iter().find(|f| f.env_index == i).cloned();
+                        got[i].lock().unwrap().push((t, j, out.reward[j], f));
+                    }
+                }
+            });
+            for i in 0..5 {
+                for (t, _, r, f) in got[i].lock().unwrap().iter() {
+                    assert_eq!(r.to_bits(), want[*t].0[i].to_bits(), "{threads} threads, env {i}, step {t}");
+                    assert_eq!(f.as_ref(), want[*t].1.iter().find(|w| w.env_index == i), "{threads} threads");
+                }
+                assert_eq!(got[i].lock().unwrap().len(), 30);
+            }
+            assert_eq!(v.obs(), whole.obs(), "{threads} threads: observations after the groups");
+        }
+    }
 
     fn run(threads: usize, steps: usize) -> (Vec<f64>, Vec<f64>, Vec<EpisodeSummary>) {
         let task = TaskSpec::new(BoundedReach::NAME).with("max-steps", 7).with("action-dim", 3);

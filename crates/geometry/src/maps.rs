@@ -124,6 +124,103 @@ impl ActionBox {
     }
 }
 
+/// A box whose bounds differ per dimension, `[low_i, high_i]` (Gymnasium's `Box` with array bounds).
+///
+/// A clip map onto it is, in dimension `i`, the clip map onto [0, 1] after the increasing affine
+/// map `x -> (x - low_i) / (high_i - low_i)`, because clipping commutes with such a map. A clipped
+/// Gaussian `N(mu_i, sigma_i^2)` on the box therefore has the geometry of `N(mu'_i, sigma'_i^2)`
+/// clipped to [0, 1], with `mu'_i = (mu_i - low_i) / (high_i - low_i)` and
+/// `log sigma'_i = log sigma_i - ln(high_i - low_i)`: its cells, atoms and margins (fractions of
+/// each dimension's range) are clip01's on those coordinates. (A tanh map needs none of this: its
+/// cells are read on the latent, whatever affine map follows the squashing.)
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerDimensionBox {
+    low: Vec<f64>,
+    high: Vec<f64>,
+}
+
+impl PerDimensionBox {
+    /// Bounds of equal length, each dimension finite with `low < high`.
+    pub fn new(low: Vec<f64>, high: Vec<f64>) -> Result<Self, crate::GeometryError> {
+        if low.len() != high.len() || low.is_empty() {
+            return Err(crate::GeometryError::value(
+                "box bounds",
+                format!("low of length {} and high of length {}", low.len(), high.len()),
+                "two non-empty arrays of the same length",
+            ));
+        }
+        if let Some(i) = (0..low.len()).find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] < high[i])) {
+            return Err(crate::GeometryError::value(
+                format!("box dimension {i}"),
+                format!("[{}, {}]", low[i], high[i]),
+                "finite bounds with low < high",
+            ));
+        }
+        Ok(Self { low, high })
+    }
+
+    pub fn dim(&self) -> usize {
+        self.low.len()
+    }
+
+    /// The box as one [`ActionBox`] when every dimension has the same bounds.
+    pub fn uniform(&self) -> Option<ActionBox> {
+        let (lo, hi) = (self.low[0], self.high[0]);
+        (self.low.iter().all(|&l| l == lo) && self.high.iter().all(|&h| h == hi)).then_some(ActionBox { lo, hi })
+    }
+
+    /// Means (`[n, d]`, row-major) and log sigmas (`[d]` or `[n, d]`) of a policy with
+    /// `action_dim` dimensions (this box's) in each dimension's unit coordinates (see the type's
+    /// docs).
+    pub fn onto_unit(
+        &self,
+        mu: &[f64],
+        log_std: &[f64],
+        action_dim: usize,
+    ) -> Result<(Vec<f64>, Vec<f64>), crate::GeometryError> {
+        let d = self.dim();
+        if action_dim != d {
+            return Err(crate::GeometryError::value(
+                "box bounds",
+                format!("{d} dimensions"),
+                format!("one bound per action dimension ({action_dim})"),
+            ));
+        }
+        if !mu.len().is_multiple_of(d) || !log_std.len().is_multiple_of(d) {
+            return Err(crate::GeometryError::value(
+                "means and log sigmas on a per-dimension box",
+                format!("{} and {} values", mu.len(), log_std.len()),
+                format!("whole rows of the box's {d} dimensions"),
+            ));
+        }
+        let range: Vec<f64> = self.low.iter().zip(&self.high).map(|(l, h)| h - l).collect();
+        let mu = mu.iter().enumerate().map(|(k, m)| (m - self.low[k % d]) / range[k % d]).collect();
+        let log_std = log_std.iter().enumerate().map(|(k, l)| l - range[k % d].ln()).collect();
+        Ok((mu, log_std))
+    }
+
+    /// A policy whose clip `map` executes onto this box instead of `map`'s own: its means and log
+    /// sigmas in unit coordinates ([`PerDimensionBox::onto_unit`]), reported under
+    /// [`ActionMap::Clip01`]. A tanh map is an error (its cells do not depend on the box).
+    pub fn clip_rows(
+        &self,
+        map: ActionMap,
+        mu: &[f64],
+        log_std: &[f64],
+        action_dim: usize,
+    ) -> Result<(ActionMap, Vec<f64>, Vec<f64>), crate::GeometryError> {
+        if !map.is_clip() {
+            return Err(crate::GeometryError::value(
+                "map with a per-dimension box",
+                map.name(),
+                "a clip map (a tanh map's cells live in its latent whatever the box)",
+            ));
+        }
+        let (mu, log_std) = self.onto_unit(mu, log_std, action_dim)?;
+        Ok((ActionMap::Clip01, mu, log_std))
+    }
+}
+
 /// y = tanh u followed by the fixed affine map y -> lo + (hi - lo)(y + 1)/2 onto a box.
 ///
 /// Its log-Jacobian is l11(u) + log((hi - lo)/2): the affine constant shifts H(a) by a term

@@ -1,7 +1,9 @@
 //! Action maps, stable log-Jacobians, margins: the paper's constants and independent checks.
 
+use geometry::cells::PolicyBatch;
 use geometry::maps::*;
 use geometry::margin::*;
+use geometry::report::{GeometryReport, Margin};
 use geometry::special::softplus;
 use proptest::prelude::*;
 
@@ -160,4 +162,41 @@ fn the_two_conventions_convert_only_through_a_box() {
     // The 5%-of-range motor threshold |a| >= 0.90 (caption of tab:isolation).
     let (lo, hi) = m.to_absolute(&ActionBox::SYMMETRIC).thresholds(&ActionBox::SYMMETRIC);
     assert!((lo + 0.9).abs() < 1e-15 && (hi - 0.9).abs() < 1e-15);
+}
+
+#[test]
+fn a_clip_map_on_a_per_dimension_box_has_the_cells_of_the_same_policy_on_clip11() {
+    // A policy on [-1, 1]^3, and the same policy carried onto [c_i - s_i, c_i + s_i] by
+    // x -> c_i + s_i x: clipped there, it is the same clipped policy, so clip_rows must give
+    // clip11's cells of the original (computed by clip11's own boundary code).
+    let (c, s) = ([0.0, 0.25, 20.0], [2.0, 0.25, 10.0]);
+    let mu = [0.3, -0.95, 0.99, -1.4, 0.1, 0.7, 0.0, 1.2, -0.5];
+    let ls = [-0.3, -2.0, -1.0];
+    let moved: Vec<f64> = mu.iter().enumerate().map(|(k, m)| c[k % 3] + s[k % 3] * m).collect();
+    let moved_ls: Vec<f64> = ls.iter().enumerate().map(|(k, l)| l + s[k].ln()).collect();
+    let bx = PerDimensionBox::new(
+        c.iter().zip(&s).map(|(c, s)| c - s).collect(),
+        c.iter().zip(&s).map(|(c, s)| c + s).collect(),
+    )
+    .unwrap();
+    assert_eq!(bx.uniform(), None);
+    let (map, m, l) = bx.clip_rows(ActionMap::Clip11, &moved, &moved_ls, 3).unwrap();
+    assert_eq!(map, ActionMap::Clip01);
+    let margins = [Margin::Range(RangeMargin::paper_default()), Margin::Range(RangeMargin::new(0.2).unwrap())];
+    let got = GeometryReport::compute(map.boundary(), &PolicyBatch::new(&m, &l, 3, 3).unwrap(), &margins).unwrap();
+    let want =
+        GeometryReport::compute(ActionMap::Clip11.boundary(), &PolicyBatch::new(&mu, &ls, 3, 3).unwrap(), &margins)
+            .unwrap();
+    for (g, w) in got.margins.iter().zip(&want.margins).map(|(g, w)| (&g.cells, &w.cells)) {
+        for (x, y) in [(g.p11, w.p11), (g.p10, w.p10), (g.p01, w.p01), (g.p00, w.p00)] {
+            assert!((x - y).abs() < 1e-12, "{g:?} vs {w:?}");
+        }
+    }
+    let (ga, wa) = (got.atoms.unwrap(), want.atoms.unwrap());
+    assert!((ga.p11 - wa.p11).abs() < 1e-12 && (ga.p00 - wa.p00).abs() < 1e-12, "{ga:?} vs {wa:?}");
+    assert!(bx.clip_rows(ActionMap::Tanh11, &moved, &moved_ls, 3).is_err());
+    assert!(PerDimensionBox::new(vec![0.0, 1.0], vec![1.0, 1.0]).unwrap_err().to_string().contains("dimension 1"));
+    assert!(bx.onto_unit(&moved[..4], &moved_ls, 3).is_err());
+    assert!(bx.onto_unit(&moved, &moved_ls, 9).unwrap_err().to_string().contains("one bound per action dimension"));
+    assert_eq!(PerDimensionBox::new(vec![-1.0; 2], vec![1.0; 2]).unwrap().uniform(), Some(ActionBox::SYMMETRIC));
 }

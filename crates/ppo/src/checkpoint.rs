@@ -5,7 +5,8 @@
 //!
 //! Tensors: `actor`, `critic` (flat parameter vectors in the run's precision, layer layout of
 //! [`nn::mlp::Mlp`]), `log_std` (f64), `obs_rms.mean`, `obs_rms.var` (f64, when observations are
-//! normalised), `adam.m`, `adam.v` (f64, over `[actor, critic, log_std]`), `env.obs` (the current
+//! normalised: environment 0's statistics, the policy's), `obs_rms.env<i>.mean` and `.var` (the
+//! other environments' statistics, for resuming), `adam.m`, `adam.v` (f64, over `[actor, critic, log_std]`), `env.obs` (the current
 //! normalised observations), `env.actions.<i>` (executed actions of environment `i` since its last
 //! reset; see [`envs::vec_env`]).
 //!
@@ -107,8 +108,12 @@ pub struct CheckpointMeta {
     pub critic_sizes: Vec<usize>,
     pub head: ActionHead,
     pub code_revision: String,
-    /// Observation normaliser count and clip (mean and var are tensors).
+    /// Observation normaliser count of environment 0, the policy's (mean and var are the
+    /// tensors `obs_rms.mean` and `obs_rms.var`).
     pub obs_rms_count: Option<f64>,
+    /// Counts of environments 1, 2, ... (tensors `obs_rms.env{i}.mean` and `.var`), for resuming.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub obs_rms_env_counts: Vec<f64>,
     pub reward_normalizer: Option<RewardNormalizer>,
     pub adam: AdamMeta,
     pub rng_action: RngState,

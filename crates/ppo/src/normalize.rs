@@ -12,8 +12,11 @@
 //!   termination resets it, as in Gymnasium); the statistics are updated with `R` and the reward is
 //!   scaled by `1 / sqrt(var + 1e-8)` (not centred) and clipped.
 //!
-//! CleanRL wraps each sub-environment separately; with several environments this crate keeps *one*
-//! shared set of statistics updated in environment order (identical for CleanRL's single environment).
+//! CleanRL wraps each sub-environment separately, and so does the trainer: every environment keeps
+//! its own observation and return statistics. The policy carries environment 0's observation
+//! statistics (what `bppo.cleanrl_ppo` saves beside its model), and the resume state all of them.
+//! Because no environment's normalisation depends on another's, the environments of a rollout run
+//! on their own threads without meeting at every step (`crate::trainer`).
 
 use serde::{Deserialize, Serialize};
 
@@ -87,9 +90,13 @@ impl ObsNormalizer {
     }
 }
 
+/// Every environment's `NormalizeReward`: its discounted return and that return's statistics.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RewardNormalizer {
-    pub rms: RunningMeanStd,
+    /// Return statistics of every environment. (A state written when the environments shared one
+    /// set holds a single entry; [`RewardNormalizer::fits`] tells whether it can be resumed.)
+    #[serde(deserialize_with = "one_or_many")]
+    pub rms: Vec<RunningMeanStd>,
     /// Discounted return of every environment.
     pub returns: Vec<f64>,
     pub gamma: f64,
@@ -98,22 +105,43 @@ pub struct RewardNormalizer {
 
 impl RewardNormalizer {
     pub fn new(num_envs: usize, gamma: f64, clip: f64) -> Self {
-        Self { rms: RunningMeanStd::new(1), returns: vec![0.0; num_envs], gamma, clip }
+        Self { rms: vec![RunningMeanStd::new(1); num_envs], returns: vec![0.0; num_envs], gamma, clip }
     }
 
-    /// The scaling of a frozen normaliser (what the gradient audit applies to the rewards of its
-    /// buffers: the statistics stop where the checkpoint stopped them).
+    /// Whether this state has statistics for each of `num_envs` environments.
+    pub fn fits(&self, num_envs: usize) -> bool {
+        self.rms.len() == num_envs && self.returns.len() == num_envs
+    }
+
+    /// The scaling of environment 0's frozen normaliser (what the gradient audit applies to the
+    /// rewards of its buffers: the statistics stop where the checkpoint stopped them).
     pub fn frozen(&self) -> FrozenRewardScale {
-        FrozenRewardScale { scale: 1.0 / (self.rms.var[0] + NORMALIZE_EPSILON).sqrt(), clip: self.clip }
+        FrozenRewardScale { scale: 1.0 / (self.rms[0].var[0] + NORMALIZE_EPSILON).sqrt(), clip: self.clip }
     }
 
     /// Scales the raw reward of environment `env` after one step.
     pub fn step(&mut self, env: usize, reward: f64, terminated: bool) -> f64 {
         let keep = if terminated { 0.0 } else { 1.0 };
         self.returns[env] = self.returns[env] * self.gamma * keep + reward;
-        self.rms.update_one(&[self.returns[env]]);
-        (reward / (self.rms.var[0] + NORMALIZE_EPSILON).sqrt()).clamp(-self.clip, self.clip)
+        let rms = &mut self.rms[env];
+        rms.update_one(&[self.returns[env]]);
+        (reward / (rms.var[0] + NORMALIZE_EPSILON).sqrt()).clamp(-self.clip, self.clip)
     }
+}
+
+/// Reads a list of statistics, or the single set of a state written before there was one per
+/// environment.
+fn one_or_many<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Vec<RunningMeanStd>, D::Error> {
+    #[derive(Deserialize)]
+    #[serde(untagged)]
+    enum OneOrMany {
+        Many(Vec<RunningMeanStd>),
+        One(RunningMeanStd),
+    }
+    Ok(match OneOrMany::deserialize(d)? {
+        OneOrMany::Many(v) => v,
+        OneOrMany::One(r) => vec![r],
+    })
 }
 
 /// A reward normaliser's scaling, no longer updated: `clamp(r * scale, -clip, clip)`.
@@ -184,5 +212,23 @@ mod tests {
         }
         // Truncation does not reset the return, termination does.
         assert!((rn.returns[0] - ((2.0 * 0.9 + 0.5) * 0.9 + 1.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn each_environment_keeps_its_own_return_statistics() {
+        let mut two = RewardNormalizer::new(2, 0.9, 10.0);
+        let mut alone = RewardNormalizer::new(1, 0.9, 10.0);
+        for t in 0..6 {
+            let r = 1.0 + t as f64;
+            assert_eq!(two.step(1, r, t == 3).to_bits(), alone.step(0, r, t == 3).to_bits());
+            two.step(0, -50.0 * r, false);
+        }
+        assert_eq!(two.rms[1], alone.rms[0]);
+        assert!(two.fits(2) && !two.fits(3));
+        // A state with one shared set still reads (and does not fit two environments).
+        let old = r#"{"rms":{"mean":[0.5],"var":[2.0],"count":3.0},"returns":[1.0,2.0],"gamma":0.9,"clip":10.0}"#;
+        let read: RewardNormalizer = serde_json::from_str(old).unwrap();
+        assert_eq!(read.rms.len(), 1);
+        assert!(!read.fits(2) && read.frozen().scale == 1.0 / (2.0f64 + 1e-8).sqrt());
     }
 }

@@ -141,25 +141,17 @@ def four_cells(
     _check_map("map", map, _MAPS)
     mu = as_f64("mu", mu)
     log_std = as_f64("log_std", log_std)
+    bounds = None
     if box is not None:
-        if not map.startswith("clip"):
-            raise ValueError(f"box with map {map!r}: a tanh map's cells live in its normalized coordinate whatever the box; expected a clip map")
-        if absolute_margin is not None:
-            raise ValueError("absolute_margin with a per-dimension box: expected margins, fractions of each dimension's range")
         low, high = (np.asarray(b, dtype=np.float64) for b in box)
-        d = mu.shape[-1] if mu.ndim else 0
-        if low.shape != (d,) or high.shape != (d,):
-            raise ValueError(f"box: bounds of shapes {low.shape} and {high.shape}, expected ({d},) each")
-        if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high)) and np.all(low < high)):
-            raise ValueError(f"box: expected finite bounds with low < high, got low {low.tolist()} and high {high.tolist()}")
-        span = high - low
-        mu, log_std, map = (mu - low) / span, log_std - np.log(span), "clip01"
+        if low.ndim != 1 or high.ndim != 1:
+            raise ValueError(f"box: bounds of shapes {low.shape} and {high.shape}, expected 1-D arrays [d]")
+        bounds = (low.tolist(), high.tolist())
     ms = None if margins is None else [float(m) for m in margins]
-    raw = json.loads(_native.geometry_report(mu, log_std, map, ms, absolute_margin))
-    raw["map"] = map
+    raw = json.loads(_native.geometry_report(mu, log_std, map, ms, absolute_margin, bounds))
     raw["log_std_shape"] = list(log_std.shape)
     return GeometryReport(
-        map=map,
+        map=raw["map"],
         n_states=raw["n_states"],
         action_dim=raw["action_dim"],
         log_std_shape=raw["log_std_shape"],

@@ -40,6 +40,7 @@ import torch
 import torch.nn as nn
 
 from . import torch as bt
+from .envs import TanhLatentAction
 
 ENTROPIES = ("latent", "executed", "none")
 PENALTIES = ("tanh2", "l2")
@@ -130,22 +131,6 @@ def _boolean(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"{text!r}: expected true or false")
 
 
-class TanhAction(gym.ActionWrapper):
-    """An unbounded latent action for the agent, executed as ``low + (tanh u + 1) (high - low) / 2``."""
-
-    def __init__(self, env: gym.Env):
-        super().__init__(env)
-        space = env.action_space
-        self._low = space.low.astype(np.float64)
-        self._range = (space.high - space.low).astype(np.float64)
-        self.action_space = gym.spaces.Box(-np.inf, np.inf, space.shape, np.float32)
-        self.squash = "tanh01" if np.all(space.low == 0) and np.all(space.high == 1) else "tanh11"
-
-    def action(self, u):
-        a = self._low + 0.5 * (np.tanh(np.asarray(u, dtype=np.float64)) + 1.0) * self._range
-        return a.astype(self.env.action_space.dtype)
-
-
 def make_env(env_id: str, action_map: str, gamma: float):
     def thunk():
         if env_id.startswith("bppo/"):
@@ -153,7 +138,7 @@ def make_env(env_id: str, action_map: str, gamma: float):
         env = gym.make(env_id)
         env = gym.wrappers.FlattenObservation(env)
         env = gym.wrappers.RecordEpisodeStatistics(env)
-        env = TanhAction(env) if action_map == "tanh" else gym.wrappers.ClipAction(env)
+        env = TanhLatentAction(env) if action_map == "tanh" else gym.wrappers.ClipAction(env)
         env = gym.wrappers.NormalizeObservation(env)
         env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
         env = gym.wrappers.NormalizeReward(env, gamma=gamma)

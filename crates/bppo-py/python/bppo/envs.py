@@ -163,6 +163,32 @@ class BppoVectorEnv(VectorEnv):
         return obs, rew, np.asarray(term), np.asarray(trunc), {}
 
 
+class TanhLatentAction(gym.ActionWrapper):
+    """The latent action for the agent, executed as ``low + (tanh u + 1) (high - low) / 2`` on the
+    environment's own (finite) box: the paper's tanh interface. ``latent_bound`` is the latent box's
+    half-width the agent sees (MyoLeg's 10), or ``None`` for an unbounded latent (Dog-Stand's).
+    ``squash`` names the map the executed entropy is measured for: ``tanh01`` on a [0, 1] box,
+    ``tanh11`` on any other (there the measured value omits the constant
+    ``sum_i log((high_i - low_i) / 2)``, which has no gradient)."""
+
+    def __init__(self, env: gym.Env, latent_bound: Optional[float] = None):
+        super().__init__(env)
+        space = env.action_space
+        if not isinstance(space, gym.spaces.Box) or not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
+            raise ValueError(f"env.action_space: {space}, expected a Box with finite bounds")
+        if latent_bound is not None and not (np.isfinite(latent_bound) and latent_bound > 0):
+            raise ValueError(f"latent_bound: got {latent_bound}, expected a positive number or None (unbounded)")
+        self._low = space.low.astype(np.float64)
+        self._range = (space.high - space.low).astype(np.float64)
+        bound = np.inf if latent_bound is None else float(latent_bound)
+        self.action_space = gym.spaces.Box(-bound, bound, space.shape, np.float32)
+        self.squash = "tanh01" if np.all(space.low == 0) and np.all(space.high == 1) else "tanh11"
+
+    def action(self, u):
+        a = self._low + 0.5 * (np.tanh(np.asarray(u, dtype=np.float64)) + 1.0) * self._range
+        return a.astype(self.env.action_space.dtype)
+
+
 def register_all() -> None:
     """Registers the native tasks (idempotent) and their vector entry points."""
     entry = {

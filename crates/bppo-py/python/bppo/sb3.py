@@ -34,6 +34,7 @@ import stable_baselines3 as sb3
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from . import envs as bppo_envs
 from . import torch as bt
 
 ENTROPIES = ("latent", "executed", "none")
@@ -44,25 +45,12 @@ PENALTIES = ("tanh2", "l2")
 UNBOUNDED_LATENT = 100.0
 
 
-class TanhLatentAction(gym.ActionWrapper):
-    """The latent action box for the agent, the tanh map onto the environment's own box."""
+class TanhLatentAction(bppo_envs.TanhLatentAction):
+    """:class:`bppo.envs.TanhLatentAction` for SB3: an unbounded latent (``latent_bound=None``)
+    becomes the finite box +-``UNBOUNDED_LATENT`` that SB3 needs (module docs)."""
 
     def __init__(self, env: gym.Env, latent_bound: Optional[float] = None):
-        super().__init__(env)
-        space = env.action_space
-        if not isinstance(space, gym.spaces.Box) or not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
-            raise ValueError(f"env.action_space: {space}, expected a Box with finite bounds")
-        if latent_bound is not None and not (np.isfinite(latent_bound) and latent_bound > 0):
-            raise ValueError(f"latent_bound: got {latent_bound}, expected a positive number or None (unbounded)")
-        self._low = space.low.astype(np.float64)
-        self._range = (space.high - space.low).astype(np.float64)
-        bound = UNBOUNDED_LATENT if latent_bound is None else float(latent_bound)
-        self.action_space = gym.spaces.Box(-bound, bound, space.shape, np.float32)
-        self.squash = "tanh01" if np.all(space.low == 0) and np.all(space.high == 1) else "tanh11"
-
-    def action(self, u):
-        a = self._low + 0.5 * (np.tanh(np.asarray(u, dtype=np.float64)) + 1.0) * self._range
-        return a.astype(self.env.action_space.dtype)
+        super().__init__(env, UNBOUNDED_LATENT if latent_bound is None else latent_bound)
 
 
 def _squash_of(env) -> str:
@@ -73,7 +61,7 @@ def _squash_of(env) -> str:
     elif hasattr(env, "venv"):
         return _squash_of(env.venv)
     while isinstance(probe, gym.Wrapper):
-        if isinstance(probe, TanhLatentAction):
+        if isinstance(probe, bppo_envs.TanhLatentAction):
             return probe.squash
         probe = probe.env
     return "tanh11"

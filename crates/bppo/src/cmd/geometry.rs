@@ -12,7 +12,7 @@ use clap::{Args, Subcommand};
 use geometry::cells::PolicyBatch;
 use geometry::check::{EntropyCheckReport, run_entropy_check};
 use geometry::entropy::EntropySummary;
-use geometry::maps::{ActionBox, ActionMap, SquashMap};
+use geometry::maps::{ActionBox, ActionMap, PerDimensionBox, SquashMap};
 use geometry::margin::{AbsoluteMargin, RangeMargin};
 use geometry::report::{GeometryReport, Margin};
 use serde_json::{Value, json};
@@ -34,6 +34,14 @@ pub struct GeometryArgs {
     /// An absolute distance D from either bound of the map's box (instead of --margin).
     #[arg(long = "absolute-margin", value_name = "D", allow_hyphen_values = true)]
     pub absolute_margin: Option<String>,
+    /// Lower bounds of a box that differs per dimension, NPY [d], for a clip map onto it instead of
+    /// the map's own box (with --high): the report is clip01's on each dimension's unit
+    /// coordinates, and a margin is a fraction of each dimension's range.
+    #[arg(long, value_name = "LOW.npy", requires = "high", conflicts_with = "absolute_margin")]
+    pub low: Option<PathBuf>,
+    /// Upper bounds of that box, NPY [d] (with --low).
+    #[arg(long, value_name = "HIGH.npy", requires = "low")]
+    pub high: Option<PathBuf>,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     pub json: bool,
@@ -170,14 +178,32 @@ fn parse_margins(args: &GeometryArgs, bx: &ActionBox) -> Result<MarginSpec> {
     Ok(MarginSpec::Range(out))
 }
 
+/// The box of `--low` and `--high`, NPY vectors.
+fn load_box(low: &Path, high: &Path) -> Result<PerDimensionBox> {
+    let (lo, hi) = (read_npy_f64(low, "LOW")?, read_npy_f64(high, "HIGH")?);
+    for (name, path, arr) in [("LOW", low, &lo), ("HIGH", high, &hi)] {
+        if arr.shape.len() != 1 {
+            bail!("{name} {} has shape {}, expected a 1-D array [d]", path.display(), shape_str(&arr.shape));
+        }
+    }
+    PerDimensionBox::new(lo.data, hi.data).map_err(|e| anyhow::anyhow!("--low/--high: {e}"))
+}
+
 pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
-    let map = args.map;
+    let per_dimension = match (&args.low, &args.high) {
+        (Some(low), Some(high)) => Some(load_box(low, high)?),
+        _ => None,
+    };
+    let (mu, ls, n, d) = load_policy(&args.mu, &args.log_std)?;
+    let (map, mu, ls) = match &per_dimension {
+        None => (args.map, mu, ls),
+        Some(b) => b.clip_rows(args.map, &mu, &ls, d).map_err(|e| anyhow::anyhow!("--low/--high: {e}"))?,
+    };
     let bx = map.action_box();
     let margins: Vec<Margin> = match parse_margins(&args, &bx)? {
         MarginSpec::Range(ms) => ms.into_iter().map(Margin::Range).collect(),
         MarginSpec::Absolute(a) => vec![Margin::Absolute(a)],
     };
-    let (mu, ls, n, d) = load_policy(&args.mu, &args.log_std)?;
     let batch = PolicyBatch::new(&mu, &ls, n, d)?;
     let report = GeometryReport::compute(map.boundary(), &batch, &margins)?;
 
@@ -198,7 +224,11 @@ pub fn run_geometry(args: GeometryArgs) -> Result<ExitCode> {
     } else {
         "[N, d]"
     };
-    println!("map {}  N = {n}  d = {d}  log_std {ls_shape}  box [{}, {}]", map.name(), bx.lo, bx.hi);
+    let box_label = match &per_dimension {
+        Some(_) => "per dimension, each on [0, 1]".to_string(),
+        None => format!("[{}, {}]", bx.lo, bx.hi),
+    };
+    println!("map {}  N = {n}  d = {d}  log_std {ls_shape}  box {box_label}", map.name());
     println!("{:<18} {:>9} {:>9} {:>9} {:>9} {:>10}", "", "P11", "P10", "P01", "P00", "I");
     for row in &report.margins {
         let label = match (row.margin, row.absolute_margin) {

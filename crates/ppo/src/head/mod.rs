@@ -25,7 +25,7 @@
 use crate::error::{PpoError, Result};
 use geometry::beta::BetaDist;
 use geometry::entropy::{antithetic_executed_entropy_into, latent_entropy};
-use geometry::maps::{ActionBox, SquashMap};
+use geometry::maps::{ActionBox, PerDimensionBox, SquashMap};
 
 use geometry::report::Boundary;
 use geometry::special::{HALF_LOG_2PI, softplus};
@@ -257,12 +257,10 @@ impl ActionHead {
         if self.kind != HeadKind::Clip || self.uniform_box().is_some() {
             return (mu, ls);
         }
-        let d = self.action_dim();
-        let range: Vec<f64> = self.low.iter().zip(&self.high).map(|(l, h)| h - l).collect();
-        let mu =
-            mu.chunks_exact(d).flat_map(|row| (0..d).map(|i| (row[i] - self.low[i]) / range[i]).collect::<Vec<_>>());
-        let ls = ls.iter().enumerate().map(|(k, l)| l - range[k % d].ln());
-        (std::borrow::Cow::Owned(mu.collect()), std::borrow::Cow::Owned(ls.collect()))
+        let (mu, ls) = PerDimensionBox::new(self.low.clone(), self.high.clone())
+            .and_then(|b| b.onto_unit(&mu, &ls, self.action_dim()))
+            .expect("a head's bounds are finite with low < high (ActionHead::new) and its rows whole");
+        (std::borrow::Cow::Owned(mu), std::borrow::Cow::Owned(ls))
     }
 
     /// The entropy `term` of the state with actor output `out`, and its gradient with respect to
@@ -423,17 +421,32 @@ impl ActionHead {
                 Ok(logp)
             }
             _ => {
-                let mut buf = Vec::new();
-                let log_std = self.row_log_std(out, log_std, &mut buf);
-                let mut logp = 0.0;
-                for i in 0..d {
-                    let e: f64 = StandardNormal.sample(rng);
-                    sample[i] = out[i] + log_std[i].exp() * e;
-                    logp += -0.5 * e * e - log_std[i] - HALF_LOG_2PI;
-                }
-                Ok(logp)
+                let e: Vec<f64> = (0..d).map(|_| StandardNormal.sample(rng)).collect();
+                Ok(self.sample_from_normals(out, log_std, &e, sample))
             }
         }
+    }
+
+    /// Standard normals one sample takes from the action-noise stream: `d` for the Gaussian
+    /// heads, `None` for Beta (its rejection samplers take a varying number of draws). A rollout
+    /// can draw a fixed count for all its steps at once and get the numbers [`Self::sample`] would
+    /// have drawn one state at a time.
+    pub fn normals_per_sample(&self) -> Option<usize> {
+        (self.kind != HeadKind::Beta).then(|| self.action_dim())
+    }
+
+    /// A Gaussian head's sample `u = mu + sigma e` from the standard normals `e` (`d` of them, in
+    /// dimension order), and its log-density; the arithmetic of [`Self::sample`].
+    pub fn sample_from_normals(&self, out: &[f64], log_std: &[f64], e: &[f64], sample: &mut [f64]) -> f64 {
+        debug_assert!(self.kind != HeadKind::Beta, "Beta samples are not drawn from normals");
+        let mut buf = Vec::new();
+        let log_std = self.row_log_std(out, log_std, &mut buf);
+        let mut logp = 0.0;
+        for i in 0..self.action_dim() {
+            sample[i] = out[i] + log_std[i].exp() * e[i];
+            logp += -0.5 * e[i] * e[i] - log_std[i] - HALF_LOG_2PI;
+        }
+        logp
     }
 
     /// Log-density of a stored sample, with its gradient with respect to the actor output row

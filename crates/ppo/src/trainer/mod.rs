@@ -11,10 +11,12 @@
 //! derives every episode's reset seed. Nothing depends on thread counts or the clock (except the
 //! logged `sps`).
 
+mod collect;
+
 use std::time::Instant;
 
 use crate::error::{PpoError, Result};
-use envs::vec_env::{VecEnvState, VecStep, splitmix64};
+use envs::vec_env::{VecEnvState, splitmix64};
 use envs::{EnvFactory, EnvSpec, VecEnv};
 use geometry::cells::PolicyBatch;
 use geometry::margin::RangeMargin;
@@ -24,17 +26,16 @@ use rand_chacha::ChaCha8Rng;
 use crate::checkpoint::{
     AdamMeta, CODE_REVISION, CheckpointFile, CheckpointKind, CheckpointMeta, EnvMeta, FORMAT, RngState, TensorSet,
 };
-use crate::config::{TrainConfig, Truncation};
+use crate::config::TrainConfig;
 use crate::draws::{AHEAD_BYTES, DrawShape, UpdateDraws};
 use crate::head::ClipCounts;
 use crate::loss::{LossSettings, LossStats, RolloutRows};
 use crate::metrics::IterationMetrics;
-use crate::normalize::RewardNormalizer;
+use crate::normalize::{ObsNormalizer, RewardNormalizer, RunningMeanStd};
 use crate::policy::{Policy, PolicyWorkspace, mean_log_dispersion};
 use crate::rollout::RolloutBuffer;
 use crate::step::{MinibatchInput, NonFiniteLoss, StepWorkspace, minibatch_step};
 use nn::adam::Adam;
-use nn::mlp::FEW_ROWS;
 use nn::real::Real;
 use nn::threads::UpdateThreads;
 
@@ -66,6 +67,9 @@ pub struct Trainer<T: Real> {
     /// The loss's settings, with the condition resolved for the head.
     settings: LossSettings,
     vec_env: VecEnv,
+    /// Every environment's observation statistics (empty without normalisation); the policy
+    /// carries a copy of environment 0's ([`Trainer::sync_policy_normalizer`]).
+    obs_norms: Vec<ObsNormalizer>,
     reward_norm: Option<RewardNormalizer>,
     rng_action: ChaCha8Rng,
     rng_update: ChaCha8Rng,
@@ -93,7 +97,11 @@ impl<T: Real> Trainer<T> {
         let policy = Policy::<T>::new(&cfg, &spec, &mut rng_init)?;
         let adam = policy.new_adam(cfg.adam_eps);
         let reward_norm = cfg.normalize_reward.then(|| RewardNormalizer::new(cfg.num_envs, cfg.gamma, cfg.reward_clip));
-        let mut t = Self::assemble(cfg, spec, policy, adam, vec_env, reward_norm)?;
+        let obs_norms = match &policy.obs_normalizer {
+            Some(n) => vec![n.clone(); cfg.num_envs],
+            None => Vec::new(),
+        };
+        let mut t = Self::assemble(cfg, spec, policy, adam, vec_env, obs_norms, reward_norm)?;
         // The initial observations pass through the normaliser like every later one (Gymnasium's
         // NormalizeObservation.reset).
         let raw = t.vec_env.obs().to_vec();
@@ -101,6 +109,7 @@ impl<T: Real> Trainer<T> {
         for i in 0..t.cfg.num_envs {
             t.observe(&raw[i * d..(i + 1) * d], i);
         }
+        t.sync_policy_normalizer();
         Ok(t)
     }
 
@@ -110,6 +119,7 @@ impl<T: Real> Trainer<T> {
         policy: Policy<T>,
         adam: Adam<T>,
         vec_env: VecEnv,
+        obs_norms: Vec<ObsNormalizer>,
         reward_norm: Option<RewardNormalizer>,
     ) -> Result<Self> {
         let threads = UpdateThreads::new(cfg.update_threads()).map_err(|e| PpoError::Thread(e.to_string()))?;
@@ -124,6 +134,7 @@ impl<T: Real> Trainer<T> {
             policy,
             adam,
             vec_env,
+            obs_norms,
             reward_norm,
             iteration: 0,
             global_step: 0,
@@ -140,9 +151,17 @@ impl<T: Real> Trainer<T> {
     fn observe(&mut self, raw: &[f64], i: usize) {
         let d = self.spec.obs_dim;
         let row = &mut self.current_obs[i * d..(i + 1) * d];
-        match self.policy.obs_normalizer.as_mut() {
+        match self.obs_norms.get_mut(i) {
             Some(n) => n.update_apply(raw, row),
             None => row.copy_from_slice(raw),
+        }
+    }
+
+    /// Gives the policy environment 0's current observation statistics (what evaluation and
+    /// every saved policy use).
+    fn sync_policy_normalizer(&mut self) {
+        if let (Some(p), Some(n)) = (self.policy.obs_normalizer.as_mut(), self.obs_norms.first()) {
+            p.clone_from(n);
         }
     }
 
@@ -170,6 +189,7 @@ impl<T: Real> Trainer<T> {
             0 => self.collect_rollout()?,
             epochs => self.collect_rollout_drawing_ahead(epochs)?,
         };
+        self.sync_policy_normalizer();
         self.global_step += batch as u64;
         let mut last_values = Vec::new();
         let mut out = Vec::new();
@@ -253,112 +273,6 @@ impl<T: Real> Trainer<T> {
         let shape = self.draw_shape();
         self.draws.draw_ahead(&mut self.rng_update, shape, epochs);
         epochs
-    }
-
-    /// Steps every environment `num_steps` times with actions sampled from the policy, filling the
-    /// rollout buffer (rewards normalised and, under SB3's convention, timeouts bootstrapped).
-    fn collect_rollout(&mut self) -> Result<RolloutStats> {
-        let (n_envs, steps) = (self.cfg.num_envs, self.cfg.num_steps);
-        let (od, ad) = (self.spec.obs_dim, self.spec.action_dim);
-        let w = self.policy.head.actor_outputs();
-        self.rollout.clear();
-        let mut stats = RolloutStats::default();
-        let mut vstep = VecStep::default();
-        let (mut out, mut values) = (Vec::new(), Vec::new());
-        let mut sample = vec![0.0; ad];
-        let mut actions = vec![0.0; n_envs * ad];
-        let mut term_obs = vec![0.0; od];
-        let gsde = self.policy.head.gsde;
-        let mut phi = Vec::new();
-        // The parameters stay fixed through the rollout: one packed snapshot serves every step.
-        let nets = (n_envs < FEW_ROWS).then(|| self.policy.rollout_nets());
-        for t in 0..steps {
-            self.policy.forward_normalized_with(
-                nets.as_ref(),
-                &self.threads,
-                &self.current_obs,
-                n_envs,
-                &mut self.ws,
-                &mut out,
-                Some(&mut values),
-            );
-            self.rollout.push_obs(&self.current_obs);
-            // gSDE: one exploration matrix per environment, drawn in environment order from the
-            // action-noise stream at the rollout's start and every `sample_freq` steps.
-            if let Some(g) = &gsde
-                && g.redraw_at(t)
-            {
-                self.gsde_noise.resize_with(n_envs, Vec::new);
-                for e in &mut self.gsde_noise {
-                    g.draw_matrix(&self.policy.log_std, &mut self.rng_action, e);
-                }
-            }
-            for i in 0..n_envs {
-                let row = &out[i * w..(i + 1) * w];
-                let logp = match &gsde {
-                    None => self.policy.head.sample(
-                        row,
-                        &self.policy.log_std,
-                        &mut self.rng_action,
-                        &mut sample,
-                        &mut stats.counts,
-                    )?,
-                    Some(g) => {
-                        self.policy.features(&self.ws.actor_tape, i, &mut phi);
-                        g.sample(&phi, &self.gsde_noise[i], &row[..ad], &row[ad..], &mut sample)
-                    }
-                };
-                self.policy.head.execute(&sample, &mut actions[i * ad..(i + 1) * ad], &mut stats.counts);
-                self.rollout.push_sample(&sample, logp);
-            }
-            self.rollout.push_policy(&out, &values);
-            self.vec_env.step(&actions, &mut vstep)?;
-            let raw = self.vec_env.obs().to_vec();
-            let mut timeouts: Vec<(usize, Vec<f64>)> = Vec::new();
-            for i in 0..n_envs {
-                let done = vstep.done(i);
-                if done {
-                    // The terminal observation is what the wrapped environment returned from `step`.
-                    let t_raw = &vstep.terminal_obs[i * od..(i + 1) * od];
-                    match self.policy.obs_normalizer.as_mut() {
-                        Some(n) => n.update_apply(t_raw, &mut term_obs),
-                        None => term_obs.copy_from_slice(t_raw),
-                    }
-                    if self.cfg.truncation == Truncation::Sb3 && vstep.truncated[i] && !vstep.terminated[i] {
-                        timeouts.push((i, term_obs.clone()));
-                    }
-                }
-                self.observe(&raw[i * od..(i + 1) * od], i);
-                let mut rew = vstep.reward[i];
-                if let Some(rn) = self.reward_norm.as_mut() {
-                    rew = rn.step(i, rew, vstep.terminated[i]);
-                }
-                self.rollout.push_outcome(rew, done);
-            }
-            if !timeouts.is_empty() {
-                let obs: Vec<f64> = timeouts.iter().flat_map(|(_, o)| o.iter().copied()).collect();
-                let (mut o2, mut v2) = (Vec::new(), Vec::new());
-                self.policy.forward_normalized_with(
-                    nets.as_ref(),
-                    &self.threads,
-                    &obs,
-                    timeouts.len(),
-                    &mut self.ws,
-                    &mut o2,
-                    Some(&mut v2),
-                );
-                let base = self.rollout.len() - n_envs;
-                for (j, (i, _)) in timeouts.iter().enumerate() {
-                    self.rollout.bootstrap_timeout(base + i, self.cfg.gamma, v2[j]);
-                }
-            }
-            for f in &vstep.finished {
-                stats.episodes += 1;
-                stats.return_sum += f.episode_return;
-                stats.length_sum += f.length as f64;
-            }
-        }
-        Ok(stats)
     }
 
     /// The rollout's part of the metrics: episodes, dispersion, clip incidence and the same-state
@@ -496,7 +410,8 @@ impl<T: Real> Trainer<T> {
             critic_sizes: self.policy.critic.sizes().to_vec(),
             head: self.policy.head.clone(),
             code_revision: CODE_REVISION.to_string(),
-            obs_rms_count: self.policy.obs_normalizer.as_ref().map(|n| n.rms.count),
+            obs_rms_count: self.obs_norms.first().map(|n| n.rms.count),
+            obs_rms_env_counts: self.obs_norms.iter().skip(1).map(|n| n.rms.count).collect(),
             reward_normalizer: self.reward_norm.clone(),
             adam: AdamMeta { t: self.adam.t, beta1: self.adam.beta1, beta2: self.adam.beta2, eps: self.adam.eps },
             rng_action: RngState::of(&self.rng_action),
@@ -514,9 +429,11 @@ impl<T: Real> Trainer<T> {
         ts.push("actor", &self.policy.actor.params);
         ts.push("critic", &self.policy.critic.params);
         ts.push("log_std", &self.policy.log_std);
-        if let Some(n) = &self.policy.obs_normalizer {
-            ts.push("obs_rms.mean", &n.rms.mean);
-            ts.push("obs_rms.var", &n.rms.var);
+        // Environment 0's statistics are the policy's; the others are for resuming.
+        for (i, n) in self.obs_norms.iter().enumerate() {
+            let name = if i == 0 { "obs_rms".to_string() } else { format!("obs_rms.env{i}") };
+            ts.push(&format!("{name}.mean"), &n.rms.mean);
+            ts.push(&format!("{name}.var"), &n.rms.var);
         }
         let (adam_m, adam_v) = self.adam.moments_f64();
         ts.push("adam.m", &adam_m);
@@ -555,7 +472,36 @@ impl<T: Real> Trainer<T> {
             episode_return: meta.env.episode_return.clone(),
             episode_length: meta.env.episode_length.clone(),
         })?;
-        let mut t = Self::assemble(cfg, spec, policy, adam, vec_env, meta.reward_normalizer.clone())?;
+        let written_before = |what: &str| {
+            PpoError::Checkpoint(format!(
+                "{what} for {} environments: the state was written by a bppo whose environments shared \
+                 one normaliser; resume it with that version, or train with one environment",
+                cfg.num_envs
+            ))
+        };
+        let obs_norms = match &policy.obs_normalizer {
+            None => Vec::new(),
+            Some(first) => {
+                if meta.obs_rms_env_counts.len() + 1 != cfg.num_envs {
+                    return Err(written_before("one set of observation statistics"));
+                }
+                let mut all = vec![first.clone()];
+                for (k, &count) in meta.obs_rms_env_counts.iter().enumerate() {
+                    let (mean, var) = (
+                        file.tensor(&format!("obs_rms.env{}.mean", k + 1))?,
+                        file.tensor(&format!("obs_rms.env{}.var", k + 1))?,
+                    );
+                    all.push(ObsNormalizer { rms: RunningMeanStd { mean, var, count }, clip: first.clip });
+                }
+                all
+            }
+        };
+        if let Some(r) = &meta.reward_normalizer
+            && !r.fits(cfg.num_envs)
+        {
+            return Err(written_before("one set of return statistics"));
+        }
+        let mut t = Self::assemble(cfg, spec, policy, adam, vec_env, obs_norms, meta.reward_normalizer.clone())?;
         t.rng_action = meta.rng_action.restore()?;
         t.rng_update = meta.rng_update.restore()?;
         t.current_obs = file.tensor("env.obs")?;
