@@ -4,9 +4,12 @@
 //! Why not `rayon::ThreadPool::join`: a join from outside the pool hands both closures to pool
 //! threads that fall asleep during the serial parts of a minibatch (the loss), and whichever wakes
 //! first often runs both halves; on a 2-core machine a fifth to a third of the joins of
-//! a MyoLeg-size update ran serially. Here the caller always runs `a` and the helper always runs
-//! `b`; either, waiting for the other, spins for [`SPIN`] at most and then parks. Which thread runs a closure has no
-//! effect on its arithmetic, so results are the same as with one thread.
+//! a MyoLeg-size update ran serially. Here the caller runs `a` and the helper `b`, unless the
+//! helper has not taken `b` by the time `a` is done: then the caller calls it off and runs `b`
+//! itself, which is never later than waiting for a helper that has not started (on a host whose
+//! cores other jobs share, a preempted helper would otherwise stall every join for a time slice).
+//! Either thread, waiting for the other, spins for [`SPIN`] at most and then parks. Which thread
+//! runs a closure has no effect on its arithmetic, so results are the same as with one thread.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::Arc;
@@ -15,10 +18,13 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 const IDLE: u8 = 0;
+/// Posted, not yet taken: the helper may take it (moving it to [`RUNNING`]), or the caller, done
+/// with its own half, may call it off (moving it back to [`IDLE`]).
 const POSTED: u8 = 1;
 const DONE: u8 = 2;
 const PANICKED: u8 = 3;
 const EXIT: u8 = 4;
+const RUNNING: u8 = 5;
 
 /// How long a waiting thread (the helper between jobs, the caller for the helper's half) spins
 /// before it parks: longer than the serial gaps between the joins of one minibatch. Measured
@@ -103,12 +109,23 @@ impl PairWorker {
             h.thread().unpark();
         }
         let ra = catch_unwind(AssertUnwindSafe(a));
-        let rb = self.wait();
+        let called_off = self.shared.state.compare_exchange(POSTED, IDLE, Ordering::AcqRel, Ordering::Acquire).is_ok();
+        let rb = if called_off {
+            // The helper never takes a job it did not move to RUNNING itself, so `call_b` is ours.
+            self.shared.job.lock().unwrap().take();
+            catch_unwind(AssertUnwindSafe(&mut call_b)).map_err(Some)
+        } else if self.wait() {
+            Ok(())
+        } else {
+            Err(None)
+        };
         if let Err(p) = ra {
             resume_unwind(p);
         }
-        if !rb {
-            panic!("the update helper thread panicked");
+        match rb {
+            Ok(()) => {}
+            Err(Some(p)) => resume_unwind(p),
+            Err(None) => panic!("the update helper thread panicked"),
         }
     }
 
@@ -145,7 +162,10 @@ fn helper_loop(s: &Shared) {
         let mut spin = !s.rest_after.load(Ordering::Relaxed);
         loop {
             match s.state.load(Ordering::Acquire) {
-                POSTED => break,
+                // Taken unless the caller has called it off meanwhile.
+                POSTED if s.state.compare_exchange(POSTED, RUNNING, Ordering::AcqRel, Ordering::Acquire).is_ok() => {
+                    break;
+                }
                 EXIT => return,
                 _ => {
                     if spin && idle_since.elapsed() < SPIN {
@@ -220,12 +240,15 @@ mod tests {
                 },
             );
             assert_eq!((x, y), (i * 2, i * 3));
-            assert_ne!(tb, Some(here), "b must run on the helper thread");
+            assert!(tb.is_some(), "b ran");
             if i == 100 {
                 std::thread::sleep(Duration::from_millis(5)); // helper parks, must still wake
             }
         }
-        // A helper told to rest parks at once and still takes the next job, rested or not.
+        // A helper told to rest parks at once and still takes the next job, rested or not; a
+        // parked helper wakes later than an empty `a` ends, so the caller calls most of those
+        // jobs off and runs them itself.
+        let mut by_caller = 0;
         for i in 0..50u64 {
             let (mut y, mut tb) = (0, None);
             let post = |y: &mut u64, tb: &mut Option<std::thread::ThreadId>| {
@@ -238,9 +261,13 @@ mod tests {
                 w.join(|| (), || post(&mut y, &mut tb));
             }
             assert_eq!(y, i + 1);
-            assert_ne!(tb, Some(here), "b must run on the helper thread");
+            by_caller += usize::from(tb == Some(here));
         }
+        assert!(by_caller > 0, "no job was called off while the helper was parked");
         let r = catch_unwind(AssertUnwindSafe(|| w.join(|| (), || panic!("boom"))));
+        assert!(r.is_err());
+        // A `b` the caller took back panics on the caller: re-raised the same way.
+        let r = catch_unwind(AssertUnwindSafe(|| w.join_then_rest(|| (), || panic!("boom"))));
         assert!(r.is_err());
         let mut z = 0;
         w.join(|| (), || z = 7);
