@@ -422,10 +422,6 @@ impl EnvGroup<'_> {
         self.slots.is_empty()
     }
 
-    pub fn spec(&self) -> &EnvSpec {
-        self.spec
-    }
-
     /// Current observation of the group's instance `j` (the vector's `first + j`).
     pub fn obs(&self, j: usize) -> &[f64] {
         &self.slots[j].obs

@@ -188,32 +188,23 @@ impl<T: Real> Trainer<T> {
         let mut next_timeout = vec![0; n_envs];
         let mut next_finished = vec![0; n_envs];
         for t in 0..steps {
-            for r in &records {
-                self.rollout.push_obs(&r.seen[t * od..(t + 1) * od]);
-            }
-            for r in &records {
-                self.rollout.push_sample(&r.samples[t * ad..(t + 1) * ad], r.logp[t]);
-            }
-            for r in &records {
-                self.rollout.push_policy(&r.actor_out[t * w..(t + 1) * w], &r.values[t..t + 1]);
-            }
+            // Each kind of row goes to its own column of the buffer, so one pass over the
+            // environments keeps every column in `t * N + k` order.
             for (k, r) in records.iter().enumerate() {
+                self.rollout.push_obs(&r.seen[t * od..(t + 1) * od]);
+                self.rollout.push_sample(&r.samples[t * ad..(t + 1) * ad], r.logp[t]);
+                self.rollout.push_policy(&r.actor_out[t * w..(t + 1) * w], &r.values[t..t + 1]);
                 let mut rew = r.rewards[t];
                 if let Some(rn) = self.reward_norm.as_mut() {
                     rew = rn.step(k, rew, r.terminated[t]);
                 }
                 self.rollout.push_outcome(rew, r.dones[t]);
-            }
-            let base = self.rollout.len() - n_envs;
-            for (k, r) in records.iter().enumerate() {
                 if let Some(&(at, v)) = r.timeouts.get(next_timeout[k])
                     && at == t
                 {
-                    self.rollout.bootstrap_timeout(base + k, self.cfg.gamma, v);
+                    self.rollout.bootstrap_timeout(t * n_envs + k, self.cfg.gamma, v);
                     next_timeout[k] += 1;
                 }
-            }
-            for (k, r) in records.iter().enumerate() {
                 if let Some((at, f)) = r.finished.get(next_finished[k])
                     && *at == t
                 {
