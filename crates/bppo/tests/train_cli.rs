@@ -252,6 +252,26 @@ fn bench_train_reports_both_ceilings() {
     assert!((0.0..1.0).contains(&share), "{share}");
 }
 
+/// MyoLeg's rollout is compared with the replay of its own steps on the rollout's threads, not
+/// with the one-thread random-action slice.
+#[test]
+fn bench_train_replays_myoleg_on_the_rollouts_threads() {
+    let o = Command::new(BIN)
+        .args(["bench", "train", "--preset", "sb3-myoleg", "--num-envs", "2", "--steps", "256"])
+        .args(["--ceiling-steps", "100", "--json", "--set", "num_steps=64", "--set", "minibatch_size=64"])
+        .args(["--set", "update_epochs=1", "--set", "env_threads=2"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{o:?}");
+    let row: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(row["task"], "myoleg-walk");
+    let phases = &row["phases"];
+    assert_eq!(phases["rollout_limit"], "replay of its own steps", "{row}");
+    assert_eq!(phases["rollout_limit_threads"], 2, "{row}");
+    let v = phases["rollout_limit_s"].as_f64().unwrap_or_else(|| panic!("no rollout limit: {row}"));
+    assert!(v.is_finite() && v > 0.0, "{v}");
+}
+
 #[test]
 fn bench_update_refuses_a_third_thread() {
     let e = run_err(&["bench", "update", "--threads", "3"]);

@@ -8,8 +8,9 @@
 //! helper has not taken `b` by the time `a` is done: then the caller calls it off and runs `b`
 //! itself, which is never later than waiting for a helper that has not started (on a host whose
 //! cores other jobs share, a preempted helper would otherwise stall every join for a time slice).
-//! Either thread, waiting for the other, spins for [`SPIN`] at most and then parks. Which thread
-//! runs a closure has no effect on its arithmetic, so results are the same as with one thread.
+//! Either thread, waiting for the other, spins and then parks: for [`SPIN`] while the cores are its
+//! own, for [`SPIN_SHARED`] once it has been preempted ([`Contention`]). Which thread runs a
+//! closure has no effect on its arithmetic, so results are the same as with one thread.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::Arc;
@@ -27,10 +28,83 @@ const EXIT: u8 = 4;
 const RUNNING: u8 = 5;
 
 /// How long a waiting thread (the helper between jobs, the caller for the helper's half) spins
-/// before it parks: longer than the serial gaps between the joins of one minibatch. Measured
-/// (BENCHMARKS.md, "Threads that park"): 50 us cost a quiet host's Dog-Stand run about a sixth of
-/// its speed, the helper parking between joins; so 2 ms, after which both threads park.
-const SPIN: Duration = Duration::from_millis(2);
+/// before it parks on cores nobody else wants: longer than the serial gaps between the joins of one
+/// minibatch. Measured (BENCHMARKS.md, "Vector environments and threads"): 50 us cost a quiet
+/// host's Dog-Stand run about a sixth of its speed, the helper parking between joins.
+pub const SPIN: Duration = Duration::from_millis(2);
+
+/// The spin of a thread that has been preempted lately ([`Contention`]): on a core another job
+/// wants, a spinning waiter takes that job's time slice and keeps the core from going idle, which
+/// is when the kernel would move a runnable thread (ours or the other job's) onto it.
+pub const SPIN_SHARED: Duration = Duration::from_micros(20);
+
+/// How often a waiting thread reads its count of involuntary context switches, and the window in
+/// which two preemptions mean a shared host (and keep it at [`SPIN_SHARED`] for as long again).
+const LOOK_EVERY: Duration = Duration::from_millis(1);
+const SHARED_FOR: Duration = Duration::from_millis(50);
+
+/// Whether the cores are shared, as one thread sees it: the kernel preempted this thread (its count
+/// of involuntary context switches grew) twice within [`SHARED_FOR`]. A quiet host's occasional
+/// kernel work preempts a thread far less often than a competing job's time slices do, and
+/// parking does not count, so a host where only this process runs stays at [`SPIN`].
+#[derive(Clone, Copy, Debug)]
+pub struct Contention {
+    looked: Option<Instant>,
+    preemptions: u64,
+    last_preempted: Option<Instant>,
+    shared_until: Option<Instant>,
+}
+
+impl Contention {
+    pub const fn new() -> Self {
+        Self { looked: None, preemptions: 0, last_preempted: None, shared_until: None }
+    }
+
+    /// How long to spin before parking, from the count as of at most [`LOOK_EVERY`] ago.
+    pub fn spin(&mut self) -> Duration {
+        let now = Instant::now();
+        if self.looked.is_none_or(|t| now.duration_since(t) >= LOOK_EVERY) {
+            if let Some(n) = involuntary_switches() {
+                if self.looked.is_some() && n > self.preemptions {
+                    let recent = self.last_preempted.is_some_and(|t| now.duration_since(t) < SHARED_FOR);
+                    if recent || n - self.preemptions > 1 {
+                        self.shared_until = Some(now + SHARED_FOR);
+                    }
+                    self.last_preempted = Some(now);
+                }
+                self.preemptions = n;
+            }
+            self.looked = Some(now);
+        }
+        if self.shared_until.is_some_and(|t| now < t) { SPIN_SHARED } else { SPIN }
+    }
+}
+
+impl Default for Contention {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// The calling thread's involuntary context switches so far (`getrusage(RUSAGE_THREAD)`), where the
+/// system counts them per thread.
+#[cfg(target_os = "linux")]
+fn involuntary_switches() -> Option<u64> {
+    let mut usage = std::mem::MaybeUninit::<libc::rusage>::uninit();
+    // SAFETY: `usage` is a valid, writable `rusage`; RUSAGE_THREAD reads the calling thread's own
+    // counters and needs nothing else. The value is read only when the call reports success.
+    unsafe {
+        if libc::getrusage(libc::RUSAGE_THREAD, usage.as_mut_ptr()) != 0 {
+            return None;
+        }
+        u64::try_from(usage.assume_init().ru_nivcsw).ok()
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn involuntary_switches() -> Option<u64> {
+    None
+}
 
 /// The type-erased job: a pointer to the caller's closure, valid until the caller sees `DONE`.
 struct Job(*mut (dyn FnMut() + Send + 'static));
@@ -52,6 +126,8 @@ pub struct PairWorker {
     shared: Arc<Shared>,
     handle: Option<JoinHandle<()>>,
     in_join: std::cell::Cell<bool>,
+    /// The joining thread's view; the helper keeps its own.
+    caller_contention: std::cell::Cell<Contention>,
 }
 
 impl PairWorker {
@@ -64,7 +140,12 @@ impl PairWorker {
         });
         let s = Arc::clone(&shared);
         let handle = std::thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
-        Ok(Self { shared, handle: Some(handle), in_join: std::cell::Cell::new(false) })
+        Ok(Self {
+            shared,
+            handle: Some(handle),
+            in_join: std::cell::Cell::new(false),
+            caller_contention: std::cell::Cell::new(Contention::new()),
+        })
     }
 
     /// Runs `a` here and `b` on the helper thread; returns when both have finished. A panic in
@@ -131,6 +212,9 @@ impl PairWorker {
 
     /// Waits for the posted job; false when it panicked.
     fn wait(&self) -> bool {
+        let mut contention = self.caller_contention.get();
+        let spin = contention.spin();
+        self.caller_contention.set(contention);
         let start = Instant::now();
         loop {
             match self.shared.state.load(Ordering::Acquire) {
@@ -143,7 +227,7 @@ impl PairWorker {
                     return false;
                 }
                 _ => {
-                    if start.elapsed() < SPIN {
+                    if start.elapsed() < spin {
                         std::hint::spin_loop();
                     } else {
                         // The helper unparks this thread once the job is done; a token left by an
@@ -157,9 +241,11 @@ impl PairWorker {
 }
 
 fn helper_loop(s: &Shared) {
+    let mut contention = Contention::new();
     loop {
         let mut idle_since = Instant::now();
         let mut spin = !s.rest_after.load(Ordering::Relaxed);
+        let mut spin_for = contention.spin();
         loop {
             match s.state.load(Ordering::Acquire) {
                 // Taken unless the caller has called it off meanwhile.
@@ -168,13 +254,14 @@ fn helper_loop(s: &Shared) {
                 }
                 EXIT => return,
                 _ => {
-                    if spin && idle_since.elapsed() < SPIN {
+                    if spin && idle_since.elapsed() < spin_for {
                         std::hint::spin_loop();
                     } else {
                         // `unpark` before `park` makes `park` return at once, so no post is missed.
                         std::thread::park();
                         idle_since = Instant::now();
                         spin = true;
+                        spin_for = contention.spin();
                     }
                 }
             }
@@ -224,6 +311,47 @@ mod tests {
             rx.recv_timeout(Duration::from_secs(30)).expect("a nested join deadlocked instead of being refused");
         assert!(refused, "a join started inside a join must panic");
         assert_eq!(after, 1, "the worker takes jobs again after the refusal");
+    }
+
+    /// With more busy threads than cores the kernel preempts this one, and it then spins short.
+    #[cfg(target_os = "linux")]
+    #[test]
+    fn a_preempted_thread_spins_short() {
+        let stop = Arc::new(AtomicBool::new(false));
+        let cores = std::thread::available_parallelism().map_or(2, |n| n.get());
+        let busy: Vec<_> = (0..cores)
+            .map(|_| {
+                let stop = Arc::clone(&stop);
+                std::thread::spawn(move || {
+                    while !stop.load(Ordering::Relaxed) {
+                        std::hint::spin_loop();
+                    }
+                })
+            })
+            .collect();
+        struct Stop(Arc<AtomicBool>);
+        impl Drop for Stop {
+            fn drop(&mut self) {
+                self.0.store(true, Ordering::Relaxed);
+            }
+        }
+        let guard = Stop(Arc::clone(&stop));
+        let mut c = Contention::new();
+        assert_eq!(c.spin(), SPIN, "nothing seen yet");
+        let started = Instant::now();
+        let mut seen = false;
+        while !seen && started.elapsed() < Duration::from_secs(20) {
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_millis(5) {
+                std::hint::spin_loop();
+            }
+            seen = c.spin() == SPIN_SHARED;
+        }
+        drop(guard);
+        for b in busy {
+            b.join().unwrap();
+        }
+        assert!(seen, "{} busy threads on {cores} cores never preempted this one", cores);
     }
 
     #[test]

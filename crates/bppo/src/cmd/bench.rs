@@ -6,7 +6,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::Context;
-use bench::replay::{DogTrajectories, RecordingFactory};
+use bench::replay::{OwnTrajectories, RecordingFactory};
 use bench::tasks::{ceiling_steps_per_second, process_cpu_seconds};
 use bench::update::{UpdateSize, bench_update};
 use clap::{Args, Subcommand};
@@ -29,8 +29,8 @@ enum BenchCommand {
     Update(UpdateArgs),
     /// Training steps/s of a preset on a task (rollouts, updates, metrics, checkpoints: a real run
     /// in a scratch directory) next to the raw-physics ceiling of the same task, measured in the
-    /// same process in slices between the training iterations; on dog-stand also next to a bare
-    /// mj_step replay of each iteration's own steps.
+    /// same process in slices between the training iterations; on dog-stand and myoleg-walk also
+    /// next to a bare mj_step replay of each iteration's own steps, on the rollout's threads.
     Train(TrainBenchArgs),
 }
 
@@ -155,9 +155,11 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
     let mut iteration_s: Vec<f64> = Vec::new();
     let mut slice_rates: Vec<f64> = Vec::new();
     let mut slice_error = None;
-    // Dog-stand instances also log what they simulate, and after each iteration that iteration's
-    // own steps are replayed through a bare mj_step loop: the physics work of the iteration alone.
-    let trajectories = Arc::new(DogTrajectories::default());
+    // Dog-stand and myoleg-walk instances also log what they simulate, and after each iteration
+    // that iteration's own steps are replayed through a bare mj_step loop, on as many threads as
+    // the rollout stepped them: the physics work of the iteration alone.
+    let trajectories = Arc::new(OwnTrajectories::default());
+    let env_threads = cfg.env_threads();
     let factory = RecordingFactory { log: trajectories.clone() };
     let mut replay_rates: Vec<f64> = Vec::new();
     let mut iteration_start = Instant::now();
@@ -176,7 +178,7 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
             Ok(None) => {}
             Err(e) => slice_error = Some(e),
         }
-        match trajectories.replay_steps_per_second() {
+        match trajectories.replay_steps_per_second(env_threads) {
             Ok(Some(rate)) => replay_rates.push(rate),
             Ok(None) => {}
             Err(e) => slice_error = Some(e),
@@ -282,7 +284,7 @@ fn train_bench(a: TrainBenchArgs) -> anyhow::Result<ExitCode> {
 
 /// Each phase of an iteration against its own limit, medians from the second iteration on: the
 /// rollout against the bare physics of the same number of steps (the replay of its own steps on
-/// dog-stand, else the raw ceiling slice), the update against the time its arithmetic (the
+/// dog-stand and myoleg-walk, else the raw ceiling slice), the update against the time its arithmetic (the
 /// networks' FLOP count) takes at the FMA peak measured right after the iteration.
 fn phase_table(
     cfg: &ppo::config::TrainConfig,
@@ -314,6 +316,7 @@ fn phase_table(
     let share = |limit: Option<f64>, actual: Option<f64>| Some(limit? / actual?);
     Ok(serde_json::json!({
         "rollout_s": rollout, "rollout_limit": limit, "rollout_limit_s": physics,
+        "rollout_limit_threads": if replay_rates.is_empty() { 1 } else { cfg.env_threads() },
         "rollout_limit_over_rollout": share(physics, rollout),
         "update_s": update, "update_flops": flops, "fma_peak_flops_per_s": peak,
         "fma_peak_isa": bench::peak::peak_isa().name(), "update_threads": cfg.update_threads(),
@@ -327,7 +330,9 @@ fn print_phases(t: &serde_json::Value) {
     println!("  phase      median s    limit s   limit / phase   the limit");
     if let (Some(r), Some(l)) = (f("rollout_s"), f("rollout_limit_s")) {
         let what = t["rollout_limit"].as_str().unwrap_or("");
-        println!("  rollout   {r:>9.3}  {l:>9.3}   {:>13.3}   physics of the same steps ({what})", l / r);
+        let threads = t["rollout_limit_threads"].as_u64().unwrap_or(1);
+        let threads = if threads == 1 { "1 thread".to_string() } else { format!("{threads} threads") };
+        println!("  rollout   {r:>9.3}  {l:>9.3}   {:>13.3}   physics of the same steps ({what}, {threads})", l / r);
     }
     if let (Some(u), Some(p), Some(flops)) = (f("update_s"), f("update_at_peak_s"), f("update_flops")) {
         let peak = f("fma_peak_flops_per_s").unwrap_or(f64::NAN);
