@@ -23,7 +23,7 @@ const STATE: u32 = MjtState::mjSTATE_INTEGRATION as u32;
 
 /// Which task an instance is, and so how its resets and steps are replayed.
 #[derive(Clone, Debug)]
-enum Recorded {
+pub(crate) enum Recorded {
     Dog,
     MyoLeg(MyoLegOptions),
 }
@@ -201,19 +201,25 @@ pub struct RecordingFactory {
 
 impl EnvFactory for RecordingFactory {
     fn make(&self, task: &TaskSpec) -> envs::Result<Box<dyn Env>> {
-        let env: Box<dyn RecordedTask> = match task.name.as_str() {
-            DogStand::NAME => Box::new(DogStand::from_options(&task.options)?),
-            MyoLegWalk::NAME => Box::new(MyoLegWalk::from_options(&task.options)?),
-            _ => return TaskRegistry.make(task),
-        };
+        Ok(match task.name.as_str() {
+            DogStand::NAME => self.log.record(DogStand::from_options(&task.options)?),
+            MyoLegWalk::NAME => self.log.record(MyoLegWalk::from_options(&task.options)?),
+            _ => TaskRegistry.make(task)?,
+        })
+    }
+}
+
+impl OwnTrajectories {
+    /// `env`, logging what it simulates into these trajectories as the next instance.
+    pub(crate) fn record(&self, env: impl RecordedTask + 'static) -> Box<dyn Env> {
         let log = Arc::new(Mutex::new(Trajectory::new(env.recorded())));
-        lock(&self.log.instances).push(log.clone());
-        Ok(Box::new(Recording { env, log }))
+        lock(&self.instances).push(log.clone());
+        Box::new(Recording { env: Box::new(env), log })
     }
 }
 
 /// What the recorder reads from a task beside its [`Env`] methods.
-trait RecordedTask: Env {
+pub(crate) trait RecordedTask: Env {
     fn recorded(&self) -> Recorded;
     fn physics(&self) -> &MjData<&'static MjModel>;
 }

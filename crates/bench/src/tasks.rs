@@ -14,7 +14,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use envs::vec_env::{VecStep, episode_seed};
-use envs::{Env, TaskSpec, VecEnv};
+use envs::{TaskSpec, VecEnv};
 use rand::{RngExt, SeedableRng};
 
 use mujoco_tasks::{DogStand, TaskRegistry};
@@ -331,62 +331,34 @@ pub fn run_myoleg(steps: usize, repeats: usize) -> anyhow::Result<String> {
 
 /// The raw `mj_step` ceiling for the benchmark (`bppo env bench --task myoleg-walk`): the same
 /// physics workload as `steps` control steps of `myoleg-walk` under `actions` (row-major,
-/// `steps x action_dim`), i.e. the same episode starts and the same `ctrl`, but nothing besides
-/// `mujoco_tasks::myoleg::FRAME_SKIP` x `mj_step` per control step (no observation, reward, override write or checks).
-/// Returns (task control steps/s, raw control steps/s), both measured here on one thread.
+/// `steps x action_dim`), episodes reset with seeds 0, 1, ... as they end. The task's own steps are
+/// recorded and replayed by [`crate::replay`] (the same episode starts and `ctrl`, and nothing
+/// besides `mujoco_tasks::myoleg::FRAME_SKIP` x `mj_step` per control step: no observation,
+/// reward or checks). Returns (task control steps/s, raw control steps/s), both on one thread.
 pub fn myoleg_task_and_raw_steps_per_second(
     options: &mujoco_tasks::myoleg::MyoLegOptions,
     steps: usize,
     actions: &[f64],
 ) -> anyhow::Result<(f64, f64)> {
-    use mujoco_rs::prelude::*;
-    let mut env = mujoco_tasks::myoleg::MyoLegWalk::new(options.clone())?;
+    let log = crate::replay::OwnTrajectories::default();
+    let mut env = log.record(mujoco_tasks::myoleg::MyoLegWalk::new(options.clone())?);
     let dim = env.spec().action_dim;
     if actions.len() != steps * dim {
         bail!("{} action values for {steps} steps of {dim}", actions.len());
     }
-    let mut obs = vec![0.0; mujoco_tasks::myoleg::OBS_DIM];
-    // Task loop, recording the state at every episode start and every ctrl vector.
-    // (control step, qpos, qvel, act) at each episode start.
-    type EpisodeStart = (usize, Vec<f64>, Vec<f64>, Vec<f64>);
-    let mut starts: Vec<EpisodeStart> = Vec::new();
-    let mut ctrl = Vec::with_capacity(steps * 94);
+    let mut obs = vec![0.0; env.spec().obs_dim];
     let mut episode = 0u64;
-    let start = std::time::Instant::now();
-    env.reset(episode, &mut obs);
-    let mut begin = 0;
-    for t in 0..steps {
-        if t == begin {
-            starts.push((t, env.qpos().to_vec(), env.qvel().to_vec(), env.act().to_vec()));
-        }
-        let out = env.step(&actions[t * dim..(t + 1) * dim], &mut obs);
-        ctrl.extend_from_slice(env.ctrl());
-        if out.done() {
+    let start = Instant::now();
+    env.reset(episode, &mut obs)?;
+    for action in actions.chunks_exact(dim) {
+        if env.step(action, &mut obs)?.done() {
             episode += 1;
-            env.reset(episode, &mut obs);
-            begin = t + 1;
+            env.reset(episode, &mut obs)?;
         }
     }
     let task_rate = steps as f64 / start.elapsed().as_secs_f64();
-    let mut data = MjData::new(Box::new(env.model().clone()));
-    let nu = data.ctrl().len();
-    let mut next = 0;
-    let start = std::time::Instant::now();
-    for t in 0..steps {
-        if next < starts.len() && starts[next].0 == t {
-            let (_, q, v, a) = &starts[next];
-            data.reset();
-            data.qpos_mut().copy_from_slice(q);
-            data.qvel_mut().copy_from_slice(v);
-            data.act_mut().copy_from_slice(a);
-            next += 1;
-        }
-        data.ctrl_mut().copy_from_slice(&ctrl[t * nu..(t + 1) * nu]);
-        for _ in 0..mujoco_tasks::myoleg::FRAME_SKIP {
-            data.step();
-        }
-    }
-    Ok((task_rate, steps as f64 / start.elapsed().as_secs_f64()))
+    let raw_rate = log.replay_steps_per_second(1)?.context("no myoleg-walk steps were logged")?;
+    Ok((task_rate, raw_rate))
 }
 
 /// Control steps/s of a `gym:` task through bppo's vector environment (one worker process per
@@ -456,4 +428,29 @@ pub fn run_gym(task: &str, settings: &BenchSettings) -> anyhow::Result<String> {
         }
     }
     Ok(s)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mujoco_tasks::myoleg::{Actuation, MuscleDynamics, MyoLegOptions};
+
+    /// The MyoLeg ceiling replays the task's own steps (for both actuations and both muscle
+    /// dynamics), and a wrong number of actions is refused before anything runs.
+    #[test]
+    fn the_myoleg_ceiling_replays_the_tasks_own_steps() {
+        let steps = 12;
+        for (actuation, muscle_dynamics) in [
+            (Actuation::Muscle, MuscleDynamics::Filter),
+            (Actuation::Muscle, MuscleDynamics::Override),
+            (Actuation::Motor, MuscleDynamics::Filter),
+        ] {
+            let options = MyoLegOptions { actuation, muscle_dynamics, ..MyoLegOptions::default() };
+            let actions = vec![0.5; steps * options.action_dim()];
+            let (task, raw) = myoleg_task_and_raw_steps_per_second(&options, steps, &actions).unwrap();
+            assert!(task.is_finite() && task > 0.0 && raw.is_finite() && raw > 0.0, "{task} {raw}");
+            let err = myoleg_task_and_raw_steps_per_second(&options, steps + 1, &actions).unwrap_err();
+            assert!(err.to_string().contains(&format!("for {} steps", steps + 1)), "{err}");
+        }
+    }
 }
