@@ -340,12 +340,12 @@ pub fn myoleg_task_and_raw_steps_per_second(
     steps: usize,
     actions: &[f64],
 ) -> anyhow::Result<(f64, f64)> {
-    let log = crate::replay::OwnTrajectories::default();
-    let mut env = log.record(mujoco_tasks::myoleg::MyoLegWalk::new(options.clone())?);
-    let dim = env.spec().action_dim;
+    let dim = options.action_dim();
     if actions.len() != steps * dim {
         bail!("{} action values for {steps} steps of {dim}", actions.len());
     }
+    let log = crate::replay::OwnTrajectories::default();
+    let mut env = log.record(mujoco_tasks::myoleg::MyoLegWalk::new(options.clone())?);
     let mut obs = vec![0.0; env.spec().obs_dim];
     let mut episode = 0u64;
     let start = Instant::now();
@@ -435,8 +435,9 @@ mod tests {
     use super::*;
     use mujoco_tasks::myoleg::{Actuation, MuscleDynamics, MyoLegOptions};
 
-    /// The MyoLeg ceiling replays the task's own steps (for both actuations and both muscle
-    /// dynamics), and a wrong number of actions is refused before anything runs.
+    /// The MyoLeg ceiling runs through the recording and its replay for both actuations and both
+    /// muscle dynamics (the replay's bits are checked in `replay`'s tests), and a wrong number of
+    /// actions is refused before the task is built.
     #[test]
     fn the_myoleg_ceiling_replays_the_tasks_own_steps() {
         let steps = 12;
