@@ -9,8 +9,10 @@
 //! itself, which is never later than waiting for a helper that has not started (on a host whose
 //! cores other jobs share, a preempted helper would otherwise stall every join for a time slice).
 //! Either thread, waiting for the other, spins and then parks: for [`SPIN`] while the cores are its
-//! own, for [`SPIN_SHARED`] once it has been preempted ([`Contention`]). Which thread runs a
-//! closure has no effect on its arithmetic, so results are the same as with one thread.
+//! own, for [`SPIN_SHARED`] once it has been preempted ([`Contention`]). And where a minibatch
+//! has been measured faster without the helper (cores that other jobs share), [`Pacer`] leaves it
+//! out ([`UpdateThreads::paced`]). Which thread runs a closure has no effect on its arithmetic, so
+//! results are the same as with one thread.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
 use std::sync::Arc;
@@ -293,6 +295,76 @@ impl Drop for PairWorker {
 mod tests {
     use super::*;
 
+    /// Runs `n` minibatches through a pacer whose minibatches take `alone` or `with_helper` seconds
+    /// per state; returns how many ran alone.
+    fn pace(p: &mut Pacer, n: usize, alone: f64, with_helper: f64) -> usize {
+        let mut ran_alone = 0;
+        for _ in 0..n {
+            let c = p.choose();
+            ran_alone += usize::from(!c.with_helper);
+            p.record(c, if c.with_helper { with_helper } else { alone });
+        }
+        ran_alone
+    }
+
+    #[test]
+    fn the_pacer_keeps_the_helper_where_it_is_faster_and_tries_alone_less_and_less() {
+        let mut p = Pacer::new();
+        let alone = pace(&mut p, 5000, 1.9, 1.0);
+        // Tries after 32, 64, ... 1024 minibatches, then every 1024.
+        assert!((1..=10).contains(&alone), "{alone} of 5000 minibatches alone");
+        assert!(p.choose().with_helper || p.choose().trying);
+    }
+
+    #[test]
+    fn the_pacer_goes_alone_where_that_is_faster_and_comes_back_when_the_host_is_quiet() {
+        let mut p = Pacer::new();
+        assert_eq!(pace(&mut p, 1000, 1.9, 1.0), 5, "quiet: tries at 32, 96, 224, 480 and 992");
+        // A busy process arrives: the helper's minibatches slow to 1.3, alone runs at quiet speed.
+        let first = pace(&mut p, Pacer::TRY_EVERY_MAX as usize + 1, 1.0, 1.3);
+        assert!(first > 0, "alone was tried within {} minibatches of the change", Pacer::TRY_EVERY_MAX);
+        let loaded = pace(&mut p, 2000, 1.0, 1.3);
+        assert!(loaded >= 1900, "{loaded} of 2000 loaded minibatches alone");
+        // Quiet again: the helper is tried within the longest interval and kept.
+        pace(&mut p, Pacer::TRY_EVERY_MAX as usize + 1, 1.9, 1.0);
+        assert!(pace(&mut p, 1000, 1.9, 1.0) <= 1000 / Pacer::TRY_EVERY_MIN as usize);
+    }
+
+    #[test]
+    fn a_minibatch_without_a_time_changes_nothing() {
+        let mut p = Pacer::new();
+        pace(&mut p, 100, 1.9, 1.0);
+        let before = format!("{p:?}");
+        let c = p.choose();
+        p.record(c, f64::NAN);
+        assert_eq!(format!("{p:?}"), before);
+    }
+
+    /// With the helper left out, a paced minibatch's joins run both closures on the caller.
+    #[test]
+    fn a_paced_minibatch_alone_runs_every_join_here() {
+        let threads = UpdateThreads::new(2).unwrap();
+        let here = std::thread::current().id();
+        let mut alone = 0;
+        for _ in 0..200 {
+            let choice = threads.pacer.get().choose();
+            let mut ids = (None, None);
+            threads.paced(1, || {
+                threads.join(|| ids.0 = Some(std::thread::current().id()), || ids.1 = Some(std::thread::current().id()))
+            });
+            assert_eq!(ids.0, Some(here));
+            if !choice.with_helper {
+                alone += 1;
+                assert_eq!(ids.1, Some(here), "a minibatch chosen alone posted a join to the helper");
+            }
+            assert!(!threads.alone.get(), "the flag is cleared after the minibatch");
+        }
+        assert!(alone >= 1, "the pacer tries alone after {} minibatches", Pacer::TRY_EVERY_MIN);
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| threads.paced(1, || panic!("inside"))));
+        assert!(r.is_err());
+        assert!(!threads.alone.get(), "a panic inside a paced minibatch clears the flag");
+    }
+
     /// Before the guard, the inner join's post replaced the outer's job: one of the two `b`s never
     /// ran and the outer join waited forever (the watchdog below turns that into a failure).
     #[test]
@@ -404,21 +476,47 @@ mod tests {
 }
 
 /// The update's threads: one (everything on the caller) or two (a [`PairWorker`] beside it).
-/// Results never depend on which.
+/// Results never depend on which, nor on whether a minibatch ran with the helper ([`Pacer`]).
 #[derive(Default)]
 pub struct UpdateThreads {
     helper: Option<PairWorker>,
+    pacer: std::cell::Cell<Pacer>,
+    /// Set for a minibatch that [`UpdateThreads::paced`] runs without the helper.
+    alone: std::cell::Cell<bool>,
 }
 
 impl UpdateThreads {
     /// `n` is 1 or 2.
     pub fn new(n: usize) -> std::io::Result<Self> {
-        Ok(Self { helper: if n > 1 { Some(PairWorker::new()?) } else { None } })
+        Ok(Self { helper: if n > 1 { Some(PairWorker::new()?) } else { None }, ..Self::default() })
     }
 
     /// Whether there are two threads.
     pub fn is_parallel(&self) -> bool {
         self.helper.is_some()
+    }
+
+    /// Runs one minibatch's work `f` on `states` states, with the helper or, where the [`Pacer`]
+    /// has measured that faster, without it: every join inside `f` then runs both closures here.
+    pub fn paced<R>(&self, states: usize, f: impl FnOnce() -> R) -> R {
+        if self.helper.is_none() {
+            return f();
+        }
+        struct Together<'a>(&'a std::cell::Cell<bool>);
+        impl Drop for Together<'_> {
+            fn drop(&mut self) {
+                self.0.set(false);
+            }
+        }
+        let mut pacer = self.pacer.get();
+        let choice = pacer.choose();
+        self.alone.set(!choice.with_helper);
+        let _together = Together(&self.alone);
+        let start = Instant::now();
+        let r = f();
+        pacer.record(choice, start.elapsed().as_secs_f64() / states.max(1) as f64);
+        self.pacer.set(pacer);
+        r
     }
 
     /// Runs `a` and `b`, on two threads when there are two.
@@ -434,11 +532,94 @@ impl UpdateThreads {
 
     fn join_resting<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B, rest_after: bool) {
         match &self.helper {
-            Some(h) => h.join_resting(a, b, rest_after),
-            None => {
+            Some(h) if !self.alone.get() => h.join_resting(a, b, rest_after),
+            _ => {
                 a();
                 b();
             }
         }
+    }
+}
+
+/// Chooses, minibatch by minibatch, whether the update's helper takes part, from the measured
+/// time per state of recent minibatches with it and without it.
+///
+/// Why: on cores that another job shares, the two update threads meet several times per
+/// minibatch, and whenever the kernel has preempted one of them the other waits for that
+/// thread's next time slice, with its own core idle. With one busy process on two cores the
+/// update took about twice its quiet time on two threads and less on one (BENCHMARKS.md,
+/// "The update's helper, chosen by measurement"), because one thread against one busy process
+/// keeps a core of its own. On a quiet host two threads are nearly twice as fast, and the pacer
+/// stays with them, trying one thread alone at most once in [`Pacer::TRY_EVERY_MIN`] minibatches,
+/// fewer the more it loses.
+#[derive(Clone, Copy, Debug)]
+pub struct Pacer {
+    /// Seconds per state, smoothed: `[alone, with the helper]`.
+    per_state: [Option<f64>; 2],
+    with_helper: bool,
+    since_try: u32,
+    try_every: u32,
+}
+
+/// What [`Pacer::choose`] chose for one minibatch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PaceChoice {
+    pub with_helper: bool,
+    /// Whether this minibatch tries the choice the pacer does not hold the faster.
+    pub trying: bool,
+}
+
+impl Pacer {
+    /// The fewest minibatches between two tries of the other choice (and before the first one).
+    pub const TRY_EVERY_MIN: u32 = 32;
+    /// The most: a quiet host tries one thread alone about once in this many minibatches.
+    pub const TRY_EVERY_MAX: u32 = 1024;
+    /// A try that loses by more than this factor doubles the time to the next one.
+    const CLEAR_LOSS: f64 = 1.25;
+    /// Weight of a new measurement in the held choice's smoothed time.
+    const SMOOTHING: f64 = 0.25;
+
+    pub const fn new() -> Self {
+        Self { per_state: [None, None], with_helper: true, since_try: 0, try_every: Self::TRY_EVERY_MIN }
+    }
+
+    /// The choice for the next minibatch.
+    pub fn choose(&mut self) -> PaceChoice {
+        if self.since_try >= self.try_every {
+            return PaceChoice { with_helper: !self.with_helper, trying: true };
+        }
+        PaceChoice { with_helper: self.with_helper, trying: false }
+    }
+
+    /// Records a minibatch run as `choice` took `per_state` seconds per state.
+    pub fn record(&mut self, choice: PaceChoice, per_state: f64) {
+        if !per_state.is_finite() {
+            return;
+        }
+        let slot = &mut self.per_state[usize::from(choice.with_helper)];
+        *slot = Some(match *slot {
+            // A try replaces what is known of its choice, which is as old as the last try.
+            Some(old) if !choice.trying => old + Self::SMOOTHING * (per_state - old),
+            _ => per_state,
+        });
+        let [alone, with_helper] = self.per_state;
+        if choice.trying {
+            self.since_try = 0;
+            let held = self.per_state[usize::from(self.with_helper)];
+            let lost_clearly = held.is_some_and(|held| per_state > Self::CLEAR_LOSS * held);
+            self.try_every =
+                if lost_clearly { (2 * self.try_every).min(Self::TRY_EVERY_MAX) } else { Self::TRY_EVERY_MIN };
+        } else {
+            self.since_try += 1;
+        }
+        if let (Some(alone), Some(with_helper)) = (alone, with_helper) {
+            self.with_helper = with_helper <= alone;
+        }
+    }
+}
+
+impl Default for Pacer {
+    fn default() -> Self {
+        Self::new()
     }
 }

@@ -47,6 +47,7 @@ fn results_do_not_depend_on_thread_counts() {
         (Condition::Executed, HeadKind::Tanh, LogStdKind::StateTanh),
         (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
         (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
+        (Condition::Executed, HeadKind::Tanh, LogStdKind::Parameter),
     ]
     .into_iter()
     .enumerate()
@@ -64,6 +65,11 @@ fn results_do_not_depend_on_thread_counts() {
                 // two threads.
                 c.network.actor_hidden = vec![512, 512];
                 c.network.critic_hidden = vec![512, 512];
+            }
+            if k == 5 {
+                // 96 minibatches: with two update threads the pacer runs some of them without the
+                // helper (it tries that after nn::threads::Pacer::TRY_EVERY_MIN minibatches).
+                c.minibatch_size = 8;
             }
             c.env_threads = ppo::config::Threads::Count(env_threads);
             c.update_threads = ppo::config::Threads::Count(update_threads);
