@@ -313,13 +313,13 @@ mod tests {
         let alone = pace(&mut p, 5000, 1.9, 1.0);
         // Tries after 32, 64, ... 1024 minibatches, then every 1024.
         assert!((1..=10).contains(&alone), "{alone} of 5000 minibatches alone");
-        assert!(p.choose().with_helper || p.choose().trying);
+        assert!(p.with_helper, "the helper is held");
     }
 
     #[test]
     fn the_pacer_goes_alone_where_that_is_faster_and_comes_back_when_the_host_is_quiet() {
         let mut p = Pacer::new();
-        assert_eq!(pace(&mut p, 1000, 1.9, 1.0), 5, "quiet: tries at 32, 96, 224, 480 and 992");
+        assert_eq!(pace(&mut p, 1000, 1.9, 1.0), 5, "quiet: tries after 32, 64, 128, 256 and 512 more");
         // A busy process arrives: the helper's minibatches slow to 1.3, alone runs at quiet speed.
         let first = pace(&mut p, Pacer::TRY_EVERY_MAX as usize + 1, 1.0, 1.3);
         assert!(first > 0, "alone was tried within {} minibatches of the change", Pacer::TRY_EVERY_MAX);
