@@ -11,7 +11,7 @@
 //! Either thread, waiting for the other, spins and then parks: for [`SPIN`] while the cores are its
 //! own, for [`SPIN_SHARED`] once it has been preempted ([`Contention`]). And where a minibatch
 //! has been measured faster without the helper (cores that other jobs share), [`Pacer`] leaves it
-//! out ([`UpdateThreads::paced`]). Which thread runs a closure has no effect on its arithmetic, so
+//! out ([`UpdateThreads::pace`]). Which thread runs a closure has no effect on its arithmetic, so
 //! results are the same as with one thread.
 
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
@@ -349,9 +349,11 @@ mod tests {
         for _ in 0..200 {
             let choice = threads.pacer.get().choose();
             let mut ids = (None, None);
-            threads.paced(1, || {
-                threads.join(|| ids.0 = Some(std::thread::current().id()), || ids.1 = Some(std::thread::current().id()))
-            });
+            {
+                let _paced = threads.pace(1);
+                threads
+                    .join(|| ids.0 = Some(std::thread::current().id()), || ids.1 = Some(std::thread::current().id()));
+            }
             assert_eq!(ids.0, Some(here));
             if !choice.with_helper {
                 alone += 1;
@@ -360,7 +362,10 @@ mod tests {
             assert!(!threads.alone.get(), "the flag is cleared after the minibatch");
         }
         assert!(alone >= 1, "the pacer tries alone after {} minibatches", Pacer::TRY_EVERY_MIN);
-        let r = std::panic::catch_unwind(AssertUnwindSafe(|| threads.paced(1, || panic!("inside"))));
+        let r = std::panic::catch_unwind(AssertUnwindSafe(|| {
+            let _paced = threads.pace(1);
+            panic!("inside")
+        }));
         assert!(r.is_err());
         assert!(!threads.alone.get(), "a panic inside a paced minibatch clears the flag");
     }
@@ -481,7 +486,7 @@ mod tests {
 pub struct UpdateThreads {
     helper: Option<PairWorker>,
     pacer: std::cell::Cell<Pacer>,
-    /// Set for a minibatch that [`UpdateThreads::paced`] runs without the helper.
+    /// Set for a minibatch that [`UpdateThreads::pace`] runs without the helper.
     alone: std::cell::Cell<bool>,
 }
 
@@ -496,27 +501,16 @@ impl UpdateThreads {
         self.helper.is_some()
     }
 
-    /// Runs one minibatch's work `f` on `states` states, with the helper or, where the [`Pacer`]
-    /// has measured that faster, without it: every join inside `f` then runs both closures here.
-    pub fn paced<R>(&self, states: usize, f: impl FnOnce() -> R) -> R {
-        if self.helper.is_none() {
-            return f();
-        }
-        struct Together<'a>(&'a std::cell::Cell<bool>);
-        impl Drop for Together<'_> {
-            fn drop(&mut self) {
-                self.0.set(false);
-            }
-        }
-        let mut pacer = self.pacer.get();
-        let choice = pacer.choose();
-        self.alone.set(!choice.with_helper);
-        let _together = Together(&self.alone);
-        let start = Instant::now();
-        let r = f();
-        pacer.record(choice, start.elapsed().as_secs_f64() / states.max(1) as f64);
-        self.pacer.set(pacer);
-        r
+    /// Starts one minibatch on `states` states, with the helper or, where the [`Pacer`] has
+    /// measured that faster, without it: until the returned guard is dropped, every join runs both
+    /// closures here. Dropping it records the minibatch's time.
+    pub fn pace(&self, states: usize) -> Paced<'_> {
+        let choice = self.helper.as_ref().map(|_| {
+            let choice = self.pacer.get().choose();
+            self.alone.set(!choice.with_helper);
+            choice
+        });
+        Paced { threads: self, choice, states, start: Instant::now() }
     }
 
     /// Runs `a` and `b`, on two threads when there are two.
@@ -537,6 +531,28 @@ impl UpdateThreads {
                 a();
                 b();
             }
+        }
+    }
+}
+
+/// One minibatch started by [`UpdateThreads::pace`].
+pub struct Paced<'a> {
+    threads: &'a UpdateThreads,
+    /// `None` without a helper: nothing to choose or record.
+    choice: Option<PaceChoice>,
+    states: usize,
+    start: Instant,
+}
+
+impl Drop for Paced<'_> {
+    fn drop(&mut self) {
+        let Some(choice) = self.choice else { return };
+        self.threads.alone.set(false);
+        // A minibatch cut short by a panic says nothing about its choice's speed.
+        if !std::thread::panicking() {
+            let mut pacer = self.threads.pacer.get();
+            pacer.record(choice, self.start.elapsed().as_secs_f64() / self.states.max(1) as f64);
+            self.threads.pacer.set(pacer);
         }
     }
 }

@@ -71,96 +71,84 @@ pub fn minibatch_step<T: Real>(
     mb: &MinibatchInput<'_, T>,
     ws: &mut StepWorkspace<T>,
 ) -> Result<Result<StepReport, NonFiniteLoss>> {
-    // With or without the update's helper, as the pacer chose (the same bits either way).
-    threads.paced(mb.n, || {
-        let n = mb.n;
-        if mb.obs.len() != n * policy.actor.sizes()[0] {
-            return Err(PpoError::Config(format!(
-                "minibatch of {n} states has {} observation values; expected {}",
-                mb.obs.len(),
-                n * policy.actor.sizes()[0]
-            )));
-        }
-        let (actor, critic) = (&policy.actor, &policy.critic);
-        let (actor_tape, critic_tape) = (&mut ws.actor_tape, &mut ws.critic_tape);
-        threads.join(|| actor.forward(mb.obs, n, actor_tape), || critic.forward(mb.obs, n, critic_tape));
-        policy.actor_rows(&ws.actor_tape, n, &mut ws.actor_out);
-        ws.values.clear();
-        ws.values.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
-        let loss_mb = Minibatch {
-            n,
-            actor_out: &ws.actor_out,
-            log_std: &policy.log_std,
-            values: &ws.values,
-            rollout: mb.rollout,
-        };
-        let stats = minibatch_loss_with(
-            &policy.head,
-            settings,
-            &loss_mb,
-            &mut ws.loss_grads,
-            None,
-            threads,
-            &mut ws.state_terms,
-        )?;
-        if !stats.total.is_finite() {
-            return Ok(Err(NonFiniteLoss(stats)));
-        }
-        ws.d_out_t.clear();
-        match &policy.head.gsde {
-            None => ws.d_out_t.extend(ws.loss_grads.d_actor_out.iter().map(|&x| T::from_f64(x))),
-            // gSDE: the means' gradient goes back through the network, the log sigmas' to P.
-            Some(g) => {
-                let d = g.action_dim;
-                ws.gsde_grad.clear();
-                ws.gsde_grad.resize(policy.log_std.len(), 0.0);
-                let table = g.std_table(&policy.log_std);
-                for s in 0..n {
-                    let row = &ws.loss_grads.d_actor_out[s * 2 * d..(s + 1) * 2 * d];
-                    ws.d_out_t.extend(row[..d].iter().map(|&x| T::from_f64(x)));
-                    policy.features(&ws.actor_tape, s, &mut ws.phi);
-                    g.backward_with(&ws.phi, &table, &row[d..], &mut ws.gsde_grad);
-                }
+    // With or without the update's helper, as the pacer chose (the same bits either way); the
+    // guard records this minibatch's time when the step returns.
+    let _paced = threads.pace(mb.n);
+    let n = mb.n;
+    if mb.obs.len() != n * policy.actor.sizes()[0] {
+        return Err(PpoError::Config(format!(
+            "minibatch of {n} states has {} observation values; expected {}",
+            mb.obs.len(),
+            n * policy.actor.sizes()[0]
+        )));
+    }
+    let (actor, critic) = (&policy.actor, &policy.critic);
+    let (actor_tape, critic_tape) = (&mut ws.actor_tape, &mut ws.critic_tape);
+    threads.join(|| actor.forward(mb.obs, n, actor_tape), || critic.forward(mb.obs, n, critic_tape));
+    policy.actor_rows(&ws.actor_tape, n, &mut ws.actor_out);
+    ws.values.clear();
+    ws.values.extend(ws.critic_tape.output().iter().map(|x| x.to_f64()));
+    let loss_mb =
+        Minibatch { n, actor_out: &ws.actor_out, log_std: &policy.log_std, values: &ws.values, rollout: mb.rollout };
+    let stats =
+        minibatch_loss_with(&policy.head, settings, &loss_mb, &mut ws.loss_grads, None, threads, &mut ws.state_terms)?;
+    if !stats.total.is_finite() {
+        return Ok(Err(NonFiniteLoss(stats)));
+    }
+    ws.d_out_t.clear();
+    match &policy.head.gsde {
+        None => ws.d_out_t.extend(ws.loss_grads.d_actor_out.iter().map(|&x| T::from_f64(x))),
+        // gSDE: the means' gradient goes back through the network, the log sigmas' to P.
+        Some(g) => {
+            let d = g.action_dim;
+            ws.gsde_grad.clear();
+            ws.gsde_grad.resize(policy.log_std.len(), 0.0);
+            let table = g.std_table(&policy.log_std);
+            for s in 0..n {
+                let row = &ws.loss_grads.d_actor_out[s * 2 * d..(s + 1) * 2 * d];
+                ws.d_out_t.extend(row[..d].iter().map(|&x| T::from_f64(x)));
+                policy.features(&ws.actor_tape, s, &mut ws.phi);
+                g.backward_with(&ws.phi, &table, &row[d..], &mut ws.gsde_grad);
             }
         }
-        ws.d_val_t.clear();
-        ws.d_val_t.extend(ws.loss_grads.d_values.iter().map(|&x| T::from_f64(x)));
-        ws.grad_actor.resize(policy.actor.num_params(), T::ZERO);
-        ws.grad_critic.resize(policy.critic.num_params(), T::ZERO);
-        // Each thread also takes the squared norm of its own gradient while it is in cache.
-        let (ga, gc) = (&mut ws.grad_actor, &mut ws.grad_critic);
-        let (actor_tape, critic_tape) = (&mut ws.actor_tape, &mut ws.critic_tape);
-        let (d_out_t, d_val_t) = (&ws.d_out_t, &ws.d_val_t);
-        let (mut sq_actor, mut sq_critic) = (0.0, 0.0);
-        threads.join(
-            || {
-                actor.backward(mb.obs, actor_tape, d_out_t, ga);
-                sq_actor = sum_sq(ga);
-            },
-            || {
-                critic.backward(mb.obs, critic_tape, d_val_t, gc);
-                sq_critic = sum_sq(gc);
-            },
-        );
-        let log_std_grad: &[f64] = if policy.head.gsde.is_some() {
-            &ws.gsde_grad
-        } else if policy.head.has_log_std_parameter() {
-            &ws.loss_grads.d_log_std
-        } else {
-            &[]
-        };
-        let grad_norm = (sq_actor + sq_critic + log_std_grad.iter().map(|x| x * x).sum::<f64>()).sqrt();
-        let coef = (max_grad_norm / (grad_norm + 1e-6)).min(1.0);
-        adam.step_policy(
-            lr,
-            coef,
-            (&mut policy.actor.params, &ws.grad_actor),
-            (&mut policy.critic.params, &ws.grad_critic),
-            (&mut policy.log_std, log_std_grad),
-            threads,
-        );
-        Ok(Ok(StepReport { stats, grad_norm }))
-    })
+    }
+    ws.d_val_t.clear();
+    ws.d_val_t.extend(ws.loss_grads.d_values.iter().map(|&x| T::from_f64(x)));
+    ws.grad_actor.resize(policy.actor.num_params(), T::ZERO);
+    ws.grad_critic.resize(policy.critic.num_params(), T::ZERO);
+    // Each thread also takes the squared norm of its own gradient while it is in cache.
+    let (ga, gc) = (&mut ws.grad_actor, &mut ws.grad_critic);
+    let (actor_tape, critic_tape) = (&mut ws.actor_tape, &mut ws.critic_tape);
+    let (d_out_t, d_val_t) = (&ws.d_out_t, &ws.d_val_t);
+    let (mut sq_actor, mut sq_critic) = (0.0, 0.0);
+    threads.join(
+        || {
+            actor.backward(mb.obs, actor_tape, d_out_t, ga);
+            sq_actor = sum_sq(ga);
+        },
+        || {
+            critic.backward(mb.obs, critic_tape, d_val_t, gc);
+            sq_critic = sum_sq(gc);
+        },
+    );
+    let log_std_grad: &[f64] = if policy.head.gsde.is_some() {
+        &ws.gsde_grad
+    } else if policy.head.has_log_std_parameter() {
+        &ws.loss_grads.d_log_std
+    } else {
+        &[]
+    };
+    let grad_norm = (sq_actor + sq_critic + log_std_grad.iter().map(|x| x * x).sum::<f64>()).sqrt();
+    let coef = (max_grad_norm / (grad_norm + 1e-6)).min(1.0);
+    adam.step_policy(
+        lr,
+        coef,
+        (&mut policy.actor.params, &ws.grad_actor),
+        (&mut policy.critic.params, &ws.grad_critic),
+        (&mut policy.log_std, log_std_grad),
+        threads,
+    );
+    Ok(Ok(StepReport { stats, grad_norm }))
 }
 
 /// Sum of squares with four interleaved accumulators (a fixed order, so deterministic).
