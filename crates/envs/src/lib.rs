@@ -21,6 +21,7 @@ use serde::{Deserialize, Serialize};
 pub mod bounded_reach;
 pub mod crew;
 pub mod error;
+mod sync;
 pub mod vec_env;
 
 pub use bounded_reach::BoundedReach;

@@ -23,6 +23,7 @@ pub mod mlp;
 pub mod operand;
 pub mod real;
 pub mod simd;
+mod sync;
 pub mod threads;
 
 pub use error::NnError;

@@ -13,12 +13,18 @@
 //! has been measured faster without the helper (cores that other jobs share), [`Pacer`] leaves it
 //! out ([`UpdateThreads::pace`]). Which thread runs a closure has no effect on its arithmetic, so
 //! results are the same as with one thread.
+//!
+//! The join protocol (post, take, call-off, nested refusal, panics, exit) is model-checked with
+//! `loom`: `RUSTFLAGS="--cfg loom" cargo test -p nn --lib loom` (run by `cargo xtask test`).
 
+use std::any::Any;
 use std::panic::{AssertUnwindSafe, catch_unwind, resume_unwind};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicU8, Ordering};
-use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+
+use crate::sync::{Arc, AtomicBool, AtomicU8, Mutex, Ordering, still_spinning, thread};
+
+/// What a panicking closure unwinds with.
+type Payload = Box<dyn Any + Send + 'static>;
 
 const IDLE: u8 = 0;
 /// Posted, not yet taken: the helper may take it (moving it to [`RUNNING`]), or the caller, done
@@ -46,7 +52,7 @@ const LOOK_EVERY: Duration = Duration::from_millis(1);
 const SHARED_FOR: Duration = Duration::from_millis(50);
 
 /// Whether the cores are shared, as one thread sees it: the kernel preempted this thread (its count
-/// of involuntary context switches grew) twice within [`SHARED_FOR`]. A quiet host's occasional
+/// of involuntary context switches grew) twice within `SHARED_FOR`. A quiet host's occasional
 /// kernel work preempts a thread far less often than a competing job's time slices do, and
 /// parking does not count, so a host where only this process runs stays at [`SPIN`].
 #[derive(Clone, Copy, Debug)]
@@ -62,7 +68,7 @@ impl Contention {
         Self { looked: None, preemptions: 0, last_preempted: None, shared_until: None }
     }
 
-    /// How long to spin before parking, from the count as of at most [`LOOK_EVERY`] ago.
+    /// How long to spin before parking, from the count as of at most `LOOK_EVERY` ago.
     pub fn spin(&mut self) -> Duration {
         let now = Instant::now();
         if self.looked.is_none_or(|t| now.duration_since(t) >= LOOK_EVERY) {
@@ -108,8 +114,9 @@ fn involuntary_switches() -> Option<u64> {
     None
 }
 
-/// The type-erased job: a pointer to the caller's closure, valid until the caller sees `DONE`.
-struct Job(*mut (dyn FnMut() + Send + 'static));
+/// The type-erased job: a pointer to the caller's closure, valid until the caller sees `DONE`,
+/// and the job's number.
+struct Job(*mut (dyn FnMut() + Send + 'static), u64);
 // SAFETY: the pointee is `Send`, and `join` keeps it alive and untouched until the helper is done.
 unsafe impl Send for Job {}
 
@@ -117,17 +124,25 @@ struct Shared {
     state: AtomicU8,
     /// Whether the helper parks as soon as its job is done instead of spinning for the next one.
     rest_after: AtomicBool,
-    job: std::sync::Mutex<Option<Job>>,
-    /// The thread waiting for the current job, unparked by the helper when it is done.
-    caller: std::sync::Mutex<Option<std::thread::Thread>>,
+    job: Mutex<Option<Job>>,
+    /// The payload of a job that panicked (state [`PANICKED`]), for the caller to re-raise. The
+    /// helper hands it over instead of dropping it: a payload whose drop panics would end the
+    /// helper before it reports, and the caller would wait for it forever.
+    panic: Mutex<Option<Payload>>,
+    /// The thread waiting for a job and the job's number, unparked by the helper when that job is
+    /// done. The caller clears it once it has seen the job done, so an unpark never reaches it
+    /// after its join has returned (see [`PairWorker::wait`]).
+    caller: Mutex<Option<(thread::Thread, u64)>>,
 }
 
 /// One job slot, so one join at a time: `in_join` (a `Cell`, which also makes the type `!Sync`, so
 /// no two threads can join through one worker) refuses a join started from inside another.
 pub struct PairWorker {
     shared: Arc<Shared>,
-    handle: Option<JoinHandle<()>>,
+    handle: Option<thread::JoinHandle<()>>,
     in_join: std::cell::Cell<bool>,
+    /// Jobs posted so far; the number of the current one.
+    posted: std::cell::Cell<u64>,
     /// The joining thread's view; the helper keeps its own.
     caller_contention: std::cell::Cell<Contention>,
 }
@@ -137,21 +152,27 @@ impl PairWorker {
         let shared = Arc::new(Shared {
             state: AtomicU8::new(IDLE),
             rest_after: AtomicBool::new(false),
-            job: std::sync::Mutex::new(None),
-            caller: std::sync::Mutex::new(None),
+            job: Mutex::new(None),
+            panic: Mutex::new(None),
+            caller: Mutex::new(None),
         });
         let s = Arc::clone(&shared);
-        let handle = std::thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
+        let handle = thread::Builder::new().name("bppo-update".into()).spawn(move || helper_loop(&s))?;
         Ok(Self {
             shared,
             handle: Some(handle),
             in_join: std::cell::Cell::new(false),
+            posted: std::cell::Cell::new(0),
             caller_contention: std::cell::Cell::new(Contention::new()),
         })
     }
 
     /// Runs `a` here and `b` on the helper thread; returns when both have finished. A panic in
-    /// either is re-raised here after both have stopped. The helper then spins for the next job.
+    /// either is re-raised here, with its own payload (`a`'s when both panic), after both have
+    /// stopped. The helper then spins for the next job.
+    ///
+    /// # Panics
+    /// When called from inside a join on the same worker (from `a`, or through a `thread_local!`).
     pub fn join<A: FnOnce(), B: FnOnce() + Send>(&self, a: A, b: B) {
         self.join_resting(a, b, false)
     }
@@ -185,8 +206,10 @@ impl PairWorker {
         // finished with the closure (state DONE/PANICKED) before `call_b` goes out of scope, also
         // when `a` panics.
         let ptr: *mut (dyn FnMut() + Send + 'static) = unsafe { std::mem::transmute(ptr) };
-        *self.shared.caller.lock().unwrap() = Some(std::thread::current());
-        *self.shared.job.lock().unwrap() = Some(Job(ptr));
+        let number = self.posted.get().wrapping_add(1);
+        self.posted.set(number);
+        *self.shared.caller.lock().unwrap_or_else(|e| e.into_inner()) = Some((thread::current(), number));
+        *self.shared.job.lock().unwrap_or_else(|e| e.into_inner()) = Some(Job(ptr, number));
         self.shared.state.store(POSTED, Ordering::Release);
         if let Some(h) = &self.handle {
             h.thread().unpark();
@@ -195,46 +218,51 @@ impl PairWorker {
         let called_off = self.shared.state.compare_exchange(POSTED, IDLE, Ordering::AcqRel, Ordering::Acquire).is_ok();
         let rb = if called_off {
             // The helper never takes a job it did not move to RUNNING itself, so `call_b` is ours.
-            self.shared.job.lock().unwrap().take();
-            catch_unwind(AssertUnwindSafe(&mut call_b)).map_err(Some)
-        } else if self.wait() {
-            Ok(())
+            self.shared.job.lock().unwrap_or_else(|e| e.into_inner()).take();
+            catch_unwind(AssertUnwindSafe(&mut call_b))
         } else {
-            Err(None)
+            self.wait()
         };
-        if let Err(p) = ra {
-            resume_unwind(p);
-        }
-        match rb {
-            Ok(()) => {}
-            Err(Some(p)) => resume_unwind(p),
-            Err(None) => panic!("the update helper thread panicked"),
+        match (ra, rb) {
+            (Err(p), rb) => {
+                if let Err(q) = rb {
+                    drop_quietly(q);
+                }
+                resume_unwind(p)
+            }
+            (Ok(()), Err(q)) => resume_unwind(q),
+            (Ok(()), Ok(())) => {}
         }
     }
 
-    /// Waits for the posted job; false when it panicked.
-    fn wait(&self) -> bool {
+    /// Waits for the posted job; its panic's payload when it panicked.
+    fn wait(&self) -> std::thread::Result<()> {
         let mut contention = self.caller_contention.get();
         let spin = contention.spin();
         self.caller_contention.set(contention);
         let start = Instant::now();
         loop {
             match self.shared.state.load(Ordering::Acquire) {
-                DONE => {
+                state @ (DONE | PANICKED) => {
                     self.shared.state.store(IDLE, Ordering::Relaxed);
-                    return true;
-                }
-                PANICKED => {
-                    self.shared.state.store(IDLE, Ordering::Relaxed);
-                    return false;
+                    // The helper unparks the caller it finds here, under this lock, after storing
+                    // the state just read; cleared here, an unpark of this job reaches this thread
+                    // before the join returns or not at all (a later one would land in whatever
+                    // this thread waits on next, which `std` tolerates but a model checker's
+                    // `join` does not).
+                    *self.shared.caller.lock().unwrap_or_else(|e| e.into_inner()) = None;
+                    if state == DONE {
+                        return Ok(());
+                    }
+                    let payload = self.shared.panic.lock().unwrap_or_else(|e| e.into_inner()).take();
+                    return Err(payload.unwrap_or_else(|| Box::new("the update helper thread panicked")));
                 }
                 _ => {
-                    if start.elapsed() < spin {
+                    if still_spinning(start, spin) {
                         std::hint::spin_loop();
                     } else {
-                        // The helper unparks this thread once the job is done; a token left by an
-                        // earlier join only makes one more pass of this loop.
-                        std::thread::park();
+                        // The helper unparks this thread once the job is done.
+                        thread::park();
                     }
                 }
             }
@@ -256,11 +284,11 @@ fn helper_loop(s: &Shared) {
                 }
                 EXIT => return,
                 _ => {
-                    if spin && idle_since.elapsed() < spin_for {
+                    if spin && still_spinning(idle_since, spin_for) {
                         std::hint::spin_loop();
                     } else {
                         // `unpark` before `park` makes `park` return at once, so no post is missed.
-                        std::thread::park();
+                        thread::park();
                         idle_since = Instant::now();
                         spin = true;
                         spin_for = contention.spin();
@@ -268,16 +296,36 @@ fn helper_loop(s: &Shared) {
                 }
             }
         }
-        let job = s.job.lock().unwrap().take();
-        let ok = match job {
+        let job = s.job.lock().unwrap_or_else(|e| e.into_inner()).take();
+        let number = job.as_ref().map(|j| j.1);
+        let outcome = match job {
             // SAFETY: the poster keeps the closure alive until it sees DONE or PANICKED.
-            Some(Job(f)) => catch_unwind(AssertUnwindSafe(|| unsafe { (*f)() })).is_ok(),
-            None => true,
+            Some(Job(f, _)) => catch_unwind(AssertUnwindSafe(|| unsafe { (*f)() })),
+            None => Ok(()),
         };
-        s.state.store(if ok { DONE } else { PANICKED }, Ordering::Release);
-        if let Some(caller) = s.caller.lock().unwrap().as_ref() {
+        let state = match outcome {
+            Ok(()) => DONE,
+            Err(payload) => {
+                *s.panic.lock().unwrap_or_else(|e| e.into_inner()) = Some(payload);
+                PANICKED
+            }
+        };
+        s.state.store(state, Ordering::Release);
+        // Only the caller of this job, and only while it still waits for it (it clears the slot
+        // under this lock once it has seen the state above).
+        if let Some((caller, waiting_for)) = s.caller.lock().unwrap_or_else(|e| e.into_inner()).as_ref()
+            && Some(*waiting_for) == number
+        {
             caller.unpark();
         }
+    }
+}
+
+/// Drops a panic payload without letting a panic of its own `drop` escape (that panic's payload
+/// is leaked rather than dropped in turn).
+fn drop_quietly(payload: Payload) {
+    if let Err(from_drop) = catch_unwind(AssertUnwindSafe(move || drop(payload))) {
+        std::mem::forget(from_drop);
     }
 }
 
@@ -291,9 +339,70 @@ impl Drop for PairWorker {
     }
 }
 
-#[cfg(test)]
+#[cfg(all(test, not(loom)))]
 mod tests {
     use super::*;
+
+    static_assertions::assert_impl_all!(PairWorker: Send);
+    static_assertions::assert_not_impl_any!(PairWorker: Sync);
+    static_assertions::assert_impl_all!(UpdateThreads: Send);
+    static_assertions::assert_not_impl_any!(UpdateThreads: Sync);
+
+    fn message(payload: &Payload) -> String {
+        payload
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| payload.downcast_ref::<String>().cloned())
+            .unwrap_or_default()
+    }
+
+    /// A payload whose `drop` panics.
+    struct PanicsOnDrop;
+    impl Drop for PanicsOnDrop {
+        fn drop(&mut self) {
+            panic!("a panic payload that panics when dropped");
+        }
+    }
+
+    /// The helper used to drop a panic's payload before reporting, and died in a payload's drop
+    /// that panicked, leaving the caller parked forever; and it reported every panic as its own.
+    #[test]
+    fn a_helpers_panic_reaches_the_caller_with_its_own_payload() {
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let w = PairWorker::new().unwrap();
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                w.join(|| std::thread::sleep(Duration::from_millis(20)), || panic!("b failed on the helper"))
+            }));
+            let first = message(&r.unwrap_err());
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                w.join(|| std::thread::sleep(Duration::from_millis(20)), || std::panic::panic_any(PanicsOnDrop))
+            }));
+            let payload = r.unwrap_err();
+            let bomb = payload.is::<PanicsOnDrop>();
+            std::mem::forget(payload);
+            // Both panic: `a`'s payload, and `b`'s disposed of without a second panic.
+            let r = catch_unwind(AssertUnwindSafe(|| {
+                w.join(
+                    || {
+                        std::thread::sleep(Duration::from_millis(20));
+                        panic!("a failed")
+                    },
+                    || std::panic::panic_any(PanicsOnDrop),
+                )
+            }));
+            let both = message(&r.unwrap_err());
+            let mut after = 0;
+            w.join(|| (), || after = 1);
+            let _ = tx.send((first, bomb, both, after));
+        });
+        let (first, bomb, both, after) =
+            rx.recv_timeout(Duration::from_secs(30)).expect("a join whose helper panicked never returned");
+        assert_eq!(first, "b failed on the helper");
+        assert!(bomb, "the payload of b's panic itself");
+        assert_eq!(both, "a failed");
+        assert_eq!(after, 1, "the helper survives");
+    }
 
     /// Runs `n` minibatches through a pacer whose minibatches take `alone` or `with_helper` seconds
     /// per state; returns how many ran alone.
@@ -637,5 +746,99 @@ impl Pacer {
 impl Default for Pacer {
     fn default() -> Self {
         Self::new()
+    }
+}
+
+/// The join protocol under loom: every interleaving of the caller and the helper (with a bound on
+/// preemptions, `LOOM_MAX_PREEMPTIONS`, 4 unless set), with loom's atomics, mutexes, park and
+/// unpark. Each model ends by dropping the worker, so exit on drop is checked in every one.
+#[cfg(all(test, loom))]
+mod loom_tests {
+    use super::*;
+
+    /// Runs `f` under loom and returns the number of interleavings it explored.
+    fn check(f: impl Fn() + Sync + Send + 'static) -> usize {
+        let mut builder = loom::model::Builder::new();
+        builder.preemption_bound = builder.preemption_bound.or(Some(4));
+        let explored = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
+        let counter = std::sync::Arc::clone(&explored);
+        builder.check(move || {
+            counter.fetch_add(1, Ordering::Relaxed);
+            f()
+        });
+        let n = explored.load(Ordering::Relaxed);
+        eprintln!("loom explored {n} interleavings");
+        assert!(n > 1, "loom explored a single interleaving: the model has nothing to check");
+        n
+    }
+
+    /// Silences the panics these models raise on purpose (one per explored execution).
+    fn quiet_expected_panics() {
+        static ONCE: std::sync::Once = std::sync::Once::new();
+        ONCE.call_once(|| {
+            let default = std::panic::take_hook();
+            std::panic::set_hook(Box::new(move |info| {
+                let expected = info
+                    .payload()
+                    .downcast_ref::<&str>()
+                    .is_some_and(|m| m.starts_with("expected:") || m.contains("from inside a join"));
+                if !expected {
+                    default(info)
+                }
+            }));
+        });
+    }
+
+    /// Two joins whose `a` is empty: the helper takes `b`, or the caller calls it off and runs it,
+    /// in every order; either way each `b` runs once and its write is seen after the join.
+    #[test]
+    fn loom_each_b_runs_once_taken_or_called_off() {
+        check(|| {
+            let w = PairWorker::new().unwrap();
+            for i in 0..2u64 {
+                let (mut x, mut y) = (0, 0);
+                w.join(|| x = i + 1, || y += i + 10);
+                assert_eq!((x, y), (i + 1, i + 10));
+            }
+        });
+    }
+
+    #[test]
+    fn loom_a_join_then_rest_and_a_join() {
+        check(|| {
+            let w = PairWorker::new().unwrap();
+            let mut y = 0;
+            w.join_then_rest(|| (), || y += 1);
+            w.join(|| (), || y += 1);
+            assert_eq!(y, 2);
+        });
+    }
+
+    #[test]
+    fn loom_a_panic_in_b_is_reraised_with_its_payload() {
+        quiet_expected_panics();
+        check(|| {
+            let w = PairWorker::new().unwrap();
+            let r = catch_unwind(AssertUnwindSafe(|| w.join(|| (), || panic!("expected: b"))));
+            assert_eq!(r.unwrap_err().downcast_ref::<&str>(), Some(&"expected: b"));
+            let mut y = 0;
+            w.join(|| (), || y = 1);
+            assert_eq!(y, 1, "the worker takes jobs after a panic");
+        });
+    }
+
+    #[test]
+    fn loom_a_join_inside_a_join_is_refused() {
+        quiet_expected_panics();
+        check(|| {
+            let w = PairWorker::new().unwrap();
+            let mut y = 0;
+            let r = catch_unwind(AssertUnwindSafe(|| w.join(|| w.join(|| (), || ()), || y = 1)));
+            assert!(r.is_err());
+            assert_eq!(y, 1, "the outer b ran once");
+            let mut z = 0;
+            w.join(|| (), || z = 1);
+            assert_eq!(z, 1);
+        });
     }
 }
