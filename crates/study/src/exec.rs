@@ -126,7 +126,7 @@ impl StudyDir {
 
     /// Waits until no run directory of the study is held by a process. Holding the study lock, the
     /// only possible holders are jobs of a runner that was killed; they are being killed with it
-    /// (see [`die_with_parent`]) but may not have exited yet, and resuming their runs now would be
+    /// (see the private `die_with_parent`) but may not have exited yet, and resuming their runs now would be
     /// refused. A holder still there after `patience` is named in the error.
     pub fn wait_for_orphaned_jobs(&self, patience: std::time::Duration) -> Result<()> {
         let Ok(entries) = std::fs::read_dir(self.root.join("runs")) else { return Ok(()) };
@@ -353,6 +353,14 @@ impl StudyDir {
     }
 }
 
+/// The error of a job whose runner exited while the job was being started (ESRCH: no such
+/// process). A raw OS error, because it is made between fork and exec, where allocating is not
+/// allowed (`io::Error::other` would box its message).
+#[cfg(target_os = "linux")]
+fn runner_gone() -> std::io::Error {
+    std::io::Error::from_raw_os_error(libc::ESRCH)
+}
+
 /// Children die with the runner: a SIGKILLed `bppo study run` must not leave training processes
 /// writing into run directories that the next runner resumes. (PDEATHSIG fires when the spawning
 /// *thread* exits; each child is spawned and waited for by the same worker thread.)
@@ -360,8 +368,10 @@ fn die_with_parent(cmd: &mut Command) {
     #[cfg(target_os = "linux")]
     {
         use std::os::unix::process::CommandExt;
-        // SAFETY: prctl is async-signal-safe and touches no memory of the parent.
         let parent = std::process::id() as libc::pid_t;
+        // SAFETY: the closure runs in the child between fork and exec, where only async-signal-safe
+        // calls are allowed: prctl and getppid are, and it allocates nothing (an error from a raw
+        // OS error code holds no heap memory), nor touches memory of the parent.
         unsafe {
             cmd.pre_exec(move || {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
@@ -369,10 +379,49 @@ fn die_with_parent(cmd: &mut Command) {
                 }
                 // A parent that died before the prctl would never send the signal.
                 if libc::getppid() != parent {
-                    return Err(std::io::Error::other("the study runner exited while starting a job"));
+                    return Err(runner_gone());
                 }
                 Ok(())
             });
         }
+    }
+}
+
+#[cfg(all(test, target_os = "linux"))]
+mod tests {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    /// The system allocator, counting this thread's allocations.
+    struct Counting;
+    thread_local! {
+        static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+    }
+    // SAFETY: every call is passed to the system allocator unchanged; the count is a const-initialised
+    // thread-local `Cell`, which neither allocates nor re-enters the allocator.
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = ALLOCATIONS.try_with(|n| n.set(n.get() + 1));
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            unsafe { System.dealloc(ptr, layout) }
+        }
+    }
+    #[global_allocator]
+    static COUNTING: Counting = Counting;
+
+    /// What the child makes between fork and exec must not allocate (another thread of the parent
+    /// may have held the allocator's lock at the fork).
+    #[test]
+    fn the_error_made_between_fork_and_exec_allocates_nothing() {
+        let before = ALLOCATIONS.with(Cell::get);
+        let e = super::runner_gone();
+        let after = ALLOCATIONS.with(Cell::get);
+        assert_eq!(after - before, 0, "runner_gone allocated");
+        assert_eq!(e.raw_os_error(), Some(libc::ESRCH));
+        // The counter sees an allocation where there is one, so the check above can fail.
+        let boxed = std::io::Error::other("a message");
+        assert!(ALLOCATIONS.with(Cell::get) > after, "{boxed}");
     }
 }
