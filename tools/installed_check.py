@@ -3,12 +3,15 @@
     python3 tools/installed_check.py --wheel dist/bppo-*.whl --constraint python/requirements.lock \
         --constraint python/requirements-ml.lock --checkout .
 
-Creates a venv in a new temporary directory outside the checkout with the interpreter running this
+First checks that the wheel (and the sdist, and the wheel pip builds from it) carries
+``LICENSE-MIT`` and ``LICENSE-APACHE`` byte for byte as the checkout has them, named in its metadata
+with the licence expression. Then creates a venv in a new temporary directory outside the checkout with the interpreter running this
 script, installs ``WHEEL[all]`` under the project's locks (constraints) from PyPI, then runs every
 command below with the checkout, its ``.venv`` and ``target/`` out of reach: the working directory
 is a new empty one, ``PATH`` holds the venv and the system directories (no cargo), ``HOME`` and
 ``BPPO_MODEL_CACHE`` are new empty directories, no ``BPPO_*``/``CARGO*``/``VIRTUAL_ENV`` variable
-is passed. Every command runs under ``strace -f`` (file opens and execs); any path inside the
+is passed. The commands include every script of ``examples/`` (copied out of the checkout) with a
+budget of seconds, and its notebook executed by nbclient. Every command runs under ``strace -f`` (file opens and execs); any path inside the
 checkout that one of them opened or executed, or tried to, is a failure. Exit status 0 when every
 check passed, 1 otherwise (each failure named), 2 for bad arguments. The temporary directory is
 removed at the end, also on failure, unless ``--keep`` is given.
@@ -23,8 +26,10 @@ import re
 import shutil
 import subprocess
 import sys
+import tarfile
 import tempfile
 import time
+import zipfile
 
 SB3_MODEL = """
 import gymnasium as gym, bppo
@@ -40,6 +45,42 @@ for name in ("bppo:bppo/DogStand-v0", "bppo:bppo/MyoLegWalk-v0", "bppo:bppo/Boun
     obs, _ = env.reset(seed=0)
     obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
     print(name, env.observation_space.shape, env.action_space.shape, float(reward))
+"""
+
+# The licence the package declares and the texts it must carry, at the checkout's top level.
+LICENSE_EXPRESSION = "MIT OR Apache-2.0"
+LICENSE_FILES = ("LICENSE-MIT", "LICENSE-APACHE")
+
+INSTALLED_LICENSES = """
+import importlib.metadata as m
+d = m.distribution("bppo")
+print(d.metadata["License-Expression"])
+for f in d.files:
+    if f.parts[-2:-1] == ("licenses",):
+        print(f.name, len(f.read_text()))
+"""
+
+# Every script of examples/, copied out of the checkout and run against the installed wheel with a
+# budget of seconds: each exits non-zero when its own check or anything it calls fails.
+EXAMPLES = [
+    ("diagnose_sb3_ppo.py", ["--steps", "64", "--episodes", "2", "--json", "example-ppo.json"]),
+    ("diagnose_sb3_sac.py", ["--steps", "300", "--learning-starts", "100", "--episodes", "2"]),
+    ("sb3_executed_entropy.py", ["--env", "bppo/BoundedReach-v0", "--steps", "128", "--n-steps", "64",
+                                 "--episodes", "2", "--log-dir", "example-tb"]),
+    ("cleanrl_dog_stand.py", ["--steps", "4096", "--episodes", "2", "--out", "example-cleanrl"]),
+    ("load_bppo_run.py", ["--train-reach", "example-reach", "--train-steps", "4096", "--episodes", "2"]),
+]
+# The notebook version of diagnose_sb3_ppo.py, executed cell by cell in a Jupyter kernel of the
+# installed venv; its budget comes from these variables. The two tools are pinned here and installed
+# under the same constraints as the wheel.
+NOTEBOOK = "diagnose_sb3_ppo.ipynb"
+NOTEBOOK_ENV = {"BPPO_EXAMPLE_STEPS": "64", "BPPO_EXAMPLE_EPISODES": "2"}
+NOTEBOOK_TOOLS = ["nbclient==0.11.0", "ipykernel==7.4.0"]
+EXECUTE_NOTEBOOK = """
+import sys, nbformat, nbclient
+nb = nbformat.read(sys.argv[1], as_version=4)
+nbclient.NotebookClient(nb, timeout=900, kernel_name="python3").execute()
+print(sum(1 for c in nb.cells if c.cell_type == "code"), "code cells executed")
 """
 
 
@@ -103,6 +144,64 @@ class Check:
             print(f"FAIL {name}: {detail}")
 
 
+def license_texts(checkout: str) -> dict[str, bytes]:
+    texts = {}
+    for name in LICENSE_FILES:
+        with open(os.path.join(checkout, name), "rb") as f:
+            texts[name] = f.read()
+    return texts
+
+
+def metadata_licenses(metadata: str) -> tuple[str | None, list[str]]:
+    """The License-Expression and the License-File entries of a METADATA / PKG-INFO text."""
+    expression, files = None, []
+    for line in metadata.split("\n\n", 1)[0].splitlines():
+        key, _, value = line.partition(": ")
+        if key == "License-Expression":
+            expression = value.strip()
+        elif key == "License-File":
+            files.append(value.strip())
+    return expression, files
+
+
+def check_wheel_licenses(c: "Check", wheel: str, texts: dict[str, bytes], what: str) -> None:
+    """The wheel's .dist-info/licenses/ holds each licence text byte for byte, and METADATA names them."""
+    with zipfile.ZipFile(wheel) as z:
+        names = z.namelist()
+        dist_info = sorted({n.split("/", 1)[0] for n in names if n.split("/", 1)[0].endswith(".dist-info")})
+        if len(dist_info) != 1:
+            c.expect(f"{what}: one .dist-info", False, str(dist_info))
+            return
+        for name, text in texts.items():
+            member = f"{dist_info[0]}/licenses/{name}"
+            ok = member in names and z.read(member) == text
+            c.expect(f"{what}: {member} is the checkout's {name}", ok, "missing" if member not in names else "differs")
+        expression, files = metadata_licenses(z.read(f"{dist_info[0]}/METADATA").decode())
+    c.expect(f"{what}: METADATA License-Expression", expression == LICENSE_EXPRESSION, repr(expression))
+    c.expect(f"{what}: METADATA License-File entries", sorted(files) == sorted(texts), repr(files))
+
+
+def check_sdist_licenses(c: "Check", sdist: str, texts: dict[str, bytes]) -> None:
+    """The sdist has each licence text as a regular file at its top level, and PKG-INFO names them."""
+    with tarfile.open(sdist) as t:
+        top = {m.name.split("/", 1)[0] for m in t.getmembers()}
+        if len(top) != 1:
+            c.expect("sdist: one top-level directory", False, str(sorted(top)))
+            return
+        root = top.pop()
+        for name, text in texts.items():
+            try:
+                member = t.getmember(f"{root}/{name}")
+            except KeyError:
+                c.expect(f"sdist: {root}/{name}", False, "missing")
+                continue
+            ok = member.isfile() and t.extractfile(member).read() == text
+            c.expect(f"sdist: {root}/{name} is the checkout's {name}", ok, "not a regular file" if not member.isfile() else "differs")
+        expression, files = metadata_licenses(t.extractfile(f"{root}/PKG-INFO").read().decode())
+    c.expect("sdist: PKG-INFO License-Expression", expression == LICENSE_EXPRESSION, repr(expression))
+    c.expect("sdist: PKG-INFO License-File entries", sorted(files) == sorted(texts), repr(files))
+
+
 def main() -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--wheel", required=True)
@@ -147,6 +246,15 @@ def check(root: str, args, strace: str) -> int:
     subprocess.run([*pip, "--disable-pip-version-check", f"{wheel}[all]", *constraints], check=True, cwd=root)
     print(f"installed {os.path.basename(wheel)}[all] into a fresh venv in {time.monotonic() - started:.0f} s")
     c = Check(root, args.checkout, strace)
+    texts = license_texts(args.checkout)
+    check_wheel_licenses(c, wheel, texts, "wheel")
+    if args.sdist:
+        check_sdist_licenses(c, args.sdist, texts)
+    installed = c.run("python: the installed distribution's licence files", ["python", "-c", INSTALLED_LICENSES])
+    if installed:
+        expected = [LICENSE_EXPRESSION] + sorted(f"{n} {len(t.decode())}" for n, t in texts.items())
+        lines = installed.stdout.splitlines()
+        c.expect("installed licence files", lines[:1] + sorted(lines[1:]) == expected, installed.stdout)
 
     version = c.run("bppo --version", ["bppo", "--version"])
     if version:
@@ -181,6 +289,17 @@ def check(root: str, args, strace: str) -> int:
         c.expect("a .cleanrl_model and TensorBoard events", len(models) == 1 and glob.glob(os.path.join(c.work, "cleanrl", "*", "events.out.tfevents.*")), str(models))
         if models:
             c.run("bppo diagnose of the .cleanrl_model", ["bppo", "diagnose", models[0], "--env", "bppo/BoundedReach-v0", "--episodes", "2"])
+    examples = os.path.join(root, "examples")
+    shutil.copytree(os.path.join(args.checkout, "examples"), examples)
+    scripts = sorted(n for n in os.listdir(examples) if n.endswith(".py"))
+    c.expect("every example script is run", scripts == sorted(s for s, _ in EXAMPLES), str(scripts))
+    for script, argv in EXAMPLES:
+        c.run(f"examples/{script}", ["python", os.path.join(examples, script), *argv])
+    subprocess.run([*pip, "--disable-pip-version-check", *NOTEBOOK_TOOLS, *constraints], check=True, cwd=root)
+    c.env.update(NOTEBOOK_ENV)
+    c.run(f"examples/{NOTEBOOK} (nbclient)", ["python", "-c", EXECUTE_NOTEBOOK, os.path.join(examples, NOTEBOOK)])
+    for key in NOTEBOOK_ENV:
+        del c.env[key]
     if c.run("bppo study run quick --scale 0.01", ["bppo", "study", "run", "quick", "--scale", "0.01", "--dir", "study"], 1800):
         report = os.path.join(c.work, "study/report/index.html")
         c.expect("study report", os.path.isfile(report), f"{report} missing")
@@ -226,6 +345,7 @@ def from_sdist(root: str, sdist: str, constraints: list[str], c: Check) -> None:
         return
     built = [os.path.join(out, n) for n in os.listdir(out) if n.endswith(".whl")]
     print(f"ok   sdist built into {os.path.basename(built[0])} in {time.monotonic() - started:.0f} s")
+    check_wheel_licenses(c, built[0], license_texts(c.checkout), "wheel built from the sdist")
     venv = os.path.join(root, "sdist-venv")
     subprocess.run([sys.executable, "-m", "venv", venv], check=True)
     pip = [os.path.join(venv, "bin/python"), "-m", "pip", "install", "--quiet", "--no-cache-dir", "--disable-pip-version-check"]

@@ -1,4 +1,4 @@
-//! One name table per enum: [`named_enum!`] declares a plain enum together with the names of its
+//! One name table per enum: [`named_enum!`](crate::named_enum) declares a plain enum together with the names of its
 //! variants, and derives from that single table its serde form (a string), `FromStr` (with an error
 //! listing the accepted names), `Display`, and clap's `ValueEnum` (so command-line help and
 //! validation come from the same names). Every enum that a user spells in a config file, a study

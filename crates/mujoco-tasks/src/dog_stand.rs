@@ -309,7 +309,7 @@ impl DogStand {
 }
 
 impl DogStand {
-    /// [`Env::reset`] of this task, which cannot fail.
+    /// [`Env::reset`](envs::Env::reset) of this task, which cannot fail.
     pub fn reset(&mut self, seed: u64, obs: &mut [f64]) {
         self.reset_to_default_pose();
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -330,7 +330,7 @@ impl DogStand {
         self.write_observation(obs);
     }
 
-    /// [`Env::step`] of this task, which cannot fail.
+    /// [`Env::step`](envs::Env::step) of this task, which cannot fail.
     pub fn step(&mut self, action: &[f64], obs: &mut [f64]) -> StepOutcome {
         assert_eq!(action.len(), Self::ACTION_DIM, "dog-stand takes 38 actions");
         assert!(!self.needs_reset, "dog-stand stepped after the episode ended; call reset first");

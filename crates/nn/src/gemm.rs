@@ -16,6 +16,10 @@
 //! forward products 1.2-1.8x as fast, weight and input gradients 1.0-1.3x (the large weight
 //! gradients run at the FMA peak either way). Elsewhere (f64, CPUs without AVX-512F, operands
 //! whose `B` has no unit stride) the product is matrixmultiply's.
+//!
+//! [`DEPTH_BLOCK`]: crate::operand::DEPTH_BLOCK
+//! [`PANEL`]: crate::operand::PANEL
+//! [`TILE_ROWS`]: crate::operand::TILE_ROWS
 
 use crate::operand::{Operand, Shape, Write, check};
 use crate::real::Real;

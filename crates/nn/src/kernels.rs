@@ -18,7 +18,7 @@ pub(crate) fn panel_product_f32(
     panel_product_f32_at(simd::ceiling(), shape, a, b, c, panel)
 }
 
-/// [`panel_product_f32`] at the level `isa`: the kernel only where `isa` allows AVX-512.
+/// `panel_product_f32` at the level `isa`: the kernel only where `isa` allows AVX-512.
 pub fn panel_product_f32_at(
     isa: Isa,
     shape: Shape,
@@ -253,7 +253,7 @@ pub(crate) fn packed_rows_f32(x: &[f32], n_in: usize, panels: &[f32], out: &mut 
     packed_rows_f32_at(simd::ceiling(), x, n_in, panels, out)
 }
 
-/// [`packed_rows_f32`] at the level `isa`: the kernel only where `isa` allows AVX-512.
+/// `packed_rows_f32` at the level `isa`: the kernel only where `isa` allows AVX-512.
 pub fn packed_rows_f32_at(isa: Isa, x: &[f32], n_in: usize, panels: &[f32], out: &mut [f32]) -> bool {
     let rows = x.len().checked_div(n_in).unwrap_or(0);
     if rows == 0

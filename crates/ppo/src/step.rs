@@ -1,6 +1,6 @@
 //! One PPO gradient step on one minibatch, in the order of CleanRL's inner loop: forward the actor
 //! and the critic, the loss and its gradient with respect to the network outputs
-//! ([`minibatch_loss`]), backward through both networks, the global gradient-norm clip over every
+//! ([`minibatch_loss`](crate::loss::minibatch_loss)), backward through both networks, the global gradient-norm clip over every
 //! parameter (torch's `clip_grad_norm_`, actor + critic + log sigma together) and Adam. The trainer
 //! calls it for every minibatch of every epoch; the PyTorch reference test calls it on a minibatch
 //! of its own and compares every gradient and the Adam step.

@@ -120,7 +120,7 @@ pub fn myosuite_euler_to_quat(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
 
 impl ReferenceGait {
     /// Reads the CSV and computes e* by forward kinematics on `model` (any MyoLeg variant: only
-    /// kinematics is used). `tracked_qpos` are the qpos addresses of [`TRACKED_JOINTS`].
+    /// kinematics is used). `tracked_qpos` are the qpos addresses of [`TRACKED_JOINTS`](super::TRACKED_JOINTS).
     pub fn load(csv: &Path, model: &MjModel, tracked_qpos: &[usize; 14], period: f64) -> Result<Self> {
         if !(period.is_finite() && period > 0.0) {
             return Err(TaskError::Reference(format!("cycle-period {period} is not a positive number of seconds")));
