@@ -8,8 +8,11 @@ SB3's own), in the executed action space (`"executed"`: H(a), the paper's antith
 through the tanh map) or not at all (`"none"`, optionally with `mean_penalty="tanh2"` or `"l2"`).
 `TanhLatentAction` gives SB3 an unbounded latent action space that the environment executes
 through tanh. Besides SB3's own scalars, TensorBoard shows `bppo/latent_entropy`,
-`bppo/executed_entropy` and `bppo/mean_penalty`. At the end the model is diagnosed with the
-canonical evaluator. Needs the wheel's `[sb3]` and `[cleanrl]` extras (PyTorch, TensorBoard).
+`bppo/executed_entropy` and `bppo/mean_penalty`, and under `policy/` the geometry the bppo trainer
+writes every iteration (`bppo.sb3.GeometryCallback`, added by `bppo.sb3.PPO`: P11 / P10 / P01 at
+5%, mean log sigma, E|mu|, |mu| p95, the realized near-boundary share). A mean penalty is its own
+condition, so `--mean-penalty` trains without entropy (`--entropy none`). At the end the model is
+diagnosed with the canonical evaluator. Needs the wheel's `[sb3]` and `[cleanrl]` extras (PyTorch, TensorBoard).
 """
 
 import argparse
@@ -24,7 +27,8 @@ from bppo.adapters import sb3_policy
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="bppo/DogStand-v0")
-    p.add_argument("--entropy", choices=["latent", "executed", "none"], default="executed")
+    p.add_argument("--entropy", choices=["latent", "executed", "none"],
+                   help="default: executed, or none with --mean-penalty")
     p.add_argument("--mean-penalty", choices=["tanh2", "l2"])
     p.add_argument("--steps", type=int, default=1_000_000)
     p.add_argument("--n-steps", type=int, default=2048, help="steps per rollout")
@@ -32,6 +36,8 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--log-dir", default="tb", help="TensorBoard directory")
     args = p.parse_args()
+    if args.entropy is None:
+        args.entropy = "none" if args.mean_penalty else "executed"
 
     env = bppo.sb3.TanhLatentAction(gym.make(args.env), latent_bound=None)
     model = bppo.sb3.PPO("MlpPolicy", env, entropy=args.entropy, ent_coef=1e-3, mean_penalty=args.mean_penalty,

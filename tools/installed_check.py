@@ -68,7 +68,8 @@ EXAMPLES = [
     ("sb3_executed_entropy.py", ["--env", "bppo/BoundedReach-v0", "--steps", "128", "--n-steps", "64",
                                  "--episodes", "2", "--log-dir", "example-tb"]),
     ("cleanrl_dog_stand.py", ["--steps", "4096", "--episodes", "2", "--out", "example-cleanrl"]),
-    ("load_bppo_run.py", ["--train-reach", "example-reach", "--train-steps", "4096", "--episodes", "2"]),
+    ("load_bppo_run.py", ["--train-reach", "example-reach", "--train-steps", "4096", "--episodes", "2",
+                           "--plot", "example-diagnosis.png"]),
 ]
 # The notebook version of diagnose_sb3_ppo.py, executed cell by cell in a Jupyter kernel of the
 # installed venv; its budget comes from these variables. The two tools are pinned here and installed

@@ -4,7 +4,8 @@
 //!   directory `.mujoco/lib` that `mujoco-rs` links against (symlinks to the `mujoco==3.17.0`
 //!   wheel's `libmujoco.so.3.17.0`), then the `bppo` Python package (`crates/bppo-py`, built with
 //!   `maturin develop` into `.venv`). Idempotent; a few seconds when done.
-//! - `test [ARGS...]`: `setup`, then `cargo test --workspace [ARGS...]` (without `--workspace`
+//! - `test [ARGS...]`: `setup`, then (for the whole workspace) `cargo fmt --check`, clippy and the
+//!   checks of `docs`, then `cargo test --workspace [ARGS...]` (without `--workspace`
 //!   when ARGS name a package with `-p`) with the environment the
 //!   Python parity tests need (`BPPO_PYTHON`, `MUJOCO_GL=disable`), then the Python package's
 //!   pytest suite (`crates/bppo-py/tests`, against the CLI the same run built), then `wheel` and
@@ -13,8 +14,15 @@
 //! - `wheel`: the wheel users install, `dist/bppo-VERSION-cp310-abi3-manylinux_2_28_x86_64.whl`
 //!   (maturin linking with zig against glibc 2.28, checked by auditwheel with libmujoco excluded:
 //!   it comes from the `mujoco` wheel at run time), and the sdist `dist/bppo-VERSION.tar.gz`.
+//! - `loom`: the loom models of the thread primitives (`envs::crew`, `nn::threads`), built with
+//!   `--cfg loom` in `target/loom`; `test` runs them too.
 //! - `lock`: re-resolves `python/requirements.in` in a scratch venv and rewrites
 //!   `python/requirements.lock` (a maintainer's command; commit the result).
+//! - `docs`: `setup`, then the documentation checks that `test` also runs: `CITATION.cff` validated
+//!   by `cffconvert --validate`, `cargo doc --workspace --no-deps` with every rustdoc warning an
+//!   error, and the MkDocs site (`mkdocs.yml`: `docs/` and the Python API reference) built with
+//!   `--strict` into `target/site` (a broken link or a missing reference fails). The tools come from
+//!   `python/requirements-docs.lock`, in a venv of their own (`target/docs-venv`).
 //!
 //! Every failure is reported as one line naming what is missing and how to get it.
 
@@ -41,6 +49,13 @@ const WHEEL_LOCK: &str = "python/requirements-wheel.lock";
 const WHEEL_STAMP: &str = ".venv/.bppo-wheel-installed.lock";
 /// The platform tag of the wheel: glibc 2.28, the floor of the pinned mujoco wheel.
 const MANYLINUX: &str = "manylinux_2_28";
+/// cffconvert, MkDocs and mkdocstrings for `docs`, in a venv apart from `.venv` so that their
+/// dependencies can never move a pin of the project's environment.
+const DOCS_LOCK: &str = "python/requirements-docs.lock";
+const DOCS_VENV: &str = "target/docs-venv";
+const DOCS_STAMP: &str = "target/docs-venv/.bppo-installed.lock";
+/// Where `docs` writes the static site.
+const SITE_DIR: &str = "target/site";
 
 type Result<T> = std::result::Result<T, String>;
 
@@ -65,8 +80,15 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }),
         Some("quickstart") => setup(&root).and_then(|env| quickstart(&root, &env, &rest)),
+        Some("loom") => {
+            loom(&root, &std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into())).map(|_| ExitCode::SUCCESS)
+        }
+        Some("docs") => setup(&root).and_then(|_| docs(&root)).map(|_| {
+            println!("{}", root.join(SITE_DIR).join("index.html").display());
+            ExitCode::SUCCESS
+        }),
         other => Err(format!(
-            "unknown xtask command {:?}; expected one of: setup, test [CARGO TEST ARGS...], quickstart [STUDY RUN ARGS...], wheel, lock",
+            "unknown xtask command {:?}; expected one of: setup, test [CARGO TEST ARGS...], quickstart [STUDY RUN ARGS...], wheel, docs, loom, lock",
             other.unwrap_or("")
         )),
     };
@@ -132,7 +154,8 @@ fn pip_install_lock(root: &Path, python: &Path, lock: &str, stamp: &str, what: &
             python.display()
         ));
     }
-    eprintln!("xtask: installing {lock} into .venv ({what})");
+    let venv = python.parent().and_then(Path::parent).unwrap_or(python);
+    eprintln!("xtask: installing {lock} into {} ({what})", venv.display());
     let status = Command::new(python)
         .args(["-m", "pip", "install", "--disable-pip-version-check", "--no-cache-dir", "--quiet", "-r"])
         .arg(&lock_path)
@@ -285,6 +308,8 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
     let narrowed = args.iter().any(|a| a == "-p" || a == "--package" || a.to_string_lossy().starts_with("--package="));
     if !narrowed {
         lint(root, &cargo)?;
+        docs(root)?;
+        loom(root, &cargo)?;
     }
     let mut cmd = Command::new(cargo);
     cmd.current_dir(root).arg("test");
@@ -320,6 +345,25 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
         .env("MUJOCO_GL", "disable")
         .status()
         .map_err(|e| format!("cannot run pytest: {e}"))?;
+    // The typed API: mypy --strict on the package (its settings in crates/bppo-py/pyproject.toml),
+    // and the extension's stub against the extension itself, so a stub cannot drift.
+    let mut typed = true;
+    for (what, args) in [
+        (
+            "mypy --strict crates/bppo-py/python/bppo",
+            &["-m", "mypy", "--config-file", "crates/bppo-py/pyproject.toml", "crates/bppo-py/python/bppo"][..],
+        ),
+        ("python -m mypy.stubtest bppo._native", &["-m", "mypy.stubtest", "bppo._native"][..]),
+    ] {
+        eprintln!("xtask: {what}");
+        let status = Command::new(&env.python)
+            .current_dir(root)
+            .args(args)
+            .env("MUJOCO_GL", "disable")
+            .status()
+            .map_err(|e| format!("cannot run {what}: {e}"))?;
+        typed &= status.success();
+    }
     // The wheel as a user installs it: built, installed into a fresh venv outside the checkout with
     // the project's locks, and every entry point run with the checkout out of reach.
     let built = wheel(root, env)?;
@@ -334,7 +378,8 @@ fn test(root: &Path, env: &PythonEnv, args: &[OsString]) -> Result<ExitCode> {
         .args(["--constraint", LOCK, "--constraint", ML_LOCK, "--checkout", "."])
         .status()
         .map_err(|e| format!("cannot run tools/installed_check.py: {e}"))?;
-    Ok(if status_ok && py_status.success() && installed.success() { ExitCode::SUCCESS } else { ExitCode::from(1) })
+    let all_ok = status_ok && py_status.success() && typed && installed.success();
+    Ok(if all_ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 /// Processes of the Slurm test's private cluster (their command lines name its state directory,
@@ -344,6 +389,58 @@ fn daemons_left(root: &Path) -> Option<String> {
     let out = Command::new("pgrep").arg("-af").arg(state.as_os_str()).output().ok()?;
     let text = String::from_utf8_lossy(&out.stdout).trim().to_string();
     (!text.is_empty()).then_some(text)
+}
+
+/// The thread primitives' loom models (`envs::crew`, `nn::threads`): a build with `--cfg loom`, in
+/// which their atomics, mutexes, park / unpark and spawn are loom's, in a target directory of its
+/// own so that the flag does not rebuild the workspace's. Optimised: loom's exploration is the
+/// slow part (seconds at the models' preemption bound, `LOOM_MAX_PREEMPTIONS` to raise it).
+fn loom(root: &Path, cargo: &std::ffi::OsStr) -> Result<()> {
+    let what = "RUSTFLAGS='--cfg loom' cargo test --release -p envs -p nn --lib loom";
+    eprintln!("xtask: {what}");
+    let status = Command::new(cargo)
+        .current_dir(root)
+        .args(["test", "--release", "-p", "envs", "-p", "nn", "--lib", "--", "loom"])
+        .env("RUSTFLAGS", "--cfg loom")
+        .env("CARGO_TARGET_DIR", root.join("target/loom"))
+        .status()
+        .map_err(|e| format!("cannot run {what}: {e}"))?;
+    if !status.success() {
+        return Err(format!("`{what}` failed ({status}); a loom model found an interleaving that breaks the protocol"));
+    }
+    Ok(())
+}
+
+/// The documentation checks (module docs: `docs`), each a failure of the whole command.
+fn docs(root: &Path) -> Result<()> {
+    let python = root.join(DOCS_VENV).join("bin/python");
+    if !python.exists() {
+        let python3 = find_python3()?;
+        run_quiet(Command::new(&python3).args(["-m", "venv"]).arg(root.join(DOCS_VENV))).map_err(|e| {
+            format!("`{python3} -m venv {DOCS_VENV}` failed ({e}); on Debian/Ubuntu install python3-venv")
+        })?;
+    }
+    pip_install_lock(root, &python, DOCS_LOCK, DOCS_STAMP, "cffconvert, MkDocs, mkdocstrings")?;
+    let bin = root.join(DOCS_VENV).join("bin");
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let mut rustdoc = Command::new(cargo);
+    rustdoc.args(["doc", "--workspace", "--no-deps"]).env("RUSTDOCFLAGS", "-D warnings");
+    let mut cff = Command::new(bin.join("cffconvert"));
+    cff.args(["--validate", "-i", "CITATION.cff"]);
+    let mut site = Command::new(bin.join("mkdocs"));
+    site.args(["build", "--strict", "--site-dir", SITE_DIR]);
+    for (what, cmd) in [
+        ("cffconvert --validate -i CITATION.cff", &mut cff),
+        ("RUSTDOCFLAGS='-D warnings' cargo doc --workspace --no-deps", &mut rustdoc),
+        ("mkdocs build --strict (mkdocs.yml)", &mut site),
+    ] {
+        eprintln!("xtask: {what}");
+        let status = cmd.current_dir(root).status().map_err(|e| format!("cannot run {what}: {e}"))?;
+        if !status.success() {
+            return Err(format!("`{what}` failed ({status}); fix the findings above"));
+        }
+    }
+    Ok(())
 }
 
 /// The whole suite starts with the checks reviewers expect: `cargo fmt --check` and clippy with

@@ -32,6 +32,20 @@ pub(crate) fn f64_array<'py>(
     Ok((ro, shape))
 }
 
+/// `obj` as a float64 NumPy array: float64 arrays as they are, float32 and float16 arrays widened
+/// (exactly); anything else is a `ValueError` naming `name`.
+pub(crate) fn widened_f64<'py>(name: &str, obj: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyArrayDyn<f64>>> {
+    if let Ok(arr) = obj.cast::<PyArrayDyn<f64>>() {
+        return Ok(arr.clone());
+    }
+    let dtype = obj.getattr("dtype").map(|d| d.to_string()).unwrap_or_else(|_| obj.get_type().to_string());
+    if matches!(dtype.as_str(), "float32" | "float16") {
+        let wide = obj.call_method1("astype", ("float64",))?;
+        return Ok(wide.cast::<PyArrayDyn<f64>>()?.clone());
+    }
+    Err(PyValueError::new_err(format!("{name}: expected a float64 or float32 NumPy array, got {dtype}")))
+}
+
 /// The array's values in C (row-major) order: borrowed when C-contiguous, else copied.
 /// (`as_slice` also accepts Fortran-ordered arrays, in memory order, so contiguity is checked first.)
 pub(crate) fn flat<'a>(ro: &'a numpy::PyReadonlyArrayDyn<'_, f64>) -> Cow<'a, [f64]> {

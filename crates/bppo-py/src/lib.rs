@@ -12,8 +12,10 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 mod convert;
+mod diagnose;
 mod numerics;
 mod policy;
+mod rollout;
 mod tasks;
 
 use numerics::*;
@@ -51,9 +53,12 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(register_host, m)?)?;
     m.add("PYTHON_PACKAGES", gym_bridge::python::KNOWN_PACKAGES.to_vec())?;
     m.add_function(wrap_pyfunction!(cli_main, m)?)?;
+    m.add_function(wrap_pyfunction!(diagnose::canonical_eval, m)?)?;
     m.add_function(wrap_pyfunction!(geometry_report, m)?)?;
     m.add_function(wrap_pyfunction!(entropy, m)?)?;
     m.add_function(wrap_pyfunction!(matched_lambdas, m)?)?;
+    m.add_function(wrap_pyfunction!(resolve_objective, m)?)?;
+    m.add_function(wrap_pyfunction!(rollout::rollout_geometry, m)?)?;
     m.add_function(wrap_pyfunction!(executed_entropy_estimate, m)?)?;
     m.add_function(wrap_pyfunction!(temporal_metrics, m)?)?;
     m.add_function(wrap_pyfunction!(task_names, m)?)?;

@@ -196,3 +196,53 @@ pub(crate) fn temporal_metrics(
     let metrics = counts.expect("at least one episode").finish(control_period_s).map_err(value_error)?;
     serde_json::to_string(&metrics).map_err(value_error)
 }
+
+/// The bppo condition that a Python trainer's `entropy` (`latent`, `executed`, `none`) and
+/// `mean_penalty` (`tanh2`, `l2`, or none) name, resolved for `head` by the trainer's rule
+/// (`ppo::objective::Objective::resolve`, which refuses H(a) for a clip head): `(condition,
+/// lambda)`, lambda being `penalty_coef` or the coefficient matched to `ent_coef` (`None` without
+/// a penalty). A mean penalty with `ent_coef = 0` needs an explicit `penalty_coef`: the matched
+/// coefficient of no entropy is 0, which would silently train without the penalty.
+#[pyfunction]
+#[pyo3(signature = (entropy, mean_penalty, head, ent_coef, executed_samples=4, penalty_coef=None))]
+pub(crate) fn resolve_objective(
+    entropy: &str,
+    mean_penalty: Option<&str>,
+    head: &str,
+    ent_coef: f64,
+    executed_samples: usize,
+    penalty_coef: Option<f64>,
+) -> PyResult<(String, Option<f64>)> {
+    use ppo::objective::{Condition, EntropyKind, Objective};
+    let kind: EntropyKind = parse_enum("entropy", entropy)?;
+    let penalty: Option<MeanPenalty> = mean_penalty.map(|p| parse_enum("mean_penalty", p)).transpose()?;
+    let head: ppo::head::HeadKind = parse_enum("head", head)?;
+    if !(ent_coef.is_finite() && ent_coef >= 0.0) {
+        return Err(PyValueError::new_err(format!("ent_coef: got {ent_coef}, expected a finite value >= 0")));
+    }
+    if let Some(l) = penalty_coef
+        && !(l.is_finite() && l >= 0.0)
+    {
+        return Err(PyValueError::new_err(format!("penalty_coef: got {l}, expected a finite value >= 0")));
+    }
+    let Some(condition) = Condition::ALL.iter().copied().find(|c| c.entropy() == kind && c.penalty() == penalty) else {
+        return Err(PyValueError::new_err(format!(
+            "entropy {entropy:?} with mean_penalty {:?}: no bppo condition has both; a mean-penalty condition has no \
+             entropy term (entropy \"none\"), expected one of {}",
+            mean_penalty.unwrap_or("none"),
+            Condition::NAMES.join(", ")
+        )));
+    };
+    if let Some(p) = penalty
+        && penalty_coef.is_none()
+        && ent_coef == 0.0
+    {
+        return Err(PyValueError::new_err(format!(
+            "penalty_coef: mean_penalty {:?} with ent_coef = 0 has no matched lambda (it would be 0); give penalty_coef",
+            p.name()
+        )));
+    }
+    let objective =
+        Objective::resolve(condition, head, ent_coef, executed_samples, penalty_coef).map_err(value_error)?;
+    Ok((condition.name().to_string(), objective.penalty.map(|(_, l)| l)))
+}

@@ -1,6 +1,6 @@
 //! A frozen bppo checkpoint as a Python policy (`bppo.load_policy`).
 
-use numpy::{PyArray1, PyArray2, PyArrayMethods};
+use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -14,9 +14,16 @@ pub(crate) struct FrozenPolicy {
 }
 
 impl FrozenPolicy {
+    /// The checkpoint, for the evaluator.
+    pub(crate) fn run(&self) -> &eval::run::FrozenRun {
+        &self.run
+    }
+
     fn normalized(&self, obs: &Bound<'_, PyAny>) -> PyResult<(Vec<f64>, usize)> {
         let policy = self.run.policy();
-        let (ro, shape) = f64_array("obs", obs)?;
+        let arr = widened_f64("obs", obs)?;
+        let ro = arr.readonly();
+        let shape = ro.shape().to_vec();
         if shape.len() != 2 || shape[1] != policy.obs_dim() {
             return Err(PyValueError::new_err(format!(
                 "obs: shape {}, expected [B, {}]",
@@ -82,7 +89,7 @@ impl FrozenPolicy {
         self.run.policy().action_dim()
     }
 
-    /// The latent Gaussian of raw observations `obs` [B, obs_dim]: (mu [B, d], log sigma [B, d]).
+    /// The latent Gaussian of raw observations `obs` [B, obs_dim] (float64 or float32): (mu [B, d], log sigma [B, d]).
     fn __call__<'py>(&self, py: Python<'py>, obs: &Bound<'py, PyAny>) -> PyResult<(Matrix<'py>, Matrix<'py>)> {
         let policy = self.run.policy();
         let head = policy.head();

@@ -29,8 +29,10 @@ def _fixed_batch(model, n=16):
     return obs, actions
 
 
-@pytest.mark.parametrize("entropy", ["latent", "executed", "none"])
-@pytest.mark.parametrize("penalty", [None, "tanh2", "l2"])
+@pytest.mark.parametrize(
+    "entropy, penalty",
+    [("latent", None), ("executed", None), ("none", None), ("none", "tanh2"), ("none", "l2")],
+)
 def test_the_regulariser_is_the_conditions_term_on_sb3s_own_forward_pass(tmp_path, entropy, penalty):
     model = _model(tmp_path, entropy=entropy, mean_penalty=penalty)
     policy = model.policy
@@ -61,19 +63,26 @@ def test_the_regulariser_is_the_conditions_term_on_sb3s_own_forward_pass(tmp_pat
         assert policy.action_net.weight.grad is not None or entropy == "latent"
 
 
-def test_a_saved_model_reloads_with_its_condition_and_learns_on(tmp_path):
-    model = _model(tmp_path, entropy="executed", mean_penalty="tanh2")
-    model.learn(128)
+@pytest.mark.parametrize("entropy, penalty", [("executed", None), ("none", "tanh2")])
+def test_a_saved_model_reloads_with_its_condition_and_learns_on(tmp_path, entropy, penalty):
+    model = _model(tmp_path, entropy=entropy, mean_penalty=penalty)
+    # ent_coef is the user's c_ent, in the object and in the saved zip.
+    assert model.ent_coef == 1e-3
     path = tmp_path / "model.zip"
     model.save(path)
     loaded = bs.PPO.load(path, env=_reach(), device="cpu")
+    assert loaded.ent_coef == 1e-3
     assert loaded.condition == model.condition
     assert isinstance(loaded.policy, bs.BoundedActorCriticPolicy)
-    obs, actions = _fixed_batch(model)
+    # Both train identically: the same updates from the same weights, seed and environment.
+    for m in (model, loaded):
+        m.set_random_seed(5)
+        m.learn(128)
+    assert model.ent_coef == loaded.ent_coef == 1e-3
     for a, b in zip(model.policy.state_dict().values(), loaded.policy.state_dict().values()):
         assert torch.equal(a, b)
-    loaded.learn(64)
-    assert math.isfinite(loaded.logger.name_to_value.get("bppo/executed_entropy", float("nan")))
+    term = "bppo/executed_entropy" if entropy == "executed" else "bppo/mean_penalty"
+    assert math.isfinite(loaded.logger.name_to_value.get(term, float("nan")))
 
 
 def test_bad_conditions_are_refused_with_value_error(tmp_path):
@@ -85,6 +94,44 @@ def test_bad_conditions_are_refused_with_value_error(tmp_path):
         _model(tmp_path, ent_samples=3)
     with pytest.raises(ValueError, match="latent_bound: got -1"):
         _reach(latent_bound=-1)
+    # bppo's conditions: a mean penalty has no entropy term; with no entropy coefficient its lambda
+    # must be given.
+    with pytest.raises(ValueError, match="no bppo condition has both"):
+        _model(tmp_path, entropy="latent", mean_penalty="tanh2")
+    with pytest.raises(ValueError, match="ent_coef = 0 has no matched lambda"):
+        _model(tmp_path, entropy="none", mean_penalty="l2", ent_coef=0.0)
+    assert _model(tmp_path, entropy="none", mean_penalty="l2", ent_coef=0.0, penalty_coef=0.5).condition[
+        "penalty_coef"] == 0.5
+    with pytest.raises(TypeError):
+        bs.PPO("MlpPolicy", _reach(), "latent")  # the new arguments are keyword-only
+
+
+@pytest.mark.parametrize("condition", [{"entropy": "executed"}, {"entropy": "none", "mean_penalty": "tanh2"}])
+def test_an_env_without_an_executed_map_is_refused_naming_its_space(condition):
+    env = gym.make("bppo/BoundedReach-v0")
+    with pytest.raises(ValueError, match=r"action space Box\(-1\.0, 1\.0.*TanhLatentAction"):
+        bs.PPO("MlpPolicy", env, ent_coef=1e-3, n_steps=64, batch_size=32, device="cpu", **condition)
+    # The latent entropy needs no map: SB3's clip head.
+    bs.PPO("MlpPolicy", env, entropy="latent", ent_coef=1e-3, n_steps=64, batch_size=32, device="cpu")
+
+
+def test_the_executed_map_is_read_through_get_attr_in_subprocesses():
+    from stable_baselines3.common.vec_env import DummyVecEnv, SubprocVecEnv, VecNormalize
+
+    def make():
+        import bppo.sb3
+
+        return bppo.sb3.TanhLatentAction(gym.make("bppo/BoundedReach-v0", box="01"))
+
+    sub = SubprocVecEnv([make, make], start_method="spawn")
+    try:
+        assert bs.executed_map(sub) == "tanh01"
+        assert bs.executed_map(VecNormalize(sub)) == "tanh01"
+        model = bs.PPO("MlpPolicy", sub, entropy="executed", ent_coef=1e-3, n_steps=32, batch_size=32, device="cpu")
+        assert model.condition["squash"] == "tanh01"
+    finally:
+        sub.close()
+    assert bs.executed_map(DummyVecEnv([lambda: gym.make("bppo/BoundedReach-v0")])) is None
 
 
 def test_the_wrapper_exposes_the_latent_box_and_executes_tanh_onto_the_envs_bounds():

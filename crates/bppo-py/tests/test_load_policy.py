@@ -33,6 +33,14 @@ def test_a_checkpoint_acts_in_python_as_in_bppo_eval(tmp_path, bppo_bin):
         policy(obs)
     mu, log_std = policy(np.stack([obs, obs]))
     assert mu.shape == log_std.shape == (2, 3)
+    # float32 observations (what most Gymnasium environments return) are widened exactly.
+    batch32 = np.stack([obs, obs]).astype(np.float32)
+    mu32, _ = policy(batch32)
+    np.testing.assert_array_equal(mu32, policy(batch32.astype(np.float64))[0])
+    np.testing.assert_array_equal(policy.deterministic_actions(batch32),
+                                  policy.deterministic_actions(batch32.astype(np.float64)))
+    with pytest.raises(ValueError, match="obs: expected a float64 or float32 NumPy array, got int64"):
+        policy(np.zeros((1, 3 * 0 + obs.shape[0]), dtype=np.int64))
     # The executed map is low + (tanh u + 1) (high - low) / 2, tanh u to within rounding on [-1, 1].
     np.testing.assert_allclose(policy.deterministic_actions(obs[None, :])[0], np.tanh(mu[0]), rtol=0, atol=4e-16)
     # The canonical protocol on it from Python: the same geometry bppo eval reports.

@@ -85,9 +85,20 @@ def test_bppo_diagnose_cli_on_a_saved_zip(tmp_path, bppo_bin):
     assert "P10" in run.stdout and "P01" in run.stdout
     result = json.loads(out.read_text())
     inproc = bppo.diagnose(sb3_policy(PPO.load(tmp_path / "m.zip", device="cpu")), env, episodes=1, max_steps=40)
-    assert result["geometry"] == inproc.geometry.raw
+    # The file is the in-process Diagnosis's own JSON, under the CLI's schema.
+    expected = inproc.to_dict()
+    expected["evaluation_schema"] = expected.pop("schema")
+    assert result["schema"] == "bppo.diagnose/1" and result["evaluation_schema"] == "bppo.eval/2"
+    assert {k: result[k] for k in expected} == expected
     again = subprocess.run(args, capture_output=True, text=True)
     assert again.returncode == 2 and "exists" in again.stderr and len(again.stderr.strip().splitlines()) == 1
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(b"not a zip")
+    refused = subprocess.run([str(bppo_bin), "diagnose", str(bad), "--env", "bppo/DogStand-v0"], capture_output=True,
+                             text=True)
+    # The loader's own error, in one line.
+    assert refused.returncode == 2 and "not a readable SB3 zip (" in refused.stderr, refused.stderr
+    assert len(refused.stderr.strip().splitlines()) == 1
     missing = subprocess.run([str(bppo_bin), "diagnose", str(tmp_path / "no.zip"), "--env", "bppo/DogStand-v0"],
                              capture_output=True, text=True)
     assert missing.returncode == 2 and "no such file" in missing.stderr

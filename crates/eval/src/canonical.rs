@@ -12,7 +12,7 @@
 //! Both default to 0.05. Temporal flips are always the paper's |y| >= 0.9 boundary sets.
 
 use crate::error::Result;
-use envs::EnvFactory;
+use envs::{EnvFactory, TaskSpec};
 use geometry::cells::PolicyBatch;
 use geometry::maps::ActionBox;
 use geometry::margin::RangeMargin;
@@ -80,7 +80,11 @@ fn latent_tail(policy: &dyn PolicyEval, actor_out: &[f64], n: usize, b: f64) -> 
 
 /// The |y| threshold of margin `m` in the head's convention, in the normalized coordinate.
 pub fn occupancy_threshold(policy: &dyn PolicyEval, m: f64) -> Result<f64> {
-    let head = policy.head();
+    head_occupancy_threshold(policy.head(), m)
+}
+
+/// [`occupancy_threshold`] of a head.
+pub fn head_occupancy_threshold(head: &ppo::head::ActionHead, m: f64) -> Result<f64> {
     let margin: Margin = head.kind.margin(m)?;
     let bx = match head.boundary()? {
         Some(b) => b.executed_box(),
@@ -173,10 +177,21 @@ pub fn canonical_states(
     s: &EvalSettings,
     actions: &mut ActionStats,
 ) -> Result<Collected> {
+    policy_states(run.policy(), factory, run.task(), s, actions)
+}
+
+/// [`canonical_states`] of any policy on the tasks `factory` makes for `task`.
+pub fn policy_states(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    s: &EvalSettings,
+    actions: &mut ActionStats,
+) -> Result<Collected> {
     collect_folding(
-        run.policy(),
+        policy,
         factory,
-        run.task(),
+        task,
         s.eval_seed,
         Stream::Canonical,
         s.episodes,
@@ -186,25 +201,113 @@ pub fn canonical_states(
     )
 }
 
-/// Runs the canonical evaluation.
-pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<EvalResult> {
-    let policy = run.policy();
+/// What the canonical evaluation measures of a policy on a task, without the checkpoint it came
+/// from: the body of an [`EvalResult`], and optionally the geometry report of the same states at a
+/// sweep of margins (`bppo.diagnose` reports both from one set of episodes).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PolicyEvaluation {
+    pub episodes: usize,
+    pub control_dt: f64,
+    pub stochastic: Stochastic,
+    pub deterministic: Deterministic,
+    pub geometry: Option<GeometryReport>,
+    pub beta_log_dispersion: Option<f64>,
+    pub trace: Option<ActionTrace>,
+    /// States the stochastic episodes visited (the rows of `geometry`).
+    pub n_states: usize,
+    /// The geometry report at each margin of the sweep asked for (each read in the head's
+    /// convention); `None` when no sweep was asked or the head has no latent Gaussian.
+    pub sweep: Option<GeometryReport>,
+    /// Each dimension's cells at the evaluation margin and the |mu| histogram, when asked for.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub per_dimension: Option<PerDimension>,
+}
+
+/// What [`evaluate_policy`] reports beyond [`EvalResult`]'s fields.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Detail {
+    /// Margins of [`PolicyEvaluation::sweep`] (empty: none).
+    pub sweep: Vec<f64>,
+    /// Whether to fill [`PolicyEvaluation::per_dimension`].
+    pub per_dimension: bool,
+}
+
+/// Bins of [`PerDimension`]'s |mu| histogram.
+pub const ABS_MU_BINS: usize = 40;
+
+/// The four cells of each action dimension on its own, and the distribution of |mu| over every
+/// state and dimension, in the coordinates the cells are computed in
+/// (`ppo::head::ActionHead::geometry_rows`): the picture of where the means sit against the
+/// margin's band.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PerDimension {
+    /// Dimension i's cells at the evaluation margin (the head's convention).
+    pub cells: Vec<geometry::cells::FourCells>,
+    /// `ABS_MU_BINS + 1` equal-width bin edges from 0 to the largest |mu|.
+    pub abs_mu_edges: Vec<f64>,
+    /// States x dimensions with |mu| in each bin (the last bin closed).
+    pub abs_mu_counts: Vec<u64>,
+}
+
+/// [`PerDimension`] of `n` actor output rows at margin `m`; `None` for heads without a latent
+/// Gaussian.
+pub fn per_dimension(policy: &dyn PolicyEval, actor_out: &[f64], n: usize, m: f64) -> Result<Option<PerDimension>> {
+    let head = policy.head();
+    let Some(boundary) = head.boundary()? else { return Ok(None) };
+    let margin = head.kind.margin(m)?;
     let d = policy.action_dim();
-    let threshold = occupancy_threshold(policy, s.margin)?;
-    let is_clip = policy.head().kind == ppo::head::HeadKind::Clip;
-    // Clip heads also report occupancy at the margin read as a fraction of the range.
-    let mut thresholds = vec![threshold];
-    if is_clip {
-        thresholds.push(RangeMargin::new(s.margin)?.normalized_threshold());
+    let (mu, log_std) = head.geometry_rows(actor_out, policy.log_std(), n);
+    let per_state = log_std.len() == n * d;
+    let mut cells = Vec::with_capacity(d);
+    for i in 0..d {
+        let column: Vec<f64> = (0..n).map(|k| mu[k * d + i]).collect();
+        let sigmas: Vec<f64> = if per_state { (0..n).map(|k| log_std[k * d + i]).collect() } else { vec![log_std[i]] };
+        let batch = PolicyBatch::new(&column, &sigmas, n, 1)?;
+        cells.push(boundary.cells(&batch, &margin)?.cells);
     }
-    let mut stoch_actions = ActionStats::new(d, thresholds)?;
-    let mut stoch = canonical_states(run, factory, s, &mut stoch_actions)?;
-    let actor_out = stoch.take_actor_out();
-    let mut det_actions = ActionStats::new(d, vec![threshold])?;
+    let largest = mu.iter().fold(0.0_f64, |a, x| a.max(x.abs()));
+    let top = if largest > 0.0 { largest } else { 1.0 };
+    let abs_mu_edges = (0..=ABS_MU_BINS).map(|b| top * b as f64 / ABS_MU_BINS as f64).collect();
+    let mut abs_mu_counts = vec![0_u64; ABS_MU_BINS];
+    for x in mu.iter() {
+        let bin = (x.abs() / top * ABS_MU_BINS as f64) as usize;
+        abs_mu_counts[bin.min(ABS_MU_BINS - 1)] += 1;
+    }
+    Ok(Some(PerDimension { cells, abs_mu_edges, abs_mu_counts }))
+}
+
+/// Runs the canonical evaluation of a checkpoint.
+pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> Result<EvalResult> {
+    let e = evaluate_policy(run.policy(), factory, run.task(), s, &Detail::default())?;
+    Ok(EvalResult {
+        header: run.header(EVAL_SCHEMA, &s.to_json()),
+        checkpoint: run.checkpoint_ref(),
+        run: run.run_ref(),
+        episodes: e.episodes,
+        control_dt: e.control_dt,
+        stochastic: e.stochastic,
+        deterministic: e.deterministic,
+        beta_log_dispersion: e.beta_log_dispersion,
+        geometry: e.geometry,
+        trace: e.trace,
+    })
+}
+
+/// The canonical evaluation of any policy on the tasks `factory` makes for `task` (the protocol
+/// of [`evaluate`]), with the [`Detail`] asked for.
+pub fn evaluate_policy(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    s: &EvalSettings,
+    detail: &Detail,
+) -> Result<PolicyEvaluation> {
+    let (mut stoch_actions, mut det_actions) = mode_stats(policy, s)?;
+    let stoch = policy_states(policy, factory, task, s, &mut stoch_actions)?;
     let det = collect_folding(
         policy,
         factory,
-        run.task(),
+        task,
         s.eval_seed,
         Stream::Canonical,
         s.episodes,
@@ -212,9 +315,77 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         Record::ACTIONS,
         &mut |e| det_actions.add(e),
     )?;
-    let control_dt = factory.make(run.task())?.spec().control_dt;
+    summarise(policy, factory, task, s, detail, (stoch, stoch_actions), (det, det_actions))
+}
+
+/// [`evaluate_policy`] with every episode of both modes side by side
+/// ([`crate::collect::collect_side_by_side`]): the policy is called once per step on a batch of
+/// states, one instance per episode. The same numbers wherever the policy gives a state the same
+/// outputs in a batch as alone.
+pub fn evaluate_policy_side_by_side(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    s: &EvalSettings,
+    detail: &Detail,
+) -> Result<PolicyEvaluation> {
+    let (mut stoch_actions, mut det_actions) = mode_stats(policy, s)?;
+    let groups = [(Mode::Stochastic, Record::CANONICAL_STOCHASTIC), (Mode::Deterministic, Record::ACTIONS)];
+    let mut collected = crate::collect::collect_side_by_side(
+        policy,
+        factory,
+        task,
+        s.eval_seed,
+        Stream::Canonical,
+        s.episodes,
+        &groups,
+    )?
+    .into_iter();
+    let (mut stoch, mut det) = (collected.next().unwrap_or_default(), collected.next().unwrap_or_default());
+    // The same folds, in episode order, as the episodes one at a time.
+    for e in &mut stoch.episodes {
+        stoch_actions.add(e)?;
+    }
+    for e in &mut det.episodes {
+        det_actions.add(e)?;
+    }
+    summarise(policy, factory, task, s, detail, (stoch, stoch_actions), (det, det_actions))
+}
+
+/// The executed-action statistics of the stochastic and the deterministic episodes.
+fn mode_stats(policy: &dyn PolicyEval, s: &EvalSettings) -> Result<(ActionStats, ActionStats)> {
+    let d = policy.action_dim();
+    let threshold = occupancy_threshold(policy, s.margin)?;
+    // Clip heads also report occupancy at the margin read as a fraction of the range.
+    let mut thresholds = vec![threshold];
+    if policy.head().kind == ppo::head::HeadKind::Clip {
+        thresholds.push(RangeMargin::new(s.margin)?.normalized_threshold());
+    }
+    Ok((ActionStats::new(d, thresholds)?, ActionStats::new(d, vec![threshold])?))
+}
+
+/// Everything [`PolicyEvaluation`] reports, from both modes' episodes and their action statistics.
+fn summarise(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    s: &EvalSettings,
+    detail: &Detail,
+    (mut stoch, stoch_actions): (Collected, ActionStats),
+    (det, det_actions): (Collected, ActionStats),
+) -> Result<PolicyEvaluation> {
+    let d = policy.action_dim();
+    let threshold = occupancy_threshold(policy, s.margin)?;
+    let is_clip = policy.head().kind == ppo::head::HeadKind::Clip;
+    let actor_out = stoch.take_actor_out();
+    let control_dt = factory.make(task)?.spec().control_dt;
     let n = stoch.n_states();
     let geometry = geometry_report(policy, &actor_out, n, &[s.margin])?;
+    let sweep = match detail.sweep.as_slice() {
+        [] => None,
+        margins => geometry_report(policy, &actor_out, n, margins)?,
+    };
+    let per_dimension = if detail.per_dimension { per_dimension(policy, &actor_out, n, s.margin)? } else { None };
 
     let realized = stoch_actions.occupancy(0);
     // Binomial standard error treating components as independent: a yardstick for "agrees with
@@ -246,10 +417,7 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
         near_boundary: det_actions.occupancy(0),
         temporal: det_actions.temporal(control_dt)?,
     };
-    Ok(EvalResult {
-        header: run.header(EVAL_SCHEMA, &s.to_json()),
-        checkpoint: run.checkpoint_ref(),
-        run: run.run_ref(),
+    Ok(PolicyEvaluation {
         episodes: s.episodes,
         control_dt,
         stochastic,
@@ -258,6 +426,9 @@ pub fn evaluate(run: &FrozenRun, factory: &dyn EnvFactory, s: &EvalSettings) -> 
             .then(|| mean_log_dispersion(policy.head(), policy.log_std(), &actor_out, n)),
         geometry,
         trace: stoch_actions.trace(threshold),
+        n_states: n,
+        sweep,
+        per_dimension,
     })
 }
 

@@ -7,9 +7,10 @@
 //! observation, and the canonical evaluator needs none of that.
 
 use crate::error::{EvalError, Result};
-use envs::{Env, EnvFactory, TaskSpec};
+use envs::{Env, EnvFactory, EnvSpec, TaskSpec};
 use ppo::head::ClipCounts;
 use ppo::policy::PolicyEval;
+use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use std::sync::Mutex;
 
@@ -200,11 +201,17 @@ pub fn run_episode(
     run_episode_on(env.as_mut(), policy, eval_seed, stream, index, mode, record)
 }
 
-/// Episode `index` on `env` (whatever it did before: the reset determines the episode).
+/// An executed action component `a` of the box `[lo, hi]` in the normalized coordinate
+/// y = 2 (a - lo) / (hi - lo) - 1, where every near-boundary threshold is read.
+pub fn normalized_action(a: f64, lo: f64, hi: f64) -> f64 {
+    2.0 * (a - lo) / (hi - lo) - 1.0
+}
+
 /// The most steps an episode's arrays are reserved for up front (Dog-Stand's 1000; longer
 /// episodes grow them).
 const RESERVE_STEPS: usize = 1000;
 
+/// Episode `index` on `env` (whatever it did before: the reset determines the episode).
 pub fn run_episode_on(
     env: &mut dyn Env,
     policy: &dyn PolicyEval,
@@ -214,84 +221,224 @@ pub fn run_episode_on(
     mode: Mode,
     record: Record,
 ) -> Result<Episode> {
-    let spec = env.spec().clone();
-    if spec.obs_dim != policy.obs_dim() || spec.action_dim != policy.action_dim() {
-        return Err(EvalError::Input(format!(
-            "task {} has obs/action dims {}/{} but the policy expects {}/{}",
-            spec.name,
-            spec.obs_dim,
-            spec.action_dim,
-            policy.obs_dim(),
-            policy.action_dim()
-        )));
+    let mut run = EpisodeRun::start(env, policy, eval_seed, stream, index, mode, record)?;
+    loop {
+        let out = policy.actor_outputs_raw(run.obs(), 1);
+        if run.step(env, &out)? {
+            return Ok(run.finish());
+        }
     }
-    let d = spec.action_dim;
-    let mut obs = vec![0.0; spec.obs_dim];
-    env.reset(reset_seed(eval_seed, stream, index), &mut obs)?;
-    let mut rng = noise_rng(eval_seed, stream, index);
-    let mut sample = vec![0.0; d];
-    let mut action = vec![0.0; d];
-    let mut ep = Episode::default();
-    // Full-length episodes are the common case; reserving avoids regrowing (and re-faulting) the
-    // arrays, which otherwise shows up as ~10% kernel time on Dog-Stand. A task without a time
-    // limit (`usize::MAX`, e.g. dm_control through Shimmy, which truncates by itself) reserves
-    // for the longest native episode only.
-    let t = spec.max_episode_steps.clamp(1, RESERVE_STEPS);
-    let keep_samples = record.samples && mode == Mode::Stochastic;
-    if record.raw_obs {
-        ep.raw_obs.reserve_exact(t * spec.obs_dim);
-    }
-    if record.actor_out {
-        ep.actor_out.reserve_exact(t * policy.head().actor_outputs());
-    }
-    if record.y {
-        ep.y.reserve_exact(t * d);
-    }
-    if keep_samples {
-        ep.samples.reserve_exact(t * d);
-    }
-    let gsde = policy.head().gsde.is_some();
-    let (mut norm, mut noise) = (vec![0.0; spec.obs_dim], Vec::new());
-    for t in 0..spec.max_episode_steps.max(1) {
-        let out = policy.actor_outputs_raw(&obs, 1);
+}
+
+/// One episode in progress: its reset, noise stream and record. [`EpisodeRun::step`] takes the
+/// policy's actor outputs at [`EpisodeRun::obs`], so one episode at a time ([`run_episode_on`])
+/// and many side by side ([`collect_side_by_side`]) run the same steps.
+pub struct EpisodeRun<'p> {
+    policy: &'p dyn PolicyEval,
+    spec: EnvSpec,
+    mode: Mode,
+    record: Record,
+    keep_samples: bool,
+    gsde: bool,
+    obs: Vec<f64>,
+    norm: Vec<f64>,
+    noise: Vec<f64>,
+    sample: Vec<f64>,
+    action: Vec<f64>,
+    rng: ChaCha8Rng,
+    t: usize,
+    ep: Episode,
+    done: bool,
+}
+
+impl<'p> EpisodeRun<'p> {
+    /// Resets `env` for episode `index` of `stream`.
+    pub fn start(
+        env: &mut dyn Env,
+        policy: &'p dyn PolicyEval,
+        eval_seed: u64,
+        stream: Stream,
+        index: u64,
+        mode: Mode,
+        record: Record,
+    ) -> Result<Self> {
+        let spec = env.spec().clone();
+        if spec.obs_dim != policy.obs_dim() || spec.action_dim != policy.action_dim() {
+            return Err(EvalError::Input(format!(
+                "task {} has obs/action dims {}/{} but the policy expects {}/{}",
+                spec.name,
+                spec.obs_dim,
+                spec.action_dim,
+                policy.obs_dim(),
+                policy.action_dim()
+            )));
+        }
+        let d = spec.action_dim;
+        let mut obs = vec![0.0; spec.obs_dim];
+        env.reset(reset_seed(eval_seed, stream, index), &mut obs)?;
+        let mut ep = Episode::default();
+        // Full-length episodes are the common case; reserving avoids regrowing (and re-faulting)
+        // the arrays, which otherwise shows up as ~10% kernel time on Dog-Stand. A task without a
+        // time limit (`usize::MAX`, e.g. dm_control through Shimmy, which truncates by itself)
+        // reserves for the longest native episode only.
+        let t = spec.max_episode_steps.clamp(1, RESERVE_STEPS);
+        let keep_samples = record.samples && mode == Mode::Stochastic;
         if record.raw_obs {
-            ep.raw_obs.extend_from_slice(&obs);
+            ep.raw_obs.reserve_exact(t * spec.obs_dim);
         }
         if record.actor_out {
-            ep.actor_out.extend_from_slice(&out);
-        }
-        match mode {
-            Mode::Stochastic => {
-                if gsde {
-                    policy.normalize_obs(&obs, &mut norm);
-                }
-                policy.sample_step(&norm, &out, t, &mut noise, &mut rng, &mut sample, &mut ep.clip)?;
-                policy.execute(&sample, &mut action, &mut ep.clip);
-                if keep_samples {
-                    ep.samples.extend_from_slice(&sample);
-                }
-            }
-            Mode::Deterministic => policy.deterministic_action(&out, &mut action)?,
+            ep.actor_out.reserve_exact(t * policy.head().actor_outputs());
         }
         if record.y {
+            ep.y.reserve_exact(t * d);
+        }
+        if keep_samples {
+            ep.samples.reserve_exact(t * d);
+        }
+        Ok(Self {
+            policy,
+            mode,
+            record,
+            keep_samples,
+            gsde: policy.head().gsde.is_some(),
+            norm: vec![0.0; spec.obs_dim],
+            obs,
+            noise: Vec::new(),
+            sample: vec![0.0; d],
+            action: vec![0.0; d],
+            rng: noise_rng(eval_seed, stream, index),
+            t: 0,
+            ep,
+            done: false,
+            spec,
+        })
+    }
+
+    /// The raw observation the next action is taken at.
+    pub fn obs(&self) -> &[f64] {
+        &self.obs
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    /// One step on `env` (the environment the episode was started on) with the policy's actor
+    /// outputs `out` at [`EpisodeRun::obs`]; true when the episode is over (the task ended it, or
+    /// its step limit was reached).
+    pub fn step(&mut self, env: &mut dyn Env, out: &[f64]) -> Result<bool> {
+        let (policy, ep, d) = (self.policy, &mut self.ep, self.spec.action_dim);
+        if self.record.raw_obs {
+            ep.raw_obs.extend_from_slice(&self.obs);
+        }
+        if self.record.actor_out {
+            ep.actor_out.extend_from_slice(out);
+        }
+        match self.mode {
+            Mode::Stochastic => {
+                if self.gsde {
+                    policy.normalize_obs(&self.obs, &mut self.norm);
+                }
+                policy.sample_step(
+                    &self.norm,
+                    out,
+                    self.t,
+                    &mut self.noise,
+                    &mut self.rng,
+                    &mut self.sample,
+                    &mut ep.clip,
+                )?;
+                policy.execute(&self.sample, &mut self.action, &mut ep.clip);
+                if self.keep_samples {
+                    ep.samples.extend_from_slice(&self.sample);
+                }
+            }
+            Mode::Deterministic => policy.deterministic_action(out, &mut self.action)?,
+        }
+        if self.record.y {
             for i in 0..d {
-                let (lo, hi) = (spec.action_low[i], spec.action_high[i]);
-                ep.y.push(2.0 * (action[i] - lo) / (hi - lo) - 1.0);
+                ep.y.push(normalized_action(self.action[i], self.spec.action_low[i], self.spec.action_high[i]));
             }
         }
-        let o = env.step(&action, &mut obs)?;
+        let o = env.step(&self.action, &mut self.obs)?;
         ep.ret += o.reward;
         ep.len += 1;
         if o.unstable {
             ep.unstable = true;
         }
-        if o.done() {
-            break;
+        self.t += 1;
+        self.done = o.done() || self.t >= self.spec.max_episode_steps.max(1);
+        Ok(self.done)
+    }
+
+    /// The episode's record.
+    pub fn finish(mut self) -> Episode {
+        // Episodes that end early give back what was reserved for a full-length one.
+        for v in [&mut self.ep.raw_obs, &mut self.ep.actor_out, &mut self.ep.y, &mut self.ep.samples] {
+            v.shrink_to_fit();
+        }
+        self.ep
+    }
+}
+
+/// Episodes `0..episodes` of `stream` for each `(mode, record)` group, all side by side on their
+/// own task instances: the policy is called once per step on the observations of every episode
+/// still running (one row each, groups in order, episodes in order within a group), and the
+/// instances step in parallel on the rayon pool. Each episode is the one [`run_episode_on`] runs
+/// (the same reset, noise stream and steps), so the records equal [`collect`]'s wherever the
+/// policy gives a state the same outputs in a batch as alone. Returns one [`Collected`] per
+/// group.
+pub fn collect_side_by_side(
+    policy: &dyn PolicyEval,
+    factory: &dyn EnvFactory,
+    task: &TaskSpec,
+    eval_seed: u64,
+    stream: Stream,
+    episodes: usize,
+    groups: &[(Mode, Record)],
+) -> Result<Vec<Collected>> {
+    if episodes == 0 {
+        return Err(EvalError::Input("episodes = 0: expected at least one episode".into()));
+    }
+    let mut lanes = Vec::with_capacity(groups.len() * episodes);
+    for &(mode, record) in groups {
+        for i in 0..episodes as u64 {
+            let mut env = factory.make(task)?;
+            let run = EpisodeRun::start(env.as_mut(), policy, eval_seed, stream, i, mode, record)?;
+            lanes.push((run, env));
         }
     }
-    // Episodes that end early give back what was reserved for a full-length one.
-    for v in [&mut ep.raw_obs, &mut ep.actor_out, &mut ep.y, &mut ep.samples] {
-        v.shrink_to_fit();
+    let w = policy.head().actor_outputs();
+    let mut obs = Vec::new();
+    let mut row = vec![0; lanes.len()];
+    loop {
+        obs.clear();
+        let mut k = 0;
+        for (l, (run, _)) in lanes.iter().enumerate() {
+            if !run.is_done() {
+                obs.extend_from_slice(run.obs());
+                row[l] = k;
+                k += 1;
+            }
+        }
+        if k == 0 {
+            break;
+        }
+        let out = policy.actor_outputs_raw(&obs, k);
+        lanes
+            .par_iter_mut()
+            .enumerate()
+            .filter(|(_, (run, _))| !run.is_done())
+            .try_for_each(|(l, (run, env))| run.step(env.as_mut(), &out[row[l] * w..(row[l] + 1) * w]).map(|_| ()))?;
     }
-    Ok(ep)
+    let mut lanes = lanes.into_iter();
+    Ok(groups
+        .iter()
+        .map(|_| Collected {
+            episodes: lanes.by_ref().take(episodes).map(|(run, _)| run.finish()).collect(),
+            obs_dim: policy.obs_dim(),
+            action_dim: policy.action_dim(),
+            actor_width: w,
+        })
+        .collect())
 }

@@ -108,6 +108,39 @@ fn two_evaluations_of_one_checkpoint_are_identical() {
 }
 
 #[test]
+fn episodes_side_by_side_are_the_episodes_one_at_a_time() {
+    use eval::canonical::{Detail, evaluate_policy, evaluate_policy_side_by_side};
+    use eval::collect::collect_side_by_side;
+    let tmp = tempfile::tempdir().unwrap();
+    // Pushed means: clipped and near-boundary actions in both modes.
+    let r = with_pushed_means(run(tmp.path(), "a", Condition::Latent, 3), 1.5);
+    let s = settings(5);
+    let detail = Detail { sweep: vec![0.01, 0.05], per_dimension: true };
+    let one = evaluate_policy(r.policy(), &BuiltinFactory, r.task(), &s, &detail).unwrap();
+    let side = evaluate_policy_side_by_side(r.policy(), &BuiltinFactory, r.task(), &s, &detail).unwrap();
+    assert_eq!(to_json_value(&one), to_json_value(&side));
+    // Every array of every episode, against `collect`.
+    let groups = [(Mode::Stochastic, Record::ALL), (Mode::Deterministic, Record::ALL)];
+    let both = collect_side_by_side(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 5, &groups).unwrap();
+    for (c, (mode, record)) in both.iter().zip(groups) {
+        let alone = collect(r.policy(), &BuiltinFactory, r.task(), 7, Stream::Canonical, 5, mode, record).unwrap();
+        assert_eq!(c.episodes.len(), 5);
+        for (a, b) in c.episodes.iter().zip(&alone.episodes) {
+            assert_eq!((a.len, a.ret.to_bits(), a.clip, a.unstable), (b.len, b.ret.to_bits(), b.clip, b.unstable));
+            for (x, y) in
+                [(&a.raw_obs, &b.raw_obs), (&a.actor_out, &b.actor_out), (&a.samples, &b.samples), (&a.y, &b.y)]
+            {
+                assert_eq!(bits(x), bits(y));
+            }
+        }
+    }
+    // The canonical result of the checkpoint is the policy's.
+    let e = evaluate(&r, &BuiltinFactory, &s).unwrap();
+    assert_eq!(to_json_value(&e.stochastic), to_json_value(&one.stochastic));
+    assert_eq!(to_json_value(&e.geometry), to_json_value(&one.geometry));
+}
+
+#[test]
 fn different_policies_see_the_same_resets_and_noise() {
     let tmp = tempfile::tempdir().unwrap();
     let a = run(tmp.path(), "a", Condition::Executed, 0);

@@ -1,6 +1,47 @@
 //! One row of `metrics.csv` and of the TensorBoard log per PPO iteration (rollout + update).
 
+use geometry::cells::PolicyBatch;
+use geometry::margin::RangeMargin;
 use serde::{Deserialize, Serialize};
+
+use crate::head::ActionHead;
+
+/// The geometry of a rollout's states that every iteration records: E|mu| over the states and
+/// dimensions, and the same-state four cells at the paper's 5% margin in the head's convention
+/// (`HeadKind::margin`). NaN for heads without a latent Gaussian. The trainer computes its metrics
+/// with it, and `bppo.sb3.GeometryCallback` and `bppo.cleanrl_ppo` theirs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RolloutGeometry {
+    pub mean_abs_mu: f64,
+    pub p11: f64,
+    pub p10: f64,
+    pub p01: f64,
+}
+
+impl RolloutGeometry {
+    /// The geometry of `n` actor output rows of `head` (`log_std`: the shared vector, empty for a
+    /// per-state log sigma).
+    pub fn compute(head: &ActionHead, actor_out: &[f64], log_std: &[f64], n: usize) -> RolloutGeometry {
+        let mut g = RolloutGeometry { mean_abs_mu: f64::NAN, p11: f64::NAN, p10: f64::NAN, p01: f64::NAN };
+        if !head.has_latent_gaussian() {
+            return g;
+        }
+        let ad = head.action_dim();
+        let (mu, _) = head.gaussian_rows(actor_out, log_std, n);
+        g.mean_abs_mu = mu.iter().map(|x| x.abs()).sum::<f64>() / (n * ad) as f64;
+        let margin = head.kind.margin(RangeMargin::paper_default().fraction());
+        let cells = (|| {
+            let boundary = head.boundary().ok()??;
+            let (mu, log_std) = head.geometry_rows(actor_out, log_std, n);
+            let batch = PolicyBatch::new(&mu, &log_std, n, ad).ok()?;
+            boundary.cells(&batch, &margin.ok()?).ok()
+        })();
+        if let Some(c) = cells {
+            (g.p11, g.p10, g.p01) = (c.cells.p11, c.cells.p10, c.cells.p01);
+        }
+        g
+    }
+}
 
 /// One row of `metrics.csv` (one rollout + update).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]

@@ -11,6 +11,8 @@ Bounded Continuous-Control PPO".
 """
 
 # libmujoco is the pinned wheel's; importing mujoco first loads that library for the extension.
+import os
+
 import mujoco as _mujoco  # noqa: F401
 
 from . import _native
@@ -19,12 +21,14 @@ from ._geometry import (
     CellsAtMargin,
     EntropySummary,
     FourCells,
+    GEOMETRY_SCALARS,
     GeometryReport,
     TemporalMetrics,
     entropy,
     executed_entropy_estimate,
     four_cells,
     matched_lambdas,
+    rollout_geometry,
     temporal_metrics,
 )
 from ._diagnose import Diagnosis, diagnose
@@ -34,15 +38,14 @@ from . import envs as _envs
 __version__ = _native.__version__
 
 
-def load_policy(run_dir, step=None) -> "_native.FrozenPolicy":
+def load_policy(run_dir: "str | os.PathLike[str]", step: "int | None" = None) -> "_native.FrozenPolicy":
     """A checkpoint of a bppo run (``bppo train``'s run directory; ``step`` default: the latest) as
     a Python callable on raw observations ``[B, obs_dim]``: ``policy(obs) -> (mu, log_std)``, each
     ``[B, d]``, the latent Gaussian after the run's frozen observation normaliser; ``.head``
     (``tanh``, ``clip``, ``beta``), ``.condition``, ``.task``, ``.step``, and
     ``.deterministic_actions(obs)``, the executed actions of ``bppo eval``'s deterministic
-    episodes. ``bppo.diagnose(policy, env, head=policy.head)`` diagnoses it on any environment."""
-    import os
-
+    episodes. ``bppo.diagnose(policy, env)`` runs ``bppo eval``'s evaluator on it in any environment
+    with the run's observation and action spaces (its head is the checkpoint's)."""
     return _native.FrozenPolicy(os.fspath(run_dir), step)
 
 
@@ -52,7 +55,7 @@ def _register_host() -> None:
     import importlib.util
     import sys
 
-    found = {}
+    found: dict[str, str | None] = {}
     for name in _native.PYTHON_PACKAGES:
         try:
             spec = importlib.util.find_spec(name)
@@ -74,6 +77,7 @@ __all__ = [
     "Diagnosis",
     "EntropySummary",
     "FourCells",
+    "GEOMETRY_SCALARS",
     "GeometryReport",
     "TemporalMetrics",
     "diagnose",
@@ -82,5 +86,6 @@ __all__ = [
     "four_cells",
     "load_policy",
     "matched_lambdas",
+    "rollout_geometry",
     "temporal_metrics",
 ]

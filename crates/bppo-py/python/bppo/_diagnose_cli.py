@@ -5,8 +5,10 @@ from its tensors; its observation statistics and action map from ``--obs-rms``, 
 ``MODEL.obs_rms.npz`` that ``bppo.cleanrl_ppo`` writes beside it; without either, raw
 observations and CleanRL's clip).
 
-Prints the four cells, the margin sweep, the mean statistics and the reading of P10 against P01;
-``--json FILE`` also writes them (the geometry object is the same JSON as ``bppo geometry``).
+Runs ``bppo eval``'s canonical evaluator on it (``bppo.diagnose``) and prints the four cells, the
+margin sweep, the mean statistics and the reading of P10 against P01; ``--json FILE`` also writes
+``Diagnosis.to_dict()`` (``bppo.eval/2``'s fields, its schema as ``evaluation_schema``) under the
+schema ``bppo.diagnose/1``, with ``model`` and ``env``.
 Exit status: 0 done, 2 bad input (one line on stderr naming the value).
 """
 
@@ -16,9 +18,14 @@ import argparse
 import json
 import os
 import sys
+from typing import TYPE_CHECKING, Any, Optional, Sequence
+
+if TYPE_CHECKING:
+    from bppo._diagnose import Diagnosis
+    from bppo.adapters import AdaptedPolicy
 
 
-def _parse(argv):
+def _parse(argv: Sequence[str]) -> argparse.Namespace:
     p = argparse.ArgumentParser(prog="bppo diagnose", description=__doc__.splitlines()[0])
     sub = p.add_subparsers(dest="command", required=True)
     d = sub.add_parser("diagnose", help="diagnose a saved Stable-Baselines3 model")
@@ -35,7 +42,7 @@ def _parse(argv):
     return p.parse_args(argv)
 
 
-def _kwargs(pairs):
+def _kwargs(pairs: Sequence[str]) -> dict[str, str]:
     out = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
@@ -45,7 +52,7 @@ def _kwargs(pairs):
     return out
 
 
-def diagnose_main(args) -> int:
+def diagnose_main(args: argparse.Namespace) -> int:
     import bppo
 
     if not os.path.isfile(args.model):
@@ -59,7 +66,7 @@ def diagnose_main(args) -> int:
     return 0
 
 
-def _cleanrl(args):
+def _cleanrl(args: argparse.Namespace) -> AdaptedPolicy:
     import numpy as np
     import torch
 
@@ -68,7 +75,7 @@ def _cleanrl(args):
     try:
         state = torch.load(args.model, map_location="cpu", weights_only=True)
     except Exception as e:  # noqa: BLE001  (any unreadable file is bad input)
-        raise ValueError(f"model {args.model!r}: not a readable torch state dict ({type(e).__name__})") from None
+        raise ValueError(f"model {args.model!r}: not a readable torch state dict ({_one_line(e)})") from None
     agent = cleanrl_agent(state)
     side = args.obs_rms or (args.model + ".obs_rms.npz" if os.path.isfile(args.model + ".obs_rms.npz") else None)
     rms, head = None, args.head
@@ -88,20 +95,32 @@ def _cleanrl(args):
     return cleanrl_policy(agent, obs_rms=rms, head=head or "clip")
 
 
-def _sb3(args, env):
-    from stable_baselines3 import A2C, PPO, SAC
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return f"{type(e).__name__}: {text}" if text else type(e).__name__
+
+
+def _sb3(args: argparse.Namespace, env: Any) -> AdaptedPolicy:
+    from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.save_util import load_from_zip_file
+    from stable_baselines3.sac.policies import SACPolicy
 
     from bppo.adapters import sb3_policy
 
-    model = None
-    for cls in (PPO, A2C, SAC):
-        try:
-            model = cls.load(args.model, device="cpu")
-            break
-        except Exception:  # noqa: BLE001  (the other algorithm's loader is tried next)
-            continue
-    if model is None:
-        raise ValueError(f"model {args.model!r}: not a loadable SB3 PPO, A2C or SAC zip")
+    # The zip names its policy class; the algorithm follows from it (PPO and A2C share SB3's
+    # ActorCriticPolicy, and only the policy is read), so the loader's own error is the one shown.
+    try:
+        data, _, _ = load_from_zip_file(args.model, device="cpu")
+    except Exception as e:  # noqa: BLE001  (an unreadable zip is bad input; its error is shown)
+        raise ValueError(f"model {args.model!r}: not a readable SB3 zip ({_one_line(e)})") from None
+    policy_class = (data or {}).get("policy_class")
+    if not isinstance(policy_class, type):
+        raise ValueError(f"model {args.model!r}: the zip names no policy class; expected an SB3 PPO, A2C or SAC model")
+    cls = SAC if issubclass(policy_class, SACPolicy) else PPO
+    try:
+        model = cls.load(args.model, device="cpu")
+    except Exception as e:  # noqa: BLE001  (the loader's error is bad input, shown as it is)
+        raise ValueError(f"model {args.model!r}: {cls.__name__}.load failed ({_one_line(e)})") from None
     vec_norm = None
     if args.vecnormalize:
         from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
@@ -111,7 +130,7 @@ def _sb3(args, env):
     return sb3_policy(model, vec_normalize=vec_norm)
 
 
-def _env(args):
+def _env(args: argparse.Namespace) -> Any:
     import gymnasium as gym
 
     if args.env.split(":")[-1].startswith("bppo/"):
@@ -120,37 +139,27 @@ def _env(args):
         import shimmy
 
         gym.register_envs(shimmy)
-    env = gym.make(args.env, **_kwargs(args.env_kwarg))
+    kwargs: dict[str, Any] = _kwargs(args.env_kwarg)
+    env = gym.make(args.env, **kwargs)
     if isinstance(env.observation_space, gym.spaces.Dict):
         env = gym.wrappers.FlattenObservation(env)
     return env
 
 
-def _report(args, result):
+def _report(args: argparse.Namespace, result: Diagnosis) -> None:
     print(result)
     if args.json_out:
-        out = {
-            "schema": "bppo.diagnose/1",
-            "model": os.path.abspath(args.model),
-            "env": args.env,
-            "head": result.head,
-            "box": list(result.box),
-            "episodes": result.episodes,
-            "eval_seed": result.eval_seed,
-            "states": result.states,
-            "stochastic_returns": result.stochastic_returns.tolist(),
-            "deterministic_returns": result.deterministic_returns.tolist(),
-            "realized_near_bound": result.realized_near_bound,
-            "geometry": result.geometry.raw,
-            "reading": result.reading(),
-        }
+        # The diagnosis's own JSON (bppo.eval/2's fields), under this file's schema.
+        out = result.to_dict()
+        out["evaluation_schema"] = out.pop("schema")
+        out.update({"schema": "bppo.diagnose/1", "model": os.path.abspath(args.model), "env": args.env})
         tmp = args.json_out + ".tmp"
         with open(tmp, "x") as f:
-            json.dump(out, f, indent=1)
+            json.dump(out, f, indent=1, sort_keys=True)
         os.replace(tmp, args.json_out)
 
 
-def main(argv=None) -> int:
+def main(argv: Optional[Sequence[str]] = None) -> int:
     args = _parse(sys.argv[1:] if argv is None else argv)
     try:
         return diagnose_main(args)

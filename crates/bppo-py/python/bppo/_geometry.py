@@ -4,17 +4,20 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
-from typing import Optional, Sequence
+from typing import Any, Optional, Sequence, Union
 
 import numpy as np
+import numpy.typing as npt
 
 from . import _native
 
 _MAPS = ("tanh01", "tanh11", "clip01", "clip11")
 _SQUASH_MAPS = ("tanh01", "tanh11")
 
+F64 = npt.NDArray[np.float64]
 
-def as_f64(name: str, x) -> np.ndarray:
+
+def as_f64(name: str, x: Any) -> F64:
     """``x`` as a float64 array: float64 arrays pass through uncopied; float32/float16 arrays and
     lists of numbers are widened (exactly); anything else raises ``ValueError`` naming ``name``."""
     if isinstance(x, np.ndarray):
@@ -49,7 +52,7 @@ class FourCells:
     interaction: float
 
     @classmethod
-    def _from(cls, d: dict) -> "FourCells":
+    def _from(cls, d: dict[str, Any]) -> "FourCells":
         return cls(**{k: d[k] for k in ("p11", "p10", "p01", "p00", "interaction")})
 
 
@@ -63,11 +66,11 @@ class CellsAtMargin:
     absolute_margin: Optional[float]
     range_fraction: Optional[float]
     latent_threshold: Optional[float]
-    thresholds: Optional[list]
+    thresholds: Optional[list[float]]
     cells: FourCells
 
     @classmethod
-    def _from(cls, d: dict) -> "CellsAtMargin":
+    def _from(cls, d: dict[str, Any]) -> "CellsAtMargin":
         return cls(
             d.get("margin"),
             d.get("absolute_margin"),
@@ -92,42 +95,47 @@ class GeometryReport:
     map: str
     n_states: int
     action_dim: int
-    log_std_shape: list
-    margins: list  # list[CellsAtMargin], in request order
+    log_std_shape: list[int]
+    margins: list[CellsAtMargin]  # in request order
     atoms: Optional[FourCells]  # clip maps only: the masses exactly at the bounds
     mean_abs_mu: float
     abs_mu_quantiles: AbsMuQuantiles
     mean_log_std: float
     frac_mu_outside: float
-    outside_box: list
-    raw: dict  # the JSON object itself, key for key what the CLI prints
+    outside_box: list[float]
+    raw: dict[str, Any]  # the JSON object itself, key for key what the CLI prints
 
     @property
     def cells(self) -> FourCells:
-        """The cells at the paper's 5% margin (every headline of the paper is at 5%), or at the one
-        margin the report has; otherwise ``ValueError`` (use :meth:`at`)."""
+        """The cells at the paper's 5% margin (every headline of the paper is at 5%; a fraction of
+        the range, or for a clip head's report an absolute distance of 0.05), or at the one margin
+        the report has; otherwise ``ValueError`` (use :meth:`at`)."""
         if len(self.margins) == 1:
             return self.margins[0].cells
-        for row in self.margins:
-            if row.margin is not None and abs(row.margin - 0.05) < 1e-12:
-                return row.cells
-        raise ValueError(f"cells: the report has margins {[r.margin for r in self.margins]} and no 5% row; use .at(margin)")
+        try:
+            return self.at(0.05)
+        except ValueError:
+            have = [r.margin if r.margin is not None else r.absolute_margin for r in self.margins]
+            raise ValueError(f"cells: the report has margins {have} and no 5% row; use .at(margin)") from None
 
     def at(self, margin: float) -> FourCells:
-        """The cells at ``margin`` (a fraction of the range, one of the report's margins)."""
+        """The cells at ``margin`` (one of the report's margins, as a fraction of the range or, in
+        a report with absolute margins, as a distance)."""
         for row in self.margins:
-            if row.margin is not None and abs(row.margin - margin) < 1e-12:
+            value = row.margin if row.margin is not None else row.absolute_margin
+            if value is not None and abs(value - margin) < 1e-12:
                 return row.cells
-        raise ValueError(f"margin: got {margin}, expected one of {[r.margin for r in self.margins]}")
+        have = [r.margin if r.margin is not None else r.absolute_margin for r in self.margins]
+        raise ValueError(f"margin: got {margin}, expected one of {have}")
 
 
 def four_cells(
-    mu,
-    log_std,
+    mu: npt.ArrayLike,
+    log_std: npt.ArrayLike,
     map: str = "tanh11",
     margins: Optional[Sequence[float]] = None,
     absolute_margin: Optional[float] = None,
-    box: Optional[tuple] = None,
+    box: Optional[tuple[npt.ArrayLike, npt.ArrayLike]] = None,
 ) -> GeometryReport:
     """Four cells, atoms (clip), E|mu| quantiles and the fraction of means outside the box.
 
@@ -150,11 +158,19 @@ def four_cells(
     ms = None if margins is None else [float(m) for m in margins]
     raw = json.loads(_native.geometry_report(mu, log_std, map, ms, absolute_margin, bounds))
     raw["log_std_shape"] = list(log_std.shape)
+    return report_from_json(raw, raw["map"])
+
+
+def report_from_json(raw: dict[str, Any], map_name: str) -> GeometryReport:
+    """A :class:`GeometryReport` of the JSON of a Rust ``GeometryReport`` (``bppo geometry --json``,
+    the ``geometry`` of ``bppo eval``), reported under ``map_name``."""
+    raw = dict(raw)
+    raw.setdefault("map", map_name)
     return GeometryReport(
         map=raw["map"],
         n_states=raw["n_states"],
         action_dim=raw["action_dim"],
-        log_std_shape=raw["log_std_shape"],
+        log_std_shape=raw.get("log_std_shape", []),
         margins=[CellsAtMargin._from(r) for r in raw["margins"]],
         atoms=FourCells._from(raw["atoms"]) if raw.get("atoms") else None,
         mean_abs_mu=raw["mean_abs_mu"],
@@ -181,14 +197,16 @@ class EntropySummary:
     latent_entropy: float
     executed_entropy_quadrature: float
     executed_entropy_estimate: float
-    grad_mu_quadrature: np.ndarray
-    grad_mu_estimate: np.ndarray
-    grad_log_std_quadrature: np.ndarray
-    grad_log_std_estimate: np.ndarray
-    raw: dict
+    grad_mu_quadrature: F64
+    grad_mu_estimate: F64
+    grad_log_std_quadrature: F64
+    grad_log_std_estimate: F64
+    raw: dict[str, Any]
 
 
-def entropy(mu, log_std, map: str = "tanh11", samples: int = 4, seed: int = 0) -> EntropySummary:
+def entropy(
+    mu: npt.ArrayLike, log_std: npt.ArrayLike, map: str = "tanh11", samples: int = 4, seed: int = 0
+) -> EntropySummary:
     """Latent and executed entropy with gradients, by quadrature and by the estimator.
 
     ``samples``: 1 (one plain draw) or an even K (K/2 antithetic pairs); ``seed``: the estimator's
@@ -201,7 +219,10 @@ def entropy(mu, log_std, map: str = "tanh11", samples: int = 4, seed: int = 0) -
     mu = as_f64("mu", mu)
     log_std = as_f64("log_std", log_std)
     raw = json.loads(_native.entropy(mu, log_std, map, samples, seed))
-    vec = lambda k: np.asarray(raw[k], dtype=np.float64)  # noqa: E731
+
+    def vec(k: str) -> F64:
+        return np.asarray(raw[k], dtype=np.float64)
+
     return EntropySummary(
         map=raw["map"],
         n_states=raw["n_states"],
@@ -219,7 +240,9 @@ def entropy(mu, log_std, map: str = "tanh11", samples: int = 4, seed: int = 0) -
     )
 
 
-def executed_entropy_estimate(mu, log_std, noise, map: str = "tanh11"):
+def executed_entropy_estimate(
+    mu: npt.ArrayLike, log_std: npt.ArrayLike, noise: npt.ArrayLike, map: str = "tanh11"
+) -> tuple[F64, F64, F64]:
     """The antithetic estimator of H(a) (``eq:hamean``) per state on given noise, in Rust:
     ``mu`` [N, d], ``log_std`` [d] or [N, d], ``noise`` [N, K/2, d] standard normals. Returns
     ``(values [N], grad_mu [N, d], grad_log_std [N, d])``, the gradients of H(a) itself."""
@@ -227,7 +250,7 @@ def executed_entropy_estimate(mu, log_std, noise, map: str = "tanh11"):
     return _native.executed_entropy_estimate(as_f64("mu", mu), as_f64("log_std", log_std), as_f64("noise", noise), map)
 
 
-def matched_lambdas(c_ent: float, margin: float = 0.05) -> dict:
+def matched_lambdas(c_ent: float, margin: float = 0.05) -> dict[str, float]:
     """The mean-penalty coefficients matched to ``c_ent`` at ``margin``: ``{"tanh2": ..., "l2": ...}``
     (their mean force equals H(a)'s, ``eq:hamean``, at the margin's latent threshold ``eq:ustar``; 0.0105263158 and 0.0012226438 for c_ent = 1e-3 at the 5% margin)."""
     tanh2, l2 = _native.matched_lambdas(float(c_ent), float(margin))
@@ -247,7 +270,9 @@ class TemporalMetrics:
     transitions: int
 
 
-def temporal_metrics(episodes, control_period_s: float, margin: float = 0.05) -> TemporalMetrics:
+def temporal_metrics(
+    episodes: Union[F64, Sequence[npt.ArrayLike]], control_period_s: float, margin: float = 0.05
+) -> TemporalMetrics:
     """Temporal metrics of executed actions in [-1, 1]: ``episodes`` is one [T, d] array
     or a list of them (one per episode); ``control_period_s`` the seconds per step."""
     if isinstance(episodes, np.ndarray) and episodes.ndim == 2:
@@ -257,3 +282,32 @@ def temporal_metrics(episodes, control_period_s: float, margin: float = 0.05) ->
         raise ValueError(f"control_period_s: got {control_period_s}, expected a positive number of seconds")
     raw = json.loads(_native.temporal_metrics(eps, float(control_period_s), float(margin)))
     return TemporalMetrics(**raw)
+
+
+#: The per-iteration geometry scalars of ``bppo train``, logged under ``policy/`` by
+#: ``bppo.sb3.GeometryCallback`` and ``bppo.cleanrl_ppo`` too.
+GEOMETRY_SCALARS = ("p11", "p10", "p01", "mean_log_std", "mean_abs_mu", "abs_mu_p95", "realized_near_boundary")
+
+
+def rollout_geometry(
+    head: str,
+    mu: npt.ArrayLike,
+    log_std: npt.ArrayLike,
+    low: npt.ArrayLike,
+    high: npt.ArrayLike,
+    executed: Optional[npt.ArrayLike] = None,
+) -> dict[str, float]:
+    """The geometry ``bppo train`` records every iteration, of a batch of states (Rust:
+    ``ppo::metrics::RolloutGeometry``, the trainer's own function): P11 / P10 / P01 at the 5%
+    margin in the head's convention (``clip``: absolute distance, ``tanh``: fraction of the
+    range), E|mu|, mean log sigma, the |mu| 95th percentile and, given the ``executed`` actions
+    [N, d] inside the box ``low``, ``high``, their realized near-boundary share at that margin
+    (NaN without them). ``mu``: [..., d]; ``log_std``: [d] or the shape of ``mu``."""
+    mu = np.asarray(as_f64("mu", mu))
+    mu = np.ascontiguousarray(mu.reshape(-1, mu.shape[-1]))
+    ls = np.asarray(as_f64("log_std", log_std))
+    ls = np.ascontiguousarray(ls.reshape(-1) if ls.size == mu.shape[1] else ls.reshape(mu.shape))
+    lo = [float(x) for x in np.asarray(low, np.float64).reshape(-1)]
+    hi = [float(x) for x in np.asarray(high, np.float64).reshape(-1)]
+    a = None if executed is None else np.ascontiguousarray(np.asarray(as_f64("executed", executed)).reshape(mu.shape))
+    return dict(_native.rollout_geometry(head, mu, ls, lo, hi, a))

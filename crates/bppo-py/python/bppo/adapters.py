@@ -11,7 +11,7 @@ on real SAC policies.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Any, Callable, Optional
 
 import numpy as np
 
@@ -20,26 +20,34 @@ import numpy as np
 class AdaptedPolicy:
     """A policy callable plus what ``diagnose`` needs to run it as its library does."""
 
-    policy: Callable
+    policy: Callable[[np.ndarray], tuple[Any, Any]]
     head: str
-    obs_transform: Optional[Callable] = None
+    obs_transform: Optional[Callable[[np.ndarray], Any]] = None
 
 
-def _obs_rms_transform(obs_rms, clip_obs: float):
+def _obs_rms_transform(obs_rms: Any, clip_obs: float) -> Optional[Callable[[np.ndarray], Any]]:
     """Gymnasium's ``NormalizeObservation`` statistics, frozen, with CleanRL's clip."""
     if obs_rms is None:
         return None
     mean, var = np.asarray(obs_rms.mean), np.asarray(obs_rms.var)
-    return lambda o: np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)  # noqa: E731
+
+    def transform(o: np.ndarray) -> Any:
+        return np.clip((o - mean) / np.sqrt(var + 1e-8), -clip_obs, clip_obs)
+
+    return transform
 
 
-def _vec_normalize_transform(vec_normalize):
+def _vec_normalize_transform(vec_normalize: Any) -> Optional[Callable[[np.ndarray], Any]]:
     if vec_normalize is None or not vec_normalize.norm_obs:
         return None
-    return lambda o: vec_normalize.normalize_obs(o)  # noqa: E731
+
+    def transform(o: np.ndarray) -> Any:
+        return vec_normalize.normalize_obs(o)
+
+    return transform
 
 
-def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
+def sb3_policy(model: Any, vec_normalize: Any = None) -> AdaptedPolicy:
     """An SB3 model with a diagonal Gaussian: on-policy (``PPO("MlpPolicy", ...)``, A2C) or SAC
     (its squashed Gaussian with a state-dependent log sigma, clamped to SB3's [-20, 2]).
 
@@ -55,7 +63,7 @@ def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
         if actor.use_sde:
             raise ValueError("model: a SAC policy with gSDE (use_sde=True); expected SAC's per-state Gaussian")
 
-        def call_sac(obs: np.ndarray):
+        def call_sac(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             with torch.no_grad():
                 x, _ = model.policy.obs_to_tensor(obs)
                 mean, log_std, _ = actor.get_action_dist_params(x)
@@ -69,7 +77,7 @@ def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
             f"model: action distribution {type(policy.action_dist).__name__}; expected a diagonal Gaussian policy"
         )
 
-    def call(obs: np.ndarray):
+    def call(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
             x, _ = policy.obs_to_tensor(obs)
             dist = policy.get_distribution(x).distribution
@@ -84,7 +92,7 @@ def sb3_policy(model, vec_normalize=None) -> AdaptedPolicy:
     return AdaptedPolicy(call, head, _vec_normalize_transform(vec_normalize))
 
 
-def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "clip") -> AdaptedPolicy:
+def cleanrl_policy(agent: Any, obs_rms: Any = None, clip_obs: float = 10.0, head: str = "clip") -> AdaptedPolicy:
     """A CleanRL ``ppo_continuous_action.py`` ``Agent`` (``actor_mean``, ``actor_logstd``).
 
     ``obs_rms``: the ``NormalizeObservation`` wrapper's running statistics the agent was trained
@@ -101,7 +109,7 @@ def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "cli
             raise ValueError(f"agent: has no {name}; expected a CleanRL ppo_continuous_action Agent")
     param = next(agent.parameters())
 
-    def call(obs: np.ndarray):
+    def call(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
             x = torch.as_tensor(obs, dtype=param.dtype, device=param.device)
             mu = agent.actor_mean(x)
@@ -111,7 +119,7 @@ def cleanrl_policy(agent, obs_rms=None, clip_obs: float = 10.0, head: str = "cli
     return AdaptedPolicy(call, head, _obs_rms_transform(obs_rms, clip_obs))
 
 
-def cleanrl_sac_policy(actor, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPolicy:
+def cleanrl_sac_policy(actor: Any, obs_rms: Any = None, clip_obs: float = 10.0) -> AdaptedPolicy:
     """CleanRL's SAC ``Actor`` (``sac_continuous_action.py``): ``actor(x)`` gives the mean and the
     state's log sigma (tanh-rescaled into [-5, 2]); the action is ``tanh u`` scaled onto the box."""
     import torch
@@ -121,7 +129,7 @@ def cleanrl_sac_policy(actor, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPo
             raise ValueError(f"actor: has no {name}; expected a CleanRL sac_continuous_action Actor")
     param = next(actor.parameters())
 
-    def call(obs: np.ndarray):
+    def call(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         with torch.no_grad():
             mean, log_std = actor(torch.as_tensor(obs, dtype=param.dtype, device=param.device))
         return mean.detach().double().cpu().numpy(), log_std.detach().double().cpu().numpy()
@@ -129,7 +137,7 @@ def cleanrl_sac_policy(actor, obs_rms=None, clip_obs: float = 10.0) -> AdaptedPo
     return AdaptedPolicy(call, "tanh", _obs_rms_transform(obs_rms, clip_obs))
 
 
-def cleanrl_agent(state: dict):
+def cleanrl_agent(state: dict[str, Any]) -> Any:
     """A CleanRL continuous-action ``Agent`` rebuilt from its state dict (a ``.cleanrl_model``
     file): the layer sizes are read from the tensors (``actor_mean.{0,2,...}.weight``), the hidden
     activation is CleanRL's tanh."""
@@ -140,7 +148,7 @@ def cleanrl_agent(state: dict):
     )
     if not keys or "actor_logstd" not in state:
         raise ValueError("model: not a CleanRL continuous-action state dict (no actor_mean.*.weight / actor_logstd)")
-    layers = []
+    layers: list[torch.nn.Module] = []
     for i, (index, key) in enumerate(keys):
         if index != 2 * i:
             raise ValueError(f"model: {key}: expected linear layers at actor_mean.0, .2, .4, ... with tanh between")

@@ -1,6 +1,14 @@
-"""PPO for continuous actions in CleanRL's single-file style, with the paper's Dog-Stand changes.
+"""PPO for continuous actions in CleanRL's single-file style, with the paper's Dog-Stand changes
+(the project's script; :mod:`bppo.cleanrl` runs CleanRL's own script files instead).
 
     python -m bppo.cleanrl_ppo --env-id bppo/DogStand-v0 --entropy executed --ent-coef 1e-3
+
+Flags are CleanRL's: booleans are flags with CleanRL's defaults (``--cuda`` / ``--no-cuda``,
+default on, used when CUDA is available; ``--save-model`` / ``--no-save-model``, default off; an
+explicit ``true`` / ``false`` value is accepted too); ``--track`` logs to Weights & Biases
+(``--wandb-project-name``, ``--wandb-entity``) and is refused with a clear message when wandb is
+not installed. Each iteration also logs the rollout's geometry under ``policy/`` (the names and
+the Rust function of ``bppo train`` and ``bppo.sb3.GeometryCallback``).
 
 The algorithm is CleanRL's ``ppo_continuous_action.py`` (written for this project, read top to
 bottom: arguments, ``make_env``, ``Agent``, then the loop: rollout, GAE, epochs of shuffled
@@ -12,8 +20,9 @@ What the paper changed, as options:
   original ``ClipAction``.
 * ``--entropy latent`` (CleanRL's ``c_ent H(u)``), ``executed`` (``c_ent H(a)``, the appendix's
   K-sample antithetic estimator with the stable log-Jacobian, ``bppo.torch.executed_entropy``) or
-  ``none``; ``--mean-penalty tanh2|l2`` adds ``(lambda / 2) E_s sum_i f(mu_i)`` with lambda matched
-  to ``--ent-coef`` unless ``--penalty-coef`` is given.
+  ``none``; ``--mean-penalty tanh2|l2`` (with ``--entropy none``, bppo's penalty conditions) adds
+  ``(lambda / 2) E_s sum_i f(mu_i)`` with lambda matched to ``--ent-coef`` unless
+  ``--penalty-coef`` is given (``--ent-coef 0`` needs it).
 
 Gymnasium 1.x: the vector environment resets an environment in the step that ends its episode
 (``AutoresetMode.SAME_STEP``), as CleanRL's Gymnasium 0.29 one did. TensorBoard events go to
@@ -32,14 +41,16 @@ import random
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Optional
+from typing import Any, Callable, Optional, Sequence
 
 import gymnasium as gym
 import numpy as np
 import torch
 import torch.nn as nn
 
+from . import _native
 from . import torch as bt
+from ._geometry import rollout_geometry
 from .envs import TanhLatentAction
 
 ENTROPIES = ("latent", "executed", "none")
@@ -52,7 +63,10 @@ class Args:
     exp_name: str = "cleanrl_ppo"
     seed: int = 1
     torch_deterministic: bool = True
-    cuda: bool = False
+    cuda: bool = True
+    track: bool = False
+    wandb_project_name: str = "cleanRL"
+    wandb_entity: Optional[str] = None
     env_id: str = "bppo/DogStand-v0"
     total_timesteps: int = 1_000_000
     learning_rate: float = 3e-4
@@ -91,12 +105,10 @@ class Args:
                 raise ValueError(f"{name}: got {getattr(self, name)!r}, expected one of {list(allowed)}")
         if self.mean_penalty is not None and self.mean_penalty not in PENALTIES:
             raise ValueError(f"mean_penalty: got {self.mean_penalty!r}, expected None or one of {list(PENALTIES)}")
-        if self.mean_penalty is not None and self.entropy != "none":
-            raise ValueError(f"mean_penalty {self.mean_penalty!r} with entropy {self.entropy!r}: the paper's penalty conditions have no entropy term (use --entropy none)")
-        if self.entropy == "executed" and self.action_map != "tanh":
-            raise ValueError("entropy 'executed' with action_map 'clip': clipping is not invertible and H(a) is not defined")
         if not (self.ent_samples >= 2 and self.ent_samples % 2 == 0):
             raise ValueError(f"ent_samples: got {self.ent_samples}, expected an even number >= 2 (antithetic pairs)")
+        # Which entropy and penalty pairs exist, for which head, and lambda: bppo's trainer rule.
+        penalty_coef(self)
         for name in ("num_envs", "num_steps", "num_minibatches", "update_epochs", "total_timesteps"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name}: got {getattr(self, name)}, expected a positive integer")
@@ -109,7 +121,8 @@ class Args:
         return self
 
 
-def parse_args(argv=None) -> Args:
+def parse_args(argv: Optional[Sequence[str]] = None) -> Args:
+    """The arguments of ``argv`` (default ``sys.argv[1:]``), checked (:meth:`Args.check`)."""
     parser = argparse.ArgumentParser(prog="python -m bppo.cleanrl_ppo", description=__doc__.split("\n\n")[0])
     for f in dataclasses.fields(Args):
         if f.name in ("batch_size", "minibatch_size", "num_iterations"):
@@ -117,7 +130,9 @@ def parse_args(argv=None) -> Args:
         flag = "--" + f.name.replace("_", "-")
         kind = {"int": int, "float": float, "str": str}.get(str(f.type).replace("Optional[", "").rstrip("]"), str)
         if f.type in ("bool", bool):
-            parser.add_argument(flag, type=_boolean, default=f.default, metavar="BOOL")
+            # CleanRL's (tyro's) boolean flags: --flag / --no-flag; "--flag true|false" also reads.
+            parser.add_argument(flag, type=_boolean, nargs="?", const=True, default=f.default, metavar="BOOL")
+            parser.add_argument("--no-" + flag[2:], dest=f.name, action="store_false")
         else:
             parser.add_argument(flag, type=kind, default=f.default)
     return Args(**vars(parser.parse_args(argv))).check()
@@ -131,8 +146,10 @@ def _boolean(text: str) -> bool:
     raise argparse.ArgumentTypeError(f"{text!r}: expected true or false")
 
 
-def make_env(env_id: str, action_map: str, gamma: float):
-    def thunk():
+def make_env(env_id: str, action_map: str, gamma: float) -> Callable[[], gym.Env[Any, Any]]:
+    """CleanRL's ``make_env`` thunk, with the action map (``tanh`` latent or CleanRL's clip)."""
+
+    def thunk() -> gym.Env[Any, Any]:
         if env_id.startswith("bppo/"):
             import bppo.envs  # noqa: F401  (registers bppo's Gymnasium ids)
         env = gym.make(env_id)
@@ -142,13 +159,14 @@ def make_env(env_id: str, action_map: str, gamma: float):
         env = gym.wrappers.NormalizeObservation(env)
         env = gym.wrappers.TransformObservation(env, lambda obs: np.clip(obs, -10, 10), env.observation_space)
         env = gym.wrappers.NormalizeReward(env, gamma=gamma)
-        env = gym.wrappers.TransformReward(env, lambda reward: np.clip(reward, -10, 10))
+        env = gym.wrappers.TransformReward(env, lambda reward: float(np.clip(float(reward), -10, 10)))
         return env
 
     return thunk
 
 
 def layer_init(layer: nn.Linear, std: float = math.sqrt(2), bias_const: float = 0.0) -> nn.Linear:
+    """CleanRL's initialisation: orthogonal weights with gain ``std``, constant bias."""
     nn.init.orthogonal_(layer.weight, std)
     nn.init.constant_(layer.bias, bias_const)
     return layer
@@ -175,19 +193,31 @@ class Agent(nn.Module):
         )
         self.actor_logstd = nn.Parameter(torch.zeros(1, action_dim))
 
-    def get_value(self, x):
-        return self.critic(x)
+    def get_value(self, x: torch.Tensor) -> torch.Tensor:
+        """The critic's value of observations ``x``."""
+        value: torch.Tensor = self.critic(x)
+        return value
 
-    def get_action_and_value(self, x, action=None):
+    def get_action_and_value(
+        self, x: torch.Tensor, action: Optional[torch.Tensor] = None
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """(latent action, its log-density, mean, log sigma, value); ``action`` given: its density."""
         mean = self.actor_mean(x)
         logstd = self.actor_logstd.expand_as(mean)
-        probs = torch.distributions.Normal(mean, logstd.exp())
+        probs: Any = torch.distributions.Normal(mean, logstd.exp())
         if action is None:
             action = probs.sample()
         return action, probs.log_prob(action).sum(1), mean, logstd, self.critic(x)
 
 
-def ppo_loss(agent: Agent, mb: dict, args: Args, squash: str, generator=None, noise=None):
+def ppo_loss(
+    agent: Agent,
+    mb: dict[str, torch.Tensor],
+    args: Args,
+    squash: str,
+    generator: Optional[torch.Generator] = None,
+    noise: Optional[torch.Tensor] = None,
+) -> tuple[torch.Tensor, dict[str, float]]:
     """The loss of one minibatch and its parts (floats): the clipped surrogate, the (clipped) value
     loss, the condition's regulariser ``-c_ent H`` or ``lambda P``. ``mb`` holds ``obs``,
     ``actions``, ``logprobs``, ``advantages``, ``returns``, ``values``; the executed entropy's
@@ -238,13 +268,19 @@ def ppo_loss(agent: Agent, mb: dict, args: Args, squash: str, generator=None, no
 
 
 def penalty_coef(args: Args) -> float:
-    """Lambda: the one given, or the coefficient matched to ``ent_coef`` (bppo's rule)."""
-    if args.penalty_coef is not None:
-        return args.penalty_coef
-    return bt.matched_lambda(args.mean_penalty, args.ent_coef or 1e-3)
+    """Lambda: the one given, or the coefficient matched to ``ent_coef`` (0 without a penalty).
+    The condition is resolved by bppo's trainer rule (``bppo._native.resolve_objective``, the
+    same call as ``bppo.sb3.PPO``): a mean penalty goes with ``--entropy none``, ``executed``
+    needs the tanh map, and ``--ent-coef 0`` with a penalty needs ``--penalty-coef``."""
+    from . import _native
+
+    _, lam = _native.resolve_objective(args.entropy, args.mean_penalty, args.action_map, float(args.ent_coef),
+                                       int(args.ent_samples), args.penalty_coef)
+    return 0.0 if lam is None else lam
 
 
-def main(argv=None) -> Path:
+def main(argv: Optional[Sequence[str]] = None) -> Path:
+    """Trains (module docs); returns the run directory of the TensorBoard events."""
     args = parse_args(argv)
     args.batch_size = int(args.num_envs * args.num_steps)
     args.minibatch_size = int(args.batch_size // args.num_minibatches)
@@ -253,6 +289,13 @@ def main(argv=None) -> Path:
     run_dir = Path(args.log_dir) / run_name
     from torch.utils.tensorboard import SummaryWriter
 
+    if args.track:
+        try:
+            import wandb
+        except ImportError:
+            raise ValueError("--track: wandb is not installed (pip install wandb), or leave --track out") from None
+        wandb.init(project=args.wandb_project_name, entity=args.wandb_entity, sync_tensorboard=True,
+                   config=vars(args), name=run_name, save_code=True)
     writer = SummaryWriter(str(run_dir))
     writer.add_text(
         "hyperparameters",
@@ -272,7 +315,11 @@ def main(argv=None) -> Path:
     )
     assert isinstance(envs.single_action_space, gym.spaces.Box), "only continuous action space is supported"
     squash = envs.envs[0].get_wrapper_attr("squash") if args.action_map == "tanh" else "tanh11"
-    obs_dim = int(np.prod(envs.single_observation_space.shape))
+    # The box ClipAction clips onto (its own action space is unbounded).
+    inner = envs.envs[0].unwrapped.action_space
+    assert isinstance(inner, gym.spaces.Box), "only continuous action space is supported"
+    executed_box = (np.asarray(inner.low, np.float64), np.asarray(inner.high, np.float64))
+    obs_dim = int(np.prod(envs.single_observation_space.shape or ()))
     action_dim = int(np.prod(envs.single_action_space.shape))
     agent = Agent(obs_dim, action_dim).to(device)
     optimizer = torch.optim.Adam(agent.parameters(), lr=args.learning_rate, eps=1e-5)
@@ -286,8 +333,9 @@ def main(argv=None) -> Path:
 
     global_step = 0
     start_time = time.time()
-    next_obs, _ = envs.reset(seed=args.seed)
-    next_obs = torch.Tensor(next_obs).to(device)
+    first_obs: Any
+    first_obs, _ = envs.reset(seed=args.seed)
+    next_obs: Any = torch.Tensor(first_obs).to(device)
     next_done = torch.zeros(args.num_envs).to(device)
 
     for iteration in range(1, args.num_iterations + 1):
@@ -305,10 +353,11 @@ def main(argv=None) -> Path:
             actions[step] = action
             logprobs[step] = logprob
 
-            next_obs, reward, terminations, truncations, infos = envs.step(action.cpu().numpy())
-            next_done = np.logical_or(terminations, truncations)
+            stepped: Any = envs.step(action.cpu().numpy())
+            step_obs, reward, terminations, truncations, infos = stepped
+            step_done = np.logical_or(terminations, truncations)
             rewards[step] = torch.tensor(reward).to(device).view(-1)
-            next_obs, next_done = torch.Tensor(next_obs).to(device), torch.Tensor(next_done).to(device)
+            next_obs, next_done = torch.Tensor(step_obs).to(device), torch.Tensor(step_done).to(device)
             if "episode" in infos:
                 for i in np.flatnonzero(infos.get("_episode", [])):
                     r, length = float(infos["episode"]["r"][i]), int(infos["episode"]["l"][i])
@@ -320,7 +369,7 @@ def main(argv=None) -> Path:
         with torch.no_grad():
             next_value = agent.get_value(next_obs).reshape(1, -1)
             advantages = torch.zeros_like(rewards).to(device)
-            lastgaelam = 0
+            lastgaelam: Any = 0
             for t in reversed(range(args.num_steps)):
                 if t == args.num_steps - 1:
                     nextnonterminal = 1.0 - next_done
@@ -331,6 +380,18 @@ def main(argv=None) -> Path:
                 delta = rewards[t] + args.gamma * nextvalues * nextnonterminal - values[t]
                 advantages[t] = lastgaelam = delta + args.gamma * args.gae_lambda * nextnonterminal * lastgaelam
             returns = advantages + values
+
+        # The rollout's geometry, as bppo train records it each iteration (the trainer's Rust function).
+        with torch.no_grad():
+            rollout_mu = agent.actor_mean(obs.reshape((-1, obs_dim))).double().cpu().numpy()
+            rollout_log_std = agent.actor_logstd.reshape(-1).double().cpu().numpy()
+        latent = actions.reshape((-1, action_dim)).double().cpu().numpy()
+        if args.action_map == "tanh":
+            executed = _native.execute("tanh", np.ascontiguousarray(latent.reshape(-1)), -1.0, 1.0).reshape(latent.shape)
+            box = (-np.ones(action_dim), np.ones(action_dim))
+        else:
+            executed, box = np.clip(latent, executed_box[0], executed_box[1]), executed_box
+        geometry = rollout_geometry(args.action_map, rollout_mu, rollout_log_std, box[0], box[1], executed)
 
         b = {
             "obs": obs.reshape((-1, obs_dim)),
@@ -350,7 +411,8 @@ def main(argv=None) -> Path:
                 loss, parts = ppo_loss(agent, {k: v[mb_inds] for k, v in b.items()}, args, squash, generator)
                 clipfracs.append(parts["clipfrac"])
                 optimizer.zero_grad()
-                loss.backward()
+                # torch leaves Tensor.backward unannotated.
+                loss.backward()  # type: ignore[no-untyped-call]
                 nn.utils.clip_grad_norm_(agent.parameters(), args.max_grad_norm)
                 optimizer.step()
             if args.target_kl is not None and parts["approx_kl"] > args.target_kl:
@@ -369,7 +431,8 @@ def main(argv=None) -> Path:
         writer.add_scalar("losses/approx_kl", parts["approx_kl"], global_step)
         writer.add_scalar("losses/clipfrac", np.mean(clipfracs), global_step)
         writer.add_scalar("losses/explained_variance", explained_var, global_step)
-        writer.add_scalar("policy/mean_log_std", agent.actor_logstd.mean().item(), global_step)
+        for name, scalar in geometry.items():
+            writer.add_scalar(f"policy/{name}", scalar, global_step)
         sps = int(global_step / (time.time() - start_time))
         print("SPS:", sps)
         writer.add_scalar("charts/SPS", sps, global_step)

@@ -15,10 +15,11 @@ limit), so no ``TimeLimit`` wrapper is added.
 
 from __future__ import annotations
 
-from typing import Any, Optional
+from typing import Any, Callable, Optional
 
 import gymnasium as gym
 import numpy as np
+import numpy.typing as npt
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 
@@ -32,7 +33,7 @@ TASKS = {
 }
 
 
-def _options(kwargs: dict) -> dict:
+def _options(kwargs: dict[str, Any]) -> dict[str, str]:
     out = {}
     for k, v in kwargs.items():
         if isinstance(v, bool):
@@ -41,14 +42,14 @@ def _options(kwargs: dict) -> dict:
     return out
 
 
-def _spaces(task):
+def _spaces(task: _native.Task) -> tuple[spaces.Box, spaces.Box, np.ndarray, np.ndarray, float, int]:
     obs_dim, action_dim, low, high, dt, max_steps = task.spec
     obs_space = spaces.Box(-np.inf, np.inf, shape=(obs_dim,), dtype=np.float64)
     act_space = spaces.Box(np.asarray(low, np.float32), np.asarray(high, np.float32), dtype=np.float32)
     return obs_space, act_space, np.asarray(low), np.asarray(high), dt, max_steps
 
 
-class BppoEnv(gym.Env):
+class BppoEnv(gym.Env[np.ndarray, np.ndarray]):
     """One native task instance. Actions are executed actions inside the task's box (float32 or
     float64; they are clipped to the box only to absorb float32 rounding, never more than 1e-6)."""
 
@@ -66,7 +67,8 @@ class BppoEnv(gym.Env):
         self.task_options = _options(options)
         self._needs_reset = True
 
-    def reset(self, *, seed: Optional[int] = None, options: Optional[dict] = None):
+    def reset(self, *, seed: Optional[int] = None, options: Optional[dict[str, Any]] = None) -> tuple[np.ndarray, dict[str, Any]]:
+        """The first observation of the episode of ``seed`` (module docs)."""
         super().reset(seed=seed)
         if seed is None:
             seed = int(self.np_random.integers(0, 2**63 - 1))
@@ -75,7 +77,8 @@ class BppoEnv(gym.Env):
         self._needs_reset = False
         return self._task.reset(int(seed)), {}
 
-    def step(self, action):
+    def step(self, action: Any) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """One control period with the executed ``action``; ``info["unstable"]``: the physics diverged."""
         if self._needs_reset:
             raise RuntimeError("step() called before reset() or after the episode ended; call reset()")
         a = _executed(action, self._low, self._high, "action")
@@ -84,16 +87,18 @@ class BppoEnv(gym.Env):
         return obs, reward, terminated, truncated, {"unstable": unstable}
 
     # MuJoCo tasks: the simulator state, for parity checks against dm_control.
-    def state(self):
+    def state(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The MuJoCo state (qpos, qvel, act)."""
         return self._task.state()
 
-    def reset_to_state(self, qpos, qvel, act):
+    def reset_to_state(self, qpos: npt.ArrayLike, qvel: npt.ArrayLike, act: npt.ArrayLike) -> np.ndarray:
+        """Starts an episode from a MuJoCo state; returns its observation."""
         self._needs_reset = False
         return self._task.reset_to_state(np.asarray(qpos, np.float64), np.asarray(qvel, np.float64),
                                          np.asarray(act, np.float64))
 
 
-def _executed(action, low, high, name):
+def _executed(action: Any, low: np.ndarray, high: np.ndarray, name: str) -> np.ndarray:
     a = np.asarray(action, dtype=np.float64)
     if a.shape[-1:] != low.shape:
         raise ValueError(f"{name}: shape {a.shape}, expected (..., {low.shape[0]})")
@@ -106,21 +111,27 @@ def _executed(action, low, high, name):
 
 
 class DogStandEnv(BppoEnv):
+    """``bppo/DogStand-v0`` (module docs)."""
+
     def __init__(self, render_mode: Optional[str] = None, **options: Any):
         super().__init__("dog-stand", render_mode, **options)
 
 
 class MyoLegWalkEnv(BppoEnv):
+    """``bppo/MyoLegWalk-v0`` (module docs)."""
+
     def __init__(self, render_mode: Optional[str] = None, **options: Any):
         super().__init__("myoleg-walk", render_mode, **options)
 
 
 class BoundedReachEnv(BppoEnv):
+    """``bppo/BoundedReach-v0`` (module docs)."""
+
     def __init__(self, render_mode: Optional[str] = None, **options: Any):
         super().__init__("bounded-reach", render_mode, **options)
 
 
-class BppoVectorEnv(VectorEnv):
+class BppoVectorEnv(VectorEnv[np.ndarray, np.ndarray, np.ndarray]):
     """N native instances stepped on Rust threads with the GIL released.
 
     Autoreset mode: ``AutoresetMode.NEXT_STEP`` (Gymnasium's default): the step after an episode
@@ -142,7 +153,10 @@ class BppoVectorEnv(VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, self.num_envs)
         self.task_name = task
 
-    def reset(self, *, seed=None, options=None):
+    def reset(
+        self, *, seed: Optional[int | list[int]] = None, options: Optional[dict[str, Any]] = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets every instance (seeds in the class docs)."""
         if seed is None:
             rng = np.random.default_rng()
             seeds = [int(s) for s in rng.integers(0, 2**62, size=self.num_envs)]
@@ -155,7 +169,8 @@ class BppoVectorEnv(VectorEnv):
         self._np_random_seed = seeds[0]
         return self._vec.reset(seeds), {}
 
-    def step(self, actions):
+    def step(self, actions: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """One control period of every instance (autoreset in the class docs)."""
         a = _executed(actions, self._low, self._high, "actions")
         if a.shape != (self.num_envs, self._low.shape[0]):
             raise ValueError(f"actions: shape {a.shape}, expected ({self.num_envs}, {self._low.shape[0]})")
@@ -163,7 +178,7 @@ class BppoVectorEnv(VectorEnv):
         return obs, rew, np.asarray(term), np.asarray(trunc), {}
 
 
-class TanhLatentAction(gym.ActionWrapper):
+class TanhLatentAction(gym.ActionWrapper[Any, np.ndarray, np.ndarray]):
     """The latent action for the agent, executed as ``low + (tanh u + 1) (high - low) / 2`` on the
     environment's own (finite) box: the paper's tanh interface. ``latent_bound`` is the latent box's
     half-width the agent sees (MyoLeg's 10), or ``None`` for an unbounded latent (Dog-Stand's).
@@ -171,7 +186,7 @@ class TanhLatentAction(gym.ActionWrapper):
     ``tanh11`` on any other (there the measured value omits the constant
     ``sum_i log((high_i - low_i) / 2)``, which has no gradient)."""
 
-    def __init__(self, env: gym.Env, latent_bound: Optional[float] = None):
+    def __init__(self, env: gym.Env[Any, Any], latent_bound: Optional[float] = None):
         super().__init__(env)
         space = env.action_space
         if not isinstance(space, gym.spaces.Box) or not (np.all(np.isfinite(space.low)) and np.all(np.isfinite(space.high))):
@@ -184,9 +199,11 @@ class TanhLatentAction(gym.ActionWrapper):
         self.action_space = gym.spaces.Box(-bound, bound, space.shape, np.float32)
         self.squash = "tanh01" if np.all(space.low == 0) and np.all(space.high == 1) else "tanh11"
 
-    def action(self, u):
-        a = self._low + 0.5 * (np.tanh(np.asarray(u, dtype=np.float64)) + 1.0) * self._range
-        return a.astype(self.env.action_space.dtype)
+    def action(self, u: np.ndarray) -> np.ndarray:
+        """The executed action of latent ``u``."""
+        a: np.ndarray = self._low + 0.5 * (np.tanh(np.asarray(u, dtype=np.float64)) + 1.0) * self._range
+        out: np.ndarray = a.astype(self.env.action_space.dtype)
+        return out
 
 
 def register_all() -> None:
@@ -199,10 +216,12 @@ def register_all() -> None:
     for env_id, ep in entry.items():
         if env_id in gym.registry:
             continue
-        task = TASKS[env_id]
-        gym.register(
-            id=env_id,
-            entry_point=ep,
-            vector_entry_point=lambda num_envs, _task=task, **kw: BppoVectorEnv(_task, num_envs, **kw),
-            disable_env_checker=False,
-        )
+        gym.register(id=env_id, entry_point=ep, vector_entry_point=_vector_entry(TASKS[env_id]),
+                     disable_env_checker=False)
+
+
+def _vector_entry(task: str) -> Callable[..., Any]:
+    def make(num_envs: int, **kw: Any) -> BppoVectorEnv:
+        return BppoVectorEnv(task, num_envs, **kw)
+
+    return make

@@ -22,7 +22,7 @@ and gradients on the same noise; the test suite checks them to 1e-12 in float64)
 from __future__ import annotations
 
 import math
-from typing import Optional
+from typing import Any, Optional, Sequence
 
 import torch
 
@@ -54,7 +54,11 @@ def log_sech2(u: torch.Tensor) -> torch.Tensor:
 
 
 def antithetic_noise(
-    batch_shape, action_dim: int, samples: int = 4, generator: Optional[torch.Generator] = None, **tensor_kwargs
+    batch_shape: Sequence[int],
+    action_dim: int,
+    samples: int = 4,
+    generator: Optional[torch.Generator] = None,
+    **tensor_kwargs: Any,
 ) -> torch.Tensor:
     """Standard normals ``[*batch_shape, samples / 2, action_dim]`` for :func:`executed_entropy`
     (state-major, then antithetic half, then dimension: the order bppo's trainer draws them in)."""

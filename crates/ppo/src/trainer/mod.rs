@@ -18,8 +18,6 @@ use std::time::Instant;
 use crate::error::{PpoError, Result};
 use envs::vec_env::{VecEnvState, splitmix64};
 use envs::{EnvFactory, EnvSpec, VecEnv};
-use geometry::cells::PolicyBatch;
-use geometry::margin::RangeMargin;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
@@ -30,7 +28,7 @@ use crate::config::TrainConfig;
 use crate::draws::{AHEAD_BYTES, DrawShape, UpdateDraws};
 use crate::head::ClipCounts;
 use crate::loss::{LossSettings, LossStats, RolloutRows};
-use crate::metrics::IterationMetrics;
+use crate::metrics::{IterationMetrics, RolloutGeometry};
 use crate::normalize::{ObsNormalizer, RewardNormalizer, RunningMeanStd};
 use crate::policy::{Policy, PolicyWorkspace, mean_log_dispersion};
 use crate::rollout::RolloutBuffer;
@@ -296,21 +294,8 @@ impl<T: Real> Trainer<T> {
             explained_variance: r.explained_variance(),
             ..Default::default()
         };
-        (m.mean_abs_mu, m.p11, m.p10, m.p01) = (f64::NAN, f64::NAN, f64::NAN, f64::NAN);
-        if head.has_latent_gaussian() {
-            let (mu, _) = head.gaussian_rows(&r.actor_out, &self.policy.log_std, batch);
-            m.mean_abs_mu = mu.iter().map(|x| x.abs()).sum::<f64>() / (batch * ad) as f64;
-            let margin = head.kind.margin(RangeMargin::paper_default().fraction());
-            let cells = (|| {
-                let boundary = head.boundary().ok()??;
-                let (mu, log_std) = head.geometry_rows(&r.actor_out, &self.policy.log_std, batch);
-                let batch = PolicyBatch::new(&mu, &log_std, batch, ad).ok()?;
-                boundary.cells(&batch, &margin.ok()?).ok()
-            })();
-            if let Some(c) = cells {
-                (m.p11, m.p10, m.p01) = (c.cells.p11, c.cells.p10, c.cells.p01);
-            }
-        }
+        let g = RolloutGeometry::compute(head, &r.actor_out, &self.policy.log_std, batch);
+        (m.mean_abs_mu, m.p11, m.p10, m.p01) = (g.mean_abs_mu, g.p11, g.p10, g.p01);
         m
     }
 
