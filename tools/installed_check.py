@@ -279,7 +279,7 @@ def check(root: str, args, strace: str) -> int:
         diagnose = ["diagnose", "sb3-reach.zip", "--env", "bppo/BoundedReach-v0", "--episodes", "2", "--json", "d.json"]
         if c.run("bppo diagnose of the SB3 zip", ["bppo", *diagnose]):
             with open(os.path.join(c.work, "d.json")) as f:
-                c.expect("diagnosis JSON", json.load(f).get("schema") == "bppo.diagnose/1", "schema")
+                c.expect("diagnosis JSON", json.load(f).get("schema") == "bppo.diagnose/2", "schema")
     cleanrl = ["python", "-m", "bppo.cleanrl_ppo", "--env-id", "bppo/BoundedReach-v0", "--total-timesteps", "128",
                "--num-steps", "64", "--num-minibatches", "2", "--update-epochs", "1", "--entropy", "executed",
                "--ent-coef", "1e-3", "--log-dir", "cleanrl", "--exp-name", "reach", "--save-model", "true"]

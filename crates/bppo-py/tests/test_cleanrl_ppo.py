@@ -135,7 +135,7 @@ def test_bppo_diagnose_reads_a_saved_cleanrl_model_with_its_sidecar(tmp_path, bp
     import json
 
     result = json.loads(out.read_text())
-    assert result["head"] == "tanh" and result["n_states"] == 20 and result["schema"] == "bppo.diagnose/1"
+    assert result["head"] == "tanh" and result["n_states"] == 20 and result["schema"] == "bppo.diagnose/2"
     # A file that is no state dict is refused in one line.
     bad = tmp_path / "bad.cleanrl_model"
     bad.write_bytes(b"not a model")

@@ -88,7 +88,7 @@ def test_bppo_diagnose_cli_on_a_saved_zip(tmp_path, bppo_bin):
     # The file is the in-process Diagnosis's own JSON, under the CLI's schema.
     expected = inproc.to_dict()
     expected["evaluation_schema"] = expected.pop("schema")
-    assert result["schema"] == "bppo.diagnose/1" and result["evaluation_schema"] == "bppo.eval/2"
+    assert result["schema"] == "bppo.diagnose/2" and result["evaluation_schema"] == "bppo.eval/2"
     assert {k: result[k] for k in expected} == expected
     again = subprocess.run(args, capture_output=True, text=True)
     assert again.returncode == 2 and "exists" in again.stderr and len(again.stderr.strip().splitlines()) == 1

@@ -8,7 +8,7 @@ observations and CleanRL's clip).
 Runs ``bppo eval``'s canonical evaluator on it (``bppo.diagnose``) and prints the four cells, the
 margin sweep, the mean statistics and the reading of P10 against P01; ``--json FILE`` also writes
 ``Diagnosis.to_dict()`` (``bppo.eval/2``'s fields, its schema as ``evaluation_schema``) under the
-schema ``bppo.diagnose/1``, with ``model`` and ``env``.
+schema ``bppo.diagnose/2``, with ``model`` and ``env``.
 Exit status: 0 done, 2 bad input (one line on stderr naming the value).
 """
 
@@ -152,7 +152,7 @@ def _report(args: argparse.Namespace, result: Diagnosis) -> None:
         # The diagnosis's own JSON (bppo.eval/2's fields), under this file's schema.
         out = result.to_dict()
         out["evaluation_schema"] = out.pop("schema")
-        out.update({"schema": "bppo.diagnose/1", "model": os.path.abspath(args.model), "env": args.env})
+        out.update({"schema": "bppo.diagnose/2", "model": os.path.abspath(args.model), "env": args.env})
         tmp = args.json_out + ".tmp"
         with open(tmp, "x") as f:
             json.dump(out, f, indent=1, sort_keys=True)
