@@ -21,8 +21,9 @@
 //! - `docs`: `setup`, then the documentation checks that `test` also runs: `CITATION.cff` validated
 //!   by `cffconvert --validate`, `cargo doc --workspace --no-deps` with every rustdoc warning an
 //!   error, and the MkDocs site (`mkdocs.yml`: `docs/` and the Python API reference) built with
-//!   `--strict` into `target/site` (a broken link or a missing reference fails). The tools come from
-//!   `python/requirements-docs.lock`, in a venv of their own (`target/docs-venv`).
+//!   `--strict` into `target/site` (a broken link or a missing reference fails), and the tables of
+//!   `docs/results/` against the JSON beside them (`tools/results_tables.py --self-test`, `--check`).
+//!   The tools come from `python/requirements-docs.lock`, in a venv of their own (`target/docs-venv`).
 //!
 //! Every failure is reported as one line naming what is missing and how to get it.
 
@@ -429,8 +430,14 @@ fn docs(root: &Path) -> Result<()> {
     cff.args(["--validate", "-i", "CITATION.cff"]);
     let mut site = Command::new(bin.join("mkdocs"));
     site.args(["build", "--strict", "--site-dir", SITE_DIR]);
+    let mut tables_self_test = Command::new(bin.join("python"));
+    tables_self_test.args(["tools/results_tables.py", "--self-test"]);
+    let mut tables = Command::new(bin.join("python"));
+    tables.args(["tools/results_tables.py", "--check"]);
     for (what, cmd) in [
         ("cffconvert --validate -i CITATION.cff", &mut cff),
+        ("python3 tools/results_tables.py --self-test", &mut tables_self_test),
+        ("python3 tools/results_tables.py --check (docs/results tables against their JSON)", &mut tables),
         ("RUSTDOCFLAGS='-D warnings' cargo doc --workspace --no-deps", &mut rustdoc),
         ("mkdocs build --strict (mkdocs.yml)", &mut site),
     ] {
