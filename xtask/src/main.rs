@@ -81,6 +81,7 @@ fn main() -> ExitCode {
             ExitCode::SUCCESS
         }),
         Some("quickstart") => setup(&root).and_then(|env| quickstart(&root, &env, &rest)),
+        Some("loom") if !rest.is_empty() => Err(format!("`loom` takes no arguments; got {rest:?}")),
         Some("loom") => {
             loom(&root, &std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into())).map(|_| ExitCode::SUCCESS)
         }
