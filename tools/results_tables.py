@@ -3,6 +3,7 @@
     python3 tools/results_tables.py --write       # regenerate every table block in place
     python3 tools/results_tables.py --check       # exit 1 when a page's table differs from its data
     python3 tools/results_tables.py --self-test   # the checker itself, on a page it writes in a temp dir
+    python3 tools/results_tables.py --import RESULT.json docs/results/NAME/FILE.json
 
 A page marks each generated table with two HTML comments, each on a line of its own (outside code
 fences), and everything between them belongs to this script:
@@ -13,11 +14,19 @@ fences), and everything between them belongs to this script:
 
 The marker names one or more JSON files, separated by spaces, as paths relative to docs/results/
 (a page NAME.md keeps its data in docs/results/NAME/). Several files give one table, their rows in
-the order named. The JSON's shape picks the renderer (``RENDERERS`` below); today there is one, for
-``tools/dog_mujoco_versions.py --json``: one row per policy and mode, each MuJoCo version's mean ±
-SD of the return over the episodes, the paired difference ± its standard error, the episodes, and a
-line under the table naming the data, the versions and this command. Pages without markers are left
-alone.
+the order named. The JSON's shape picks the renderer (``RENDERERS`` below):
+
+- ``tools/dog_mujoco_versions.py --json``: one row per policy and mode, each MuJoCo version's mean
+  ± SD of the return over the episodes, the paired difference ± its standard error, the episodes;
+- the canonical evaluator's own result (``bppo eval --json``, ``bppo.eval/2``) and
+  ``tools/sb3_conditions.py``'s ``conditions.json`` (``Diagnosis.to_dict()`` per condition): one row
+  per evaluation, trainer, condition, steps, P11 / P10 / P01 at the evaluation margin, mean log
+  sigma, E|mu|, the 95th percentile of |mu| and both returns;
+
+each with a paragraph under the table naming the data and this command. Pages without markers are
+left alone. ``--import RESULT DEST [--force]`` copies an evaluator result into a page's folder less
+its ``trace`` (the first episode's executed actions, most of the file and in no table), refusing to
+replace DEST without ``--force``.
 
 ``--check`` (run by ``cargo xtask docs`` and so ``cargo xtask test``) regenerates every block and
 exits 1 naming each page and block whose text differs, with a short diff; ``--write`` rewrites
@@ -189,8 +198,129 @@ def render_versions(datas: list[tuple[str, dict]]) -> list[str]:
     return table(header, rows) + ["", *textwrap.wrap(note, 100, break_long_words=False, break_on_hyphens=False)]
 
 
+# --- the canonical evaluator's results: bppo eval --json, tools/sb3_conditions.py ------------------
+
+CONDITION_ORDER = ("latent", "none", "executed", "tanh2-penalty", "l2-penalty")
+
+
+def is_evaluation(data) -> bool:
+    return isinstance(data, dict) and data.get("schema") in ("bppo.eval/2", "bppo.sb3_conditions/1")
+
+
+def _evaluations(file: str, data: dict) -> list[tuple[str, str, int, dict, float | None]]:
+    """(trainer, condition, steps, bppo.eval/2 document, training seconds) of every evaluation in a file."""
+    if data["schema"] == "bppo.eval/2":
+        run, checkpoint = data.get("run"), data.get("checkpoint")
+        _need(isinstance(run, dict) and isinstance(run.get("condition"), str), "run", "expected {condition: ...}")
+        _need(isinstance(checkpoint, dict) and isinstance(checkpoint.get("step"), int), "checkpoint",
+              "expected {step: ...}")
+        return [("bppo", run["condition"], checkpoint["step"], data, None)]
+    trainer, steps, conditions = data.get("trainer"), data.get("steps"), data.get("conditions")
+    _need(isinstance(trainer, str), "trainer", f"expected a string, found {trainer!r}")
+    _need(isinstance(steps, int), "steps", f"expected an integer, found {steps!r}")
+    _need(isinstance(conditions, dict) and conditions, "conditions", "expected a non-empty object")
+    out = []
+    for cond in sorted(conditions, key=lambda c: (CONDITION_ORDER + (c,)).index(c)):
+        entry = conditions[cond]
+        _need(isinstance(entry, dict) and isinstance(entry.get("diagnosis"), dict), f"conditions.{cond}",
+              "expected {diagnosis: ...}")
+        seconds = entry.get("train_seconds")
+        name = trainer.split(" (")[0].replace("stable-baselines3", "SB3")
+        out.append((name, cond, steps, entry["diagnosis"],
+                    _number(seconds, f"conditions.{cond}.train_seconds") if seconds is not None else None))
+    return out
+
+
+def render_evaluations(datas: list[tuple[str, dict]]) -> list[str]:
+    rows, settings, revisions, seconds = [], set(), [], []
+    for file, data in datas:
+        try:
+            for trainer, cond, steps, ev, secs in _evaluations(file, data):
+                at = f"{trainer} {cond}"
+                st = ev["settings"]
+                settings.add((_number(st["margin"], f"{at}: settings.margin"), st["eval_seed"], ev["protocol"]))
+                geometry = ev.get("geometry")
+                _need(isinstance(geometry, dict), f"{at}: geometry", "expected the geometry report (a Gaussian head)")
+                row0 = geometry["margins"][0]
+                _need(math.isclose(_number(row0["margin"], f"{at}: geometry.margins[0].margin"),
+                                   _number(st["margin"], f"{at}: settings.margin")),
+                      f"{at}: geometry.margins[0]", "is not at the evaluation margin")
+                cells = [num(100 * _number(row0[k], f"{at}: geometry.margins[0].{k}"), 2) for k in ("p11", "p10", "p01")]
+                returns = []
+                for mode in MODES:
+                    xs = _numbers(ev[mode]["returns"], f"{at}: {mode}.returns")
+                    _need(len(xs) == ev["episodes"], f"{at}: {mode}.returns", f"{len(xs)} episodes, not {ev['episodes']}")
+                    m, sd = mean_sd(xs)
+                    stated = _number(ev[mode]["return_mean"], f"{at}: {mode}.return_mean")
+                    _need(math.isclose(m, stated, rel_tol=1e-9, abs_tol=1e-9), f"{at}: {mode}.return_mean",
+                          f"{stated!r}, but its returns' mean is {m!r}")
+                    returns.append(f"{num(m)} ± {num(sd)}")
+                rows.append([trainer, CONDITIONS.get(cond, cond), f"{steps:,}", *cells,
+                             num(_number(geometry["mean_log_std"], f"{at}: geometry.mean_log_std"), 3, sign=True),
+                             num(_number(geometry["mean_abs_mu"], f"{at}: geometry.mean_abs_mu"), 3),
+                             num(_number(geometry["abs_mu_quantiles"]["p95"], f"{at}: abs_mu_quantiles.p95"), 3),
+                             *returns, str(ev["episodes"])])
+                code = ev["evaluator_revision"]["code"]
+                revisions.append(f"{trainer} {CONDITIONS.get(cond, cond)} {code[:7] if len(code) == 40 else code}")
+                if secs is not None:
+                    seconds.append(f"{CONDITIONS.get(cond, cond)} {secs:,.0f} s")
+        except (KeyError, TypeError, IndexError) as e:
+            raise Invalid(f"{file}: missing or mistyped {e}") from None
+        except Invalid as e:
+            raise Invalid(f"{file}: {e}") from None
+    _need(len(settings) == 1, "settings", f"the evaluations differ in margin, eval seed or protocol: {sorted(settings)}")
+    margin, seed, protocol = settings.pop()
+    header = ["trainer", "condition", "steps", "P11 %", "P10 %", "P01 %", "mean log σ", "E\\|μ\\|", "\\|μ\\| p95",
+              "return (stoch.)", "return (det.)", "episodes"]
+    # A column equal in every row moves to the note, so that the table fits a page's width.
+    common = []
+    for name, words in (("episodes", "{} + {} episodes per row"), ("steps", "every policy at {} steps")):
+        k = header.index(name)
+        if len(rows) > 1 and len({r[k] for r in rows}) == 1:
+            common.append(words.format(rows[0][k], rows[0][k]) if name == "episodes" else words.format(rows[0][k]))
+            header.pop(k)
+            for r in rows:
+                r.pop(k)
+    files = ", ".join(f"`{f}`" for f, _ in datas)
+    codes = {r.rsplit(" ", 1)[1] for r in revisions}
+    revision_note = (f"Evaluator revision {codes.pop()} for every row." if len(codes) == 1
+                     else f"Evaluator revisions: {'; '.join(revisions)}.")
+    note = (f"Generated from {files} by `{COMMAND}`: the canonical evaluator ({protocol}, eval seed {seed}); "
+            f"P11 / P10 / P01 analytic on the stochastic episodes' visited states at the {num(100 * margin, 0)}% "
+            f"margin, mean log σ, E|μ| and the 95th percentile of |μ| over the same states and dimensions, "
+            f"returns the mean ± SD (n − 1) over the episodes{'; ' + ', '.join(reversed(common)) if common else ''}. "
+            f"{revision_note}")
+    if seconds:
+        note += f" Training time of the SB3 runs: {'; '.join(seconds)}."
+    return table(header, rows) + ["", *textwrap.wrap(note, 100, break_long_words=False, break_on_hyphens=False)]
+
+
 # (name, whether a JSON document has this renderer's shape, renderer of [(file, document)] to lines)
-RENDERERS = [("dog_mujoco_versions.py --json", is_versions, render_versions)]
+RENDERERS = [("dog_mujoco_versions.py --json", is_versions, render_versions),
+             ("bppo eval --json / sb3_conditions.py", is_evaluation, render_evaluations)]
+
+
+def import_result(source: Path, dest: Path, force: bool) -> int:
+    """Copies an evaluator result into a page's data folder, less its ``trace`` (the first episode's
+    300 x d executed actions, most of the file and in no table)."""
+    try:
+        data = json.loads(source.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise Bad(f"--import {shown(source)}: cannot read it as JSON ({e})") from None
+    if not any(fits(data) for _, fits, _ in RENDERERS):
+        known = ", ".join(name for name, _, _ in RENDERERS)
+        raise Bad(f"--import {shown(source)}: not a result any table renders (known: {known})")
+    if dest.exists() and not force:
+        raise Bad(f"--import: {shown(dest)} exists (pass --force to replace it)")
+    if not dest.parent.is_dir():
+        raise Bad(f"--import: {shown(dest.parent)} is not a directory")
+    if isinstance(data, dict):
+        data.pop("trace", None)
+    tmp = dest.with_name(dest.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    tmp.replace(dest)
+    print(f"results_tables.py: wrote {shown(dest)} from {shown(source)}")
+    return 0
 
 
 # --- pages ----------------------------------------------------------------------------------------
@@ -303,6 +433,20 @@ def fixture() -> dict:
             "eval_seed": 0, "rows": rows}
 
 
+def eval_fixture(condition: str, p11: float) -> dict:
+    """A small document of ``bppo eval --json``'s shape (numbers made up), with a trace."""
+    returns = [100.0 + 10.0 * i + p11 for i in range(3)]
+    return {"schema": "bppo.eval/2", "protocol": "canonical-v1", "episodes": 3,
+            "settings": {"episodes": 3, "eval_seed": 0, "margin": 0.05},
+            "evaluator_revision": {"code": "0123456789abcdef0123456789abcdef01234567", "settings_hash": "x"},
+            "run": {"condition": condition, "head": "tanh", "seed": 0}, "checkpoint": {"step": 245760},
+            "stochastic": {"returns": returns, "return_mean": sum(returns) / 3},
+            "deterministic": {"returns": returns[::-1], "return_mean": sum(returns) / 3},
+            "geometry": {"margins": [{"margin": 0.05, "p11": p11, "p10": p11 / 10, "p01": p11 / 2}],
+                         "mean_log_std": -0.25, "mean_abs_mu": 0.4, "abs_mu_quantiles": {"p95": 1.1}},
+            "trace": {"y": [0.5] * 64}}
+
+
 def self_test() -> int:
     failures = []
 
@@ -356,6 +500,33 @@ def self_test() -> int:
         page.write_text(written + "\n<!-- table: page/data.json -->\n", encoding="utf-8")
         expect("--check with an unclosed marker", 2, "--check", *r)
         expect("--root naming a missing directory", 2, "--check", "--root", str(tmp / "nowhere"))
+        # The evaluator's results: imported less their trace, rendered, checked.
+        (tmp / "latent.json").write_text(json.dumps(eval_fixture("latent", 0.2)), encoding="utf-8")
+        (tmp / "executed.json").write_text(json.dumps(eval_fixture("executed", 0.1)), encoding="utf-8")
+        page.write_text(written + "\n<!-- table: page/latent.json page/executed.json -->\n<!-- end table -->\n",
+                        encoding="utf-8")
+        expect("--import", 0, "--import", str(tmp / "latent.json"), str(root / "page" / "latent.json"))
+        if "trace" in json.loads((root / "page" / "latent.json").read_text(encoding="utf-8")):
+            failures.append("--import kept the trace")
+        expect("--import onto an existing file", 2, "--import", str(tmp / "executed.json"),
+               str(root / "page" / "latent.json"))
+        if json.loads((root / "page" / "latent.json").read_text(encoding="utf-8"))["run"]["condition"] != "latent":
+            failures.append("--import onto an existing file replaced it")
+        (tmp / "other.json").write_text('{"schema": "something/1"}', encoding="utf-8")
+        expect("--import of a file no table renders", 2, "--import", str(tmp / "other.json"),
+               str(root / "page" / "other.json"))
+        expect("--force without --import", 2, "--check", "--force", *r)
+        expect("--import", 0, "--import", str(tmp / "executed.json"), str(root / "page" / "executed.json"))
+        expect("--write with the evaluator's results", 0, "--write", *r)
+        evaluated = page.read_text(encoding="utf-8")
+        if ("| bppo | H(u) | 20.00 | 2.00 | 10.00 | −0.250 | 0.400 | 1.100 | 110.2 ± 10.0 | 110.2 ± 10.0 |"
+                not in evaluated or "every policy at 245,760 steps, 3 + 3 episodes per row" not in " ".join(evaluated.split())):
+            failures.append("--write: the evaluator's table lacks the expected H(u) row:\n" + evaluated)
+        expect("--check on the evaluator's table", 0, "--check", *r)
+        doc = json.loads((root / "page" / "executed.json").read_text(encoding="utf-8"))
+        doc["stochastic"]["return_mean"] += 1.0
+        (root / "page" / "executed.json").write_text(json.dumps(doc), encoding="utf-8")
+        expect("--check with a return mean that disagrees with its returns", 2, "--check", *r)
         expect("no mode", 2)
         expect("an unknown argument", 2, "--check", "--frobnicate")
     finally:
@@ -383,11 +554,18 @@ def main(argv: list[str] | None = None) -> int:
     mode.add_argument("--write", action="store_true", help="rewrite every table block from its JSON")
     mode.add_argument("--check", action="store_true", help="exit 1 when a block differs from its JSON")
     mode.add_argument("--self-test", action="store_true", help="check this checker on pages in a temp dir")
+    mode.add_argument("--import", nargs=2, type=Path, metavar=("RESULT", "DEST"), dest="import_",
+                      help="copy an evaluator result (bppo eval --json) to DEST, less its trace")
+    p.add_argument("--force", action="store_true", help="with --import: replace an existing DEST")
     p.add_argument("--root", type=Path, default=DEFAULT_ROOT, help="the pages' directory (default: docs/results)")
     try:
         args = p.parse_args(argv)
         if args.self_test:
             return self_test()
+        if args.force and not args.import_:
+            raise Bad("--force applies only to --import")
+        if args.import_:
+            return import_result(*args.import_, force=args.force)
         return run(args.root, write=args.write)
     except Bad as e:
         print(f"results_tables.py: {e}", file=sys.stderr)

@@ -9,8 +9,11 @@ map on an unbounded latent (``TanhLatentAction(latent_bound=None)``), SB3's ``Ve
 observations and rewards (CleanRL's normalising wrappers' counterpart), seed 0; ``entropy`` latent,
 executed and none in turn. Each model (and its VecNormalize statistics) is saved in DIR and
 diagnosed with the canonical protocol (``--episodes`` stochastic + deterministic episodes, frozen
-observation statistics); the table is printed and written to DIR/conditions.json. A condition
-whose model is already saved is not trained again.
+observation statistics); the table is printed, and DIR/conditions.json holds, per condition, the
+training time and ``Diagnosis.to_dict()`` (``bppo.eval/2``'s fields: the evaluator's own result,
+less ``trace``, the first episode's 300 x d executed actions, kept out to keep the file small),
+which ``tools/results_tables.py`` renders. A condition whose model is already saved is
+not trained again (its training time is then read back from an earlier conditions.json, if any).
 """
 
 import argparse
@@ -19,6 +22,7 @@ import os
 import time
 
 import gymnasium as gym
+import stable_baselines3
 import torch
 
 import bppo
@@ -37,7 +41,13 @@ def main():
     from stable_baselines3.common.vec_env import DummyVecEnv, VecNormalize
 
     os.makedirs(args.out, exist_ok=True)
+    out_path = os.path.join(args.out, "conditions.json")
+    earlier = {}
+    if os.path.exists(out_path):
+        with open(out_path) as f:
+            earlier = json.load(f).get("conditions", {})
     rows = {}
+    diagnoses = {}
     for entropy in ("latent", "none", "executed"):
         zip_path = os.path.join(args.out, f"sb3-{entropy}.zip")
         norm_path = os.path.join(args.out, f"sb3-{entropy}.vecnormalize.pkl")
@@ -60,6 +70,8 @@ def main():
             model.save(zip_path)
             venv.save(norm_path)
             print(f"{entropy}: {args.steps} steps in {seconds:.0f} s ({args.steps / seconds:.0f} steps/s)", flush=True)
+        elif entropy in earlier:
+            seconds = earlier[entropy].get("train_seconds")
         model = bppo.sb3.PPO.load(zip_path, device="cpu")
         env = gym.make(args.env)
         norm = VecNormalize.load(norm_path, DummyVecEnv([lambda: gym.make(args.env)]))
@@ -72,9 +84,21 @@ def main():
             "p11": c.p11, "p10": c.p10, "p01": c.p01, "p00": c.p00,
             "return_stochastic": float(d.stochastic_returns.mean()), "return_deterministic": float(d.deterministic_returns.mean()),
         }
+        diagnosis = d.to_dict()
+        diagnosis.pop("trace", None)
+        diagnoses[entropy] = {"train_seconds": seconds, "diagnosis": diagnosis}
         print(entropy, json.dumps(rows[entropy]), flush=True)
-    with open(os.path.join(args.out, "conditions.json"), "w") as f:
-        json.dump(rows, f, indent=1)
+    result = {
+        "schema": "bppo.sb3_conditions/1",
+        "trainer": f"stable-baselines3 {stable_baselines3.__version__} (bppo.sb3.PPO)",
+        "env": args.env, "steps": args.steps, "episodes": args.episodes, "seed": 0,
+        "conditions": diagnoses,
+    }
+    tmp = out_path + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(result, f, indent=1, sort_keys=True)
+        f.write("\n")
+    os.replace(tmp, out_path)
     print("| condition | P11 | P10 | P01 | mean log σ | return (stoch.) | return (det.) |")
     print("|---|---|---|---|---|---|---|")
     for k, r in rows.items():
