@@ -3,7 +3,9 @@
 //! margins and every statistic are the evaluator's; this module only carries observations,
 //! actions and the policy's Gaussian across the language boundary.
 
+use std::sync::mpsc::{self, RecvTimeoutError};
 use std::sync::{Arc, Mutex};
+use std::time::Duration;
 
 use envs::{Env, EnvError, EnvFactory, EnvSpec, StepOutcome, TaskSpec};
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods, PyUntypedArrayMethods};
@@ -233,6 +235,44 @@ impl PolicyEval for PyPolicy {
     }
 }
 
+/// How often the caller looks for a pending signal while the evaluation runs.
+const SIGNAL_POLL: Duration = Duration::from_millis(50);
+
+/// Runs `evaluate` on a thread of its own while this thread watches for signals. Python runs its
+/// signal handlers only on the main thread, and the episodes run on other threads, so without the
+/// watch a Ctrl-C would wait for the whole evaluation. Here the handler runs within
+/// [`SIGNAL_POLL`]; what it raises (`KeyboardInterrupt`) is parked in `failure`, every
+/// environment refuses its next step, and the caller raises it. A panic of the evaluation is
+/// resumed on this thread.
+fn run_interruptibly<T: Send>(evaluate: impl FnOnce() -> T + Send, failure: &Failure) -> T {
+    std::thread::scope(|scope| {
+        let (done, finished) = mpsc::channel();
+        let worker = scope.spawn(move || {
+            // The receiver outlives the worker (it is dropped after the join below).
+            let _ = done.send(evaluate());
+        });
+        loop {
+            match finished.recv_timeout(SIGNAL_POLL) {
+                Ok(result) => {
+                    let _ = worker.join();
+                    return result;
+                }
+                Err(RecvTimeoutError::Timeout) => {
+                    if !failure.is_set()
+                        && let Err(e) = Python::attach(|py| py.check_signals())
+                    {
+                        failure.record(e);
+                    }
+                }
+                Err(RecvTimeoutError::Disconnected) => match worker.join() {
+                    Err(payload) => std::panic::resume_unwind(payload),
+                    Ok(()) => unreachable!("the worker sends its result before it ends"),
+                },
+            }
+        }
+    })
+}
+
 /// The canonical evaluation of `policy` on Gymnasium environments (`bppo.diagnose`), as JSON: the
 /// fields of `eval::canonical::PolicyEvaluation`, the result header of `bppo.eval/2`, and, for a
 /// `FrozenPolicy`, its checkpoint and run.
@@ -321,7 +361,7 @@ pub(crate) fn canonical_eval(
     };
     let detail = eval::canonical::Detail { sweep, per_dimension: true };
     let run = || eval::canonical::evaluate_policy(subject, &factory, &task, &settings, &detail);
-    let result = py.detach(|| {
+    let evaluate = || {
         if is_factory {
             // An instance per episode, both modes side by side: the policy sees batches.
             eval::canonical::evaluate_policy_side_by_side(subject, &factory, &task, &settings, &detail)
@@ -333,7 +373,8 @@ pub(crate) fn canonical_eval(
                 .map_err(|e| eval::EvalError::Input(format!("starting the evaluation thread: {e}")))?;
             pool.install(run)
         }
-    });
+    };
+    let result = py.detach(|| run_interruptibly(evaluate, &failure));
     if let Some(e) = failure.take() {
         return Err(e);
     }

@@ -263,3 +263,33 @@ def test_sb3_ppo_on_pendulum_gives_the_cells_of_an_independent_computation():
         assert got.p01 == pytest.approx(p01, rel=1e-6, abs=1e-12)
         assert got.p00 == 0.0
     assert 0.0 < d.geometry.cells.p10 < 1.0
+
+
+@pytest.mark.parametrize("batched", [False, True])
+def test_ctrl_c_stops_a_running_evaluation(batched):
+    # The episodes run on the evaluator's threads, where Python runs no signal handler; the
+    # interrupt must still stop the evaluation at its next step, not after its last episode.
+    import _thread
+    import threading
+
+    steps = []
+
+    class Counting(gym.Wrapper):
+        def step(self, action):
+            steps.append(1)
+            return self.env.step(action)
+
+    def make():
+        return Counting(gym.make("bppo/BoundedReach-v0", max_steps=100_000))
+
+    env = make if batched else make()
+    episodes = 2
+    full = 2 * episodes * 100_000  # both modes, every episode to its time limit
+    timer = threading.Timer(0.5, _thread.interrupt_main)
+    timer.start()
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            bppo.diagnose(_policy(16, 33), env, episodes=episodes, head="tanh")
+    finally:
+        timer.cancel()
+    assert 0 < len(steps) < full / 10, f"{len(steps)} of the evaluation's {full} steps ran before it stopped"
