@@ -270,6 +270,7 @@ def test_ctrl_c_stops_a_running_evaluation(batched):
     # The episodes run on the evaluator's threads, where Python runs no signal handler; the
     # interrupt must still stop the evaluation at its next step, not after its last episode.
     import _thread
+    import signal
     import threading
 
     steps = []
@@ -285,6 +286,9 @@ def test_ctrl_c_stops_a_running_evaluation(batched):
     env = make if batched else make()
     episodes = 2
     full = 2 * episodes * 100_000  # both modes, every episode to its time limit
+    # Python's own SIGINT handler, as in a fresh interpreter (a library imported by an earlier
+    # test may have replaced it, and `interrupt_main` does nothing without it).
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
     timer = threading.Timer(0.5, _thread.interrupt_main)
     timer.start()
     try:
@@ -292,4 +296,5 @@ def test_ctrl_c_stops_a_running_evaluation(batched):
             bppo.diagnose(_policy(16, 33), env, episodes=episodes, head="tanh")
     finally:
         timer.cancel()
+        signal.signal(signal.SIGINT, previous)
     assert 0 < len(steps) < full / 10, f"{len(steps)} of the evaluation's {full} steps ran before it stopped"
