@@ -250,11 +250,13 @@ def render_evaluations(datas: list[tuple[str, dict]]) -> list[str]:
                 for mode in MODES:
                     xs = _numbers(ev[mode]["returns"], f"{at}: {mode}.returns")
                     _need(len(xs) == ev["episodes"], f"{at}: {mode}.returns", f"{len(xs)} episodes, not {ev['episodes']}")
-                    m, sd = mean_sd(xs)
+                    # The evaluator's own mean and SD; the mean is checked against the returns.
                     stated = _number(ev[mode]["return_mean"], f"{at}: {mode}.return_mean")
+                    sd = _number(ev[mode]["return_sd"], f"{at}: {mode}.return_sd")
+                    m = sum(xs) / len(xs)
                     _need(math.isclose(m, stated, rel_tol=1e-9, abs_tol=1e-9), f"{at}: {mode}.return_mean",
                           f"{stated!r}, but its returns' mean is {m!r}")
-                    returns.append(f"{num(m)} ± {num(sd)}")
+                    returns.append(f"{num(stated)} ± {num(sd)}")
                 rows.append([trainer, CONDITIONS.get(cond, cond), f"{steps:,}", *cells,
                              num(_number(geometry["mean_log_std"], f"{at}: geometry.mean_log_std"), 3, sign=True),
                              num(_number(geometry["mean_abs_mu"], f"{at}: geometry.mean_abs_mu"), 3),
@@ -440,8 +442,9 @@ def eval_fixture(condition: str, p11: float) -> dict:
             "settings": {"episodes": 3, "eval_seed": 0, "margin": 0.05},
             "evaluator_revision": {"code": "0123456789abcdef0123456789abcdef01234567", "settings_hash": "x"},
             "run": {"condition": condition, "head": "tanh", "seed": 0}, "checkpoint": {"step": 245760},
-            "stochastic": {"returns": returns, "return_mean": sum(returns) / 3},
-            "deterministic": {"returns": returns[::-1], "return_mean": sum(returns) / 3},
+            "stochastic": {"returns": returns, "return_mean": sum(returns) / 3, "return_sd": mean_sd(returns)[1]},
+            "deterministic": {"returns": returns[::-1], "return_mean": sum(returns) / 3,
+                              "return_sd": mean_sd(returns)[1]},
             "geometry": {"margins": [{"margin": 0.05, "p11": p11, "p10": p11 / 10, "p01": p11 / 2}],
                          "mean_log_std": -0.25, "mean_abs_mu": 0.4, "abs_mu_quantiles": {"p95": 1.1}},
             "trace": {"y": [0.5] * 64}}
